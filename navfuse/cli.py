@@ -1,0 +1,27 @@
+"""The ``navfuse`` command line. Thin: every command lives in ``navfuse.commands.*``.
+
+Each command module keeps its heavy imports (torch, gtsam, jsbsim) inside the command
+functions so that ``navfuse --help`` answers quickly.
+"""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="navfuse",
+    help="GNSS-denied UAV navigation: fly in JSBSim, localize with (MGS)²-Net, fuse, stream over MAVLink.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# --- command registration (one line per command module) ---------------------------
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Command implementations behind ``navfuse.cli``; each module imports its heavy libraries lazily."""
