@@ -16,6 +16,16 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
+
+@app.command()
+def version() -> None:
+    """Print the navfuse version."""
+    from navfuse import __version__
+
+    typer.echo(f"navfuse {__version__}")
+
+
 # --- command registration (one line per command module) ---------------------------
 
 
