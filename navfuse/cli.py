@@ -18,6 +18,11 @@ app = typer.Typer(
 
 
 
+@app.callback()
+def _root() -> None:
+    """GNSS-denied UAV navigation: fly in JSBSim, localize with (MGS)²-Net, fuse, stream over MAVLink."""
+
+
 @app.command()
 def version() -> None:
     """Print the navfuse version."""
