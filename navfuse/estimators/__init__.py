@@ -1,0 +1,1 @@
+"""Navigation estimators: one interface (:mod:`.base`), two backends (``eskf``, ``gtsam``)."""

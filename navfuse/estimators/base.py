@@ -1,0 +1,159 @@
+"""The estimator interface both backends (``eskf``, ``gtsam``) implement.
+
+Inputs are the records of :mod:`navfuse.records`: IMU samples (specific force and
+angular rate, body FRD), absolute fixes (lat/lon + 2×2 NE covariance + confidence),
+barometric altitude, magnetometer heading and body-frame odometry velocity. Every
+aiding call returns the :class:`~navfuse.records.AidStatus` of that update and appends
+it to :attr:`Estimator.aid_log`.
+
+Time. Measurements carry their time of validity ``t``. The caller feeds each one when
+it *arrives* (a fix at ``fix.t_arrival``, after the IMU samples up to that time); the
+backend fuses it at ``t`` — the ESKF by re-propagating from a short state/IMU buffer,
+the factor graph by attaching it to the keyframe at (or interpolated to) ``t`` — and
+:meth:`Estimator.estimate` at "now" reflects it.
+
+State and covariance are reported as :class:`~navfuse.records.NavEstimate` (15×15
+covariance, order δp, δv, δθ_ned, δb_a, δb_g).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections import Counter
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.stats import chi2
+
+from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
+
+
+class ImuNoise(BaseModel):
+    """Continuous-time IMU noise densities the filter assumes (see REFERENCE.md's table).
+
+    ``gyro_noise``: rad/s/√Hz; ``gyro_bias_rw``: rad/s²/√Hz; ``accel_noise``:
+    m/s²/√Hz; ``accel_bias_rw``: m/s³/√Hz. ``*_bias_sigma0``: 1σ of the initial
+    (turn-on) bias, rad/s and m/s².
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gyro_noise: float = Field(8.7e-5, gt=0)
+    gyro_bias_rw: float = Field(2.0e-5, gt=0)
+    accel_noise: float = Field(3.9e-3, gt=0)
+    accel_bias_rw: float = Field(3.0e-3, gt=0)
+    gyro_bias_sigma0: float = Field(1e-2, gt=0)
+    accel_bias_sigma0: float = Field(0.1, gt=0)
+
+
+class GateConfig(BaseModel):
+    """χ² innovation gate: a measurement of dimension k is fused when
+    yᵀS⁻¹y ≤ χ²_k(probability). ``test_ratio`` = yᵀS⁻¹y / χ²_k(probability)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    probability: float = Field(0.99, gt=0.5, lt=1.0)
+
+
+class ResetConfig(BaseModel):
+    """Position reset to the fixes after repeated rejections while uncertainty grows.
+
+    After ``after_rejections`` consecutive rejected fixes spanning at least
+    ``min_span_s`` seconds, the estimator resets its horizontal position to the most
+    recent fixes (mean of the last ``after_rejections``) when they agree with each
+    other within ``consistency_m``, and increments its reset counter.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    after_rejections: int = Field(5, ge=2)
+    min_span_s: float = Field(3.0, ge=0)
+    consistency_m: float = Field(30.0, gt=0)
+
+
+class EstimatorConfig(BaseModel):
+    """Configuration shared by both backends (``backend`` picks one)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    backend: Literal["eskf", "gtsam"] = "eskf"
+    imu: ImuNoise = ImuNoise()
+    fix_gate: GateConfig = GateConfig()
+    aid_gate: GateConfig = GateConfig(probability=0.999)
+    reset: ResetConfig = ResetConfig()
+    #: Fix covariance inflation at zero confidence (see :func:`fix_covariance_from_confidence`).
+    fix_low_confidence_inflation: float = Field(25.0, ge=1.0)
+    #: Divergence bound on the horizontal position 1σ, m.
+    max_position_sigma_m: float = Field(1.0e4, gt=0)
+    #: Delayed-measurement window, s (fixes older than this at arrival are rejected as stale).
+    delay_window_s: float = Field(1.5, gt=0)
+    #: Factor-graph keyframe rate, Hz, and smoother lag, s (``gtsam`` only).
+    keyframe_rate_hz: float = Field(10.0, gt=0)
+    smoother_lag_s: float = Field(5.0, gt=0)
+
+
+def chi2_threshold(dof: int, probability: float) -> float:
+    """χ²_dof quantile at ``probability``: the gate on the normalised innovation squared."""
+    return float(chi2.ppf(probability, dof))
+
+
+def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_confidence_inflation: float) -> np.ndarray:
+    """Inflate a fix's reported covariance by its confidence.
+
+    ``R = cov_ne · k(c)`` with ``k(c) = inflation^(1 − c)``: a fix of confidence 1 is
+    used at its reported covariance, a fix of confidence 0 at ``inflation`` times it
+    (e.g. 25× in variance = 5× in σ), geometrically in between. Geometric so that equal
+    steps in confidence are equal factors in σ, and never below the reported covariance.
+    """
+    c = float(np.clip(confidence, 0.0, 1.0))
+    return np.asarray(cov_ne, dtype=float) * low_confidence_inflation ** (1.0 - c)
+
+
+class InputCounters(Counter):
+    """Counts of bad or skipped inputs by kind (``"imu_nonfinite"``, ``"imu_time_backwards"``,
+    ``"fix_bad_covariance"``, ``"fix_stale"``, ``"divergence"`` …). Reported, never raised."""
+
+
+class Estimator(ABC):
+    """Navigation estimator: NED position, velocity, attitude, IMU biases and covariance."""
+
+    def __init__(self, origin: GeoOrigin, config: EstimatorConfig) -> None:
+        self.origin = origin
+        self.config = config
+        self.aid_log: list[AidStatus] = []
+        self.counters = InputCounters()
+        self.reset_counter = 0
+
+    @abstractmethod
+    def initialize(self, t: float, p_ned: np.ndarray, v_ned: np.ndarray, q_nb: np.ndarray, cov: np.ndarray) -> None:
+        """Start the filter at time ``t`` from a state and a 15×15 covariance (order as in NavEstimate)."""
+
+    @property
+    @abstractmethod
+    def initialized(self) -> bool:
+        """Whether :meth:`initialize` has been called (or the filter self-initialised from fixes)."""
+
+    @abstractmethod
+    def feed_imu(self, sample: ImuSample) -> None:
+        """Propagate with one IMU sample (bad samples are counted in :attr:`counters` and skipped)."""
+
+    @abstractmethod
+    def feed_fix(self, fix: Fix) -> AidStatus:
+        """Fuse an absolute horizontal fix at its time of validity ``fix.t``."""
+
+    @abstractmethod
+    def feed_baro(self, t: float, alt_m: float, sigma_m: float) -> AidStatus:
+        """Fuse a barometric altitude (m, positive up, same datum as ``origin.h_m``)."""
+
+    @abstractmethod
+    def feed_heading(self, t: float, yaw_rad: float, sigma_rad: float) -> AidStatus:
+        """Fuse a magnetometer heading (true yaw, rad)."""
+
+    @abstractmethod
+    def feed_odometry(self, t: float, v_b: np.ndarray, sigma_mps: np.ndarray) -> AidStatus:
+        """Fuse a body-frame (FRD) velocity, m/s, with per-axis 1σ."""
+
+    @abstractmethod
+    def estimate(self) -> NavEstimate:
+        """The state at the latest IMU time, with its covariance."""
