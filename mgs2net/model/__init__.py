@@ -1,0 +1,1 @@
+"""(MGS)²-Net model components: each module is usable and tested on its own; ``net`` assembles them."""

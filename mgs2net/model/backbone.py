@@ -1,0 +1,105 @@
+"""ViT backbone (DINOv2 family through timm) giving the patch map F_r and the class token.
+
+Weights load ONLY from a local file the user supplies; with no file the backbone is
+randomly initialised and :func:`create_backbone` reports that through its return value
+(the caller logs it). Nothing is ever fetched from the network.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from torch import nn
+
+log = logging.getLogger(__name__)
+
+
+class ImageSizeError(ValueError):
+    """An input image whose size the backbone cannot take."""
+
+
+class ViTBackbone(nn.Module):
+    """A timm Vision Transformer returning ``(F_r [B, C, H, W], class token [B, C])``.
+
+    Args:
+        model_name: timm architecture name, e.g. ``vit_base_patch14_dinov2``.
+        img_size: nominal input side in pixels (sets the position-embedding grid; other
+            sizes that are multiples of the patch size are accepted through timm's
+            ``dynamic_img_size`` interpolation, e.g. 224 for training and 336 for testing).
+        trainable_blocks: how many of the LAST transformer blocks are trained (SALAD and
+            the paper train DINOv2-B's last 4); earlier blocks, the patch embedding, the
+            position embedding and the tokens are frozen. ``-1`` trains everything.
+        pretrained_file: local checkpoint (official DINOv2 ``.pth`` or a timm
+            ``.safetensors``/``.bin``); ``None`` → random init.
+        arch_overrides: timm constructor overrides (``embed_dim``, ``depth``,
+            ``num_heads`` …) for small configurations.
+    """
+
+    def __init__(
+        self,
+        model_name: str,
+        img_size: int,
+        trainable_blocks: int = 4,
+        pretrained_file: str | None = None,
+        arch_overrides: dict | None = None,
+    ) -> None:
+        super().__init__()
+        import timm
+
+        kwargs = dict(img_size=img_size, num_classes=0, dynamic_img_size=True, **(arch_overrides or {}))
+        if pretrained_file is not None:
+            path = Path(pretrained_file)
+            if not path.is_file():
+                raise FileNotFoundError(f"backbone weights file not found: {path}")
+            self.vit = timm.create_model(
+                model_name, pretrained=True, pretrained_cfg_overlay=dict(file=str(path)), **kwargs
+            )
+            self.weights_source = str(path)
+        else:
+            self.vit = timm.create_model(model_name, pretrained=False, **kwargs)
+            self.weights_source = "random-init"
+            log.warning("backbone %s: no pretrained weights file given, random initialisation", model_name)
+        patch = self.vit.patch_embed.patch_size
+        self.patch_size = int(patch[0] if isinstance(patch, (tuple, list)) else patch)
+        self.embed_dim = int(self.vit.embed_dim)
+        self.num_prefix_tokens = int(self.vit.num_prefix_tokens)
+        self.freeze_all_but_last(trainable_blocks)
+
+    def freeze_all_but_last(self, trainable_blocks: int) -> None:
+        """Freeze everything except the last ``trainable_blocks`` blocks and the final norm."""
+        n_blocks = len(self.vit.blocks)
+        if trainable_blocks < 0 or trainable_blocks >= n_blocks:
+            for p in self.vit.parameters():
+                p.requires_grad_(True)
+            return
+        for p in self.vit.parameters():
+            p.requires_grad_(False)
+        for block in list(self.vit.blocks)[n_blocks - trainable_blocks :]:
+            for p in block.parameters():
+                p.requires_grad_(True)
+        for p in self.vit.norm.parameters():
+            p.requires_grad_(True)
+
+    def check_image(self, image: torch.Tensor) -> tuple[int, int]:
+        """Validate an image batch ``[B, 3, H, W]``; return the patch grid ``(H/p, W/p)``."""
+        if image.ndim != 4 or image.shape[1] != 3:
+            raise ImageSizeError(f"image batch must be [B, 3, H, W], got {tuple(image.shape)}")
+        h, w = int(image.shape[2]), int(image.shape[3])
+        p = self.patch_size
+        if h % p or w % p:
+            raise ImageSizeError(
+                f"image size {h}x{w} px is not a multiple of the backbone patch size {p} px "
+                f"(e.g. use {max(p, h // p * p)}x{max(p, w // p * p)})"
+            )
+        return h // p, w // p
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        grid_h, grid_w = self.check_image(image)
+        tokens = self.vit.forward_features(image)  # [B, prefix + H*W, C], final norm applied
+        cls_token = tokens[:, 0]
+        patches = tokens[:, self.num_prefix_tokens :]
+        b, n, c = patches.shape
+        patch_map = patches.transpose(1, 2).reshape(b, c, grid_h, grid_w)
+        return patch_map, cls_token
