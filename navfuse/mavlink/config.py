@@ -1,0 +1,163 @@
+"""Typed configuration of the MAVLink output and input, validated once at the boundary."""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+#: Messages the streamer can send, by MAVLink name.
+OUTPUT_MESSAGES = (
+    "HEARTBEAT",
+    "GPS_INPUT",
+    "ODOMETRY",
+    "VISION_POSITION_ESTIMATE",
+    "SET_GPS_GLOBAL_ORIGIN",
+    "GLOBAL_POSITION_SENSOR",
+    "GLOBAL_POSITION_INT",
+    "ATTITUDE",
+)
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class FixTypeBounds(_Frozen):
+    """When the reported fix degrades, from the estimator's 1σ (m).
+
+    3D fix while the horizontal 1σ (semi-major axis of the NE covariance) is at most
+    ``fix3d_max_h_sigma_m`` and the vertical 1σ at most ``fix3d_max_v_sigma_m``; 2D
+    fix while the horizontal 1σ is at most ``fix2d_max_h_sigma_m``; otherwise no fix.
+    """
+
+    fix3d_max_h_sigma_m: float = Field(5.0, gt=0)
+    fix3d_max_v_sigma_m: float = Field(7.5, gt=0)
+    fix2d_max_h_sigma_m: float = Field(25.0, gt=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "FixTypeBounds":
+        if self.fix2d_max_h_sigma_m < self.fix3d_max_h_sigma_m:
+            raise ValueError(
+                f"fix2d_max_h_sigma_m={self.fix2d_max_h_sigma_m} must be ≥ fix3d_max_h_sigma_m={self.fix3d_max_h_sigma_m}"
+            )
+        return self
+
+
+class GpsInputConfig(_Frozen):
+    """GPS_INPUT details.
+
+    ``satellites_visible`` marks the source: no receiver on a small UAV reports 99, so
+    a log reader can tell these fixes from real GNSS (ArduPilot needs ≥ 6). ``hdop`` is
+    ``horiz_accuracy / hdop_reference_sigma_m`` (a pseudo-DOP: 2 m → HDOP 1, so
+    ArduPilot's HDOP ≤ 2.5 gate agrees with its 5 m accuracy gate).
+    """
+
+    gps_id: int = Field(0, ge=0, le=255)
+    satellites_visible: int = Field(99, ge=0, le=255)
+    hdop_reference_sigma_m: float = Field(2.0, gt=0)
+    send_yaw: bool = False
+
+
+class HeartbeatConfig(_Frozen):
+    """HEARTBEAT identity (``MAV_TYPE`` and ``MAV_AUTOPILOT`` enum names)."""
+
+    mav_type: str = "MAV_TYPE_ONBOARD_CONTROLLER"
+    autopilot: str = "MAV_AUTOPILOT_INVALID"
+
+    @field_validator("mav_type", "autopilot")
+    @classmethod
+    def _known_enum(cls, value: str) -> str:
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+        if not hasattr(mavlink, value):
+            raise ValueError(f"{value!r} is not a MAVLink enum entry (e.g. MAV_TYPE_FIXED_WING, MAV_AUTOPILOT_GENERIC)")
+        return value
+
+
+class OutputConfig(_Frozen):
+    """What the streamer sends.
+
+    ``profile`` picks a preset (see :data:`navfuse.mavlink.profiles.PRESETS`) that
+    sets message rates and the HEARTBEAT identity; ``rates_hz`` overrides single
+    rates (0 turns a message off). Scenario time ``t`` maps to UTC ``utc_start + t``.
+    """
+
+    profile: str = "ardupilot-gps"
+    rates_hz: dict[str, float] = Field(default_factory=dict)
+    system_id: int = Field(1, ge=1, le=255)
+    component_id: int | None = Field(None, ge=1, le=255)
+    target_system: int = Field(1, ge=0, le=255)
+    utc_start: datetime = datetime(2026, 12, 13, 12, 0, 0, tzinfo=timezone.utc)
+    leap_seconds: int = Field(18, ge=0, le=100)
+    fix_type: FixTypeBounds = FixTypeBounds()
+    gps: GpsInputConfig = GpsInputConfig()
+    heartbeat: HeartbeatConfig | None = None
+    odometry_frame: Literal["LOCAL_NED", "LOCAL_FRD"] = "LOCAL_NED"
+    #: ODOMETRY quality is 100 at 0 m horizontal 1σ, falling linearly to 1 at this 1σ (m).
+    quality_zero_sigma_m: float = Field(10.0, gt=0)
+    #: Geoid undulation N (m): altitude AMSL = ellipsoidal height − N.
+    geoid_undulation_m: float = 0.0
+
+    @field_validator("utc_start")
+    @classmethod
+    def _aware(cls, value: datetime) -> datetime:
+        return value if value.tzinfo is not None else value.replace(tzinfo=timezone.utc)
+
+    @field_validator("rates_hz")
+    @classmethod
+    def _known_messages(cls, value: dict[str, float]) -> dict[str, float]:
+        for name, rate in value.items():
+            if name not in OUTPUT_MESSAGES:
+                raise ValueError(f"rates_hz: unknown message {name!r}; expected one of {', '.join(OUTPUT_MESSAGES)}")
+            if not 0.0 <= rate <= 1000.0:
+                raise ValueError(f"rates_hz[{name}]={rate} Hz is outside [0, 1000]")
+        return value
+
+    @field_validator("profile")
+    @classmethod
+    def _known_profile(cls, value: str) -> str:
+        from navfuse.mavlink.profiles import PRESETS
+
+        if value not in PRESETS:
+            raise ValueError(f"profile {value!r} is unknown; expected one of {', '.join(PRESETS)}")
+        return value
+
+
+class LinkConfig(_Frozen):
+    """The transport, as a pymavlink-style connection string.
+
+    ``udpout:HOST:PORT`` (send to), ``udpin:HOST:PORT`` (listen, answer the last
+    sender), ``tcp:HOST:PORT`` (client), ``tcpin:HOST:PORT`` (listen), or a serial
+    device ``/dev/ttyUSB0,57600`` (also ``serial:/dev/ttyUSB0:57600``). Network hosts
+    must be loopback unless ``allow_remote``. ``signing_key_file`` holds the MAVLink 2
+    secret key (32 raw bytes, 64 hex characters, or a passphrase hashed with SHA-256
+    as MAVProxy's ``signing setup`` does); never put a key on the command line.
+    """
+
+    url: str = "udpout:127.0.0.1:14550"
+    allow_remote: bool = False
+    signing_key_file: Path | None = None
+    signing_link_id: int = Field(0, ge=0, le=255)
+    backoff_initial_s: float = Field(0.1, gt=0)
+    backoff_max_s: float = Field(2.0, gt=0)
+
+    @model_validator(mode="after")
+    def _parse(self) -> "LinkConfig":
+        from navfuse.mavlink.transport import parse_url
+
+        endpoint = parse_url(self.url)
+        if endpoint.host is not None and not self.allow_remote and not endpoint.is_loopback:
+            raise ValueError(f"link url {self.url!r}: host {endpoint.host} is not loopback; set allow_remote to use it")
+        if self.signing_key_file is not None and not Path(self.signing_key_file).is_file():
+            raise ValueError(f"signing_key_file {self.signing_key_file} does not exist")
+        return self
+
+
+class PacingConfig(_Frozen):
+    """``realtime``: scenario time follows the wall clock (÷ ``speed``); ``afap``: no waiting."""
+
+    mode: Literal["realtime", "afap"] = "afap"
+    speed: float = Field(1.0, gt=0)

@@ -1,0 +1,151 @@
+"""The MAVLink link: a transport plus a pymavlink encoder/parser, surviving failures.
+
+:meth:`Link.send` never raises and never blocks for long: when the transport is
+down (closed socket, refused UDP, unplugged serial port), the message is dropped and
+counted, and the transport is reopened with exponential back-off. Whatever drives the
+link (the estimator loop) keeps running.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from navfuse.mavlink.config import LinkConfig
+from navfuse.mavlink.signing import enable_signing, load_key
+from navfuse.mavlink.transport import NoPeer, Transport, make_transport, parse_url
+
+
+@dataclass
+class LinkStats:
+    """Messages sent and dropped by type, link outages, reopen attempts."""
+
+    sent: Counter = field(default_factory=Counter)
+    dropped: Counter = field(default_factory=Counter)
+    drop_reasons: Counter = field(default_factory=Counter)
+    outages: int = 0
+    reopen_attempts: int = 0
+    reopened: int = 0
+
+    def as_dict(self) -> dict:
+        return {
+            "sent": dict(self.sent),
+            "dropped": dict(self.dropped),
+            "drop_reasons": dict(self.drop_reasons),
+            "sent_total": sum(self.sent.values()),
+            "dropped_total": sum(self.dropped.values()),
+            "outages": self.outages,
+            "reopen_attempts": self.reopen_attempts,
+            "reopened": self.reopened,
+        }
+
+
+class _TransportWriter:
+    """The ``file`` pymavlink's MAVLink object writes packed packets to."""
+
+    def __init__(self, link: "Link") -> None:
+        self.link = link
+
+    def write(self, data: bytes) -> None:
+        self.link.transport.write(data)
+
+
+class Link:
+    """Sends MAVLink 2 messages as ``system_id``/``component_id`` over ``config.url``."""
+
+    def __init__(
+        self,
+        config: LinkConfig,
+        system_id: int,
+        component_id: int,
+        clock: Callable[[], float] = time.monotonic,
+        transport: Transport | None = None,
+    ) -> None:
+        self.config = config
+        self.clock = clock
+        self.transport = transport or make_transport(parse_url(config.url))
+        self.mav = mavlink.MAVLink(_TransportWriter(self), srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        if config.signing_key_file is not None:
+            enable_signing(self.mav, load_key(config.signing_key_file), link_id=config.signing_link_id)
+        self.stats = LinkStats()
+        self.is_open = False
+        self._backoff_s = config.backoff_initial_s
+        self._next_attempt = -float("inf")
+        self._ever_open = False
+
+    # ------------------------------------------------------------------ state
+    def _ensure_open(self) -> bool:
+        if self.is_open:
+            return True
+        now = self.clock()
+        if now < self._next_attempt:
+            return False
+        self.stats.reopen_attempts += self._ever_open
+        try:
+            self.transport.open()
+        except OSError:
+            self._schedule_retry(now)
+            return False
+        self.is_open = True
+        self.stats.reopened += self._ever_open
+        self._ever_open = True
+        self._backoff_s = self.config.backoff_initial_s
+        return True
+
+    def _schedule_retry(self, now: float) -> None:
+        self._next_attempt = now + self._backoff_s
+        self._backoff_s = min(2.0 * self._backoff_s, self.config.backoff_max_s)
+
+    def _fail(self, reason: str) -> None:
+        try:
+            self.transport.close()
+        except OSError:
+            pass
+        self.is_open = False
+        self.stats.outages += 1
+        self.stats.drop_reasons[reason] += 1
+        self._schedule_retry(self.clock())
+
+    # -------------------------------------------------------------------- I/O
+    def send(self, msg) -> bool:
+        """Send one message; False (and counted as dropped) when the link is down."""
+        name = msg.get_type()
+        if not self._ensure_open():
+            self.stats.dropped[name] += 1
+            self.stats.drop_reasons["link_down"] += 1
+            return False
+        try:
+            self.mav.send(msg)
+        except NoPeer:
+            self.stats.dropped[name] += 1
+            self.stats.drop_reasons["no_peer"] += 1
+            return False
+        except OSError as exc:
+            self.stats.dropped[name] += 1
+            self._fail(type(exc).__name__)
+            return False
+        self.stats.sent[name] += 1
+        return True
+
+    def read_bytes(self) -> bytes:
+        """Bytes waiting on the transport (empty when down or nothing arrived)."""
+        if not self._ensure_open():
+            return b""
+        try:
+            return self.transport.read()
+        except OSError as exc:
+            self._fail(type(exc).__name__)
+            return b""
+
+    def close(self) -> None:
+        if self.is_open:
+            try:
+                self.transport.close()
+            except OSError:
+                pass
+        self.is_open = False

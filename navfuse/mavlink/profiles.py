@@ -1,0 +1,322 @@
+"""Output profiles: a :class:`~navfuse.records.NavEstimate` → MAVLink 2 messages.
+
+The one place where SI values become MAVLink units (degE7, mm, cm/s, centidegrees,
+µs). Each message has its own encoder; a preset names which messages a target
+(ArduPilot GPS path, ArduPilot/PX4 external navigation, PX4 auxiliary global
+position, ground stations) needs, at which rate, and the HEARTBEAT identity.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from navfuse.mavlink import accuracy as acc
+from navfuse.mavlink.config import HeartbeatConfig, OutputConfig
+from navfuse.mavlink.gpstime import gps_week_ms, unix_time_s
+from navfuse.records import NavEstimate
+
+_COMPANION = HeartbeatConfig(mav_type="MAV_TYPE_ONBOARD_CONTROLLER", autopilot="MAV_AUTOPILOT_INVALID")
+_VEHICLE = HeartbeatConfig(mav_type="MAV_TYPE_FIXED_WING", autopilot="MAV_AUTOPILOT_GENERIC")
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Message rates (Hz), component id, HEARTBEAT identity and ODOMETRY frame of a target."""
+
+    rates_hz: dict[str, float]
+    component_id: int
+    heartbeat: HeartbeatConfig
+    odometry_frame: str = "LOCAL_NED"
+    description: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+PRESETS: dict[str, Preset] = {
+    "ardupilot-gps": Preset(
+        {"HEARTBEAT": 1.0, "GPS_INPUT": 5.0},
+        mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+        _COMPANION,
+        description="ArduPilot GPS path: GPS_INPUT for GPS1_TYPE=14",
+    ),
+    "ardupilot-extnav": Preset(
+        {"HEARTBEAT": 1.0, "ODOMETRY": 30.0, "SET_GPS_GLOBAL_ORIGIN": 0.2},
+        mavlink.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
+        _COMPANION,
+        odometry_frame="LOCAL_FRD",
+        description="ArduPilot external navigation (VISO_TYPE=1): ODOMETRY LOCAL_FRD/BODY_FRD + origin",
+    ),
+    "ardupilot-vision": Preset(
+        {"HEARTBEAT": 1.0, "VISION_POSITION_ESTIMATE": 30.0, "SET_GPS_GLOBAL_ORIGIN": 0.2},
+        mavlink.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
+        _COMPANION,
+        description="ArduPilot/PX4 external navigation with VISION_POSITION_ESTIMATE + origin",
+    ),
+    "px4-extnav": Preset(
+        {"HEARTBEAT": 1.0, "ODOMETRY": 30.0, "SET_GPS_GLOBAL_ORIGIN": 0.2},
+        mavlink.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
+        _COMPANION,
+        odometry_frame="LOCAL_NED",
+        description="PX4 external vision (EKF2_EV_CTRL): ODOMETRY LOCAL_NED + origin",
+    ),
+    "px4-aux-global": Preset(
+        {"HEARTBEAT": 1.0, "GLOBAL_POSITION_SENSOR": 5.0},
+        mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+        _COMPANION,
+        description="PX4 auxiliary global position (EKF2_AGP*): GLOBAL_POSITION_SENSOR",
+    ),
+    "gcs": Preset(
+        {"HEARTBEAT": 1.0, "GLOBAL_POSITION_INT": 10.0, "ATTITUDE": 10.0},
+        mavlink.MAV_COMP_ID_AUTOPILOT1,
+        _VEHICLE,
+        description="Ground stations (QGroundControl, MAVProxy, MAVSDK): the estimate shown as a vehicle",
+    ),
+    "all": Preset(
+        {
+            "HEARTBEAT": 1.0,
+            "GPS_INPUT": 5.0,
+            "ODOMETRY": 30.0,
+            "VISION_POSITION_ESTIMATE": 30.0,
+            "SET_GPS_GLOBAL_ORIGIN": 0.2,
+            "GLOBAL_POSITION_SENSOR": 5.0,
+            "GLOBAL_POSITION_INT": 10.0,
+            "ATTITUDE": 10.0,
+        },
+        mavlink.MAV_COMP_ID_AUTOPILOT1,
+        _VEHICLE,
+        description="Every message (studies, logs, tests)",
+    ),
+}
+
+_FRAME_IDS = {"LOCAL_NED": mavlink.MAV_FRAME_LOCAL_NED, "LOCAL_FRD": mavlink.MAV_FRAME_LOCAL_FRD}
+_GPS_IGNORE_VERTICAL = (
+    mavlink.GPS_INPUT_IGNORE_FLAG_ALT
+    | mavlink.GPS_INPUT_IGNORE_FLAG_VDOP
+    | mavlink.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+    | mavlink.GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY
+)
+
+
+def degE7(angle_deg: float) -> int:
+    return int(round(angle_deg * 1e7))
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Derived:
+    """What several encoders need from one estimate, computed once."""
+
+    lat_deg: float
+    lon_deg: float
+    h_m: float
+    accuracy: acc.Accuracy
+    fix_type: int
+    roll: float
+    pitch: float
+    yaw: float
+    r_nb: np.ndarray
+
+
+class ProfileEncoder:
+    """Encodes estimates into the messages of one :class:`OutputConfig`.
+
+    ``rates_hz`` are the preset's rates with the config's overrides; messages at 0 Hz
+    are off. Stateful only for LOCAL_FRD, whose forward axis is the heading of the
+    first estimate encoded (the frame is then fixed relative to the earth).
+    """
+
+    def __init__(self, config: OutputConfig) -> None:
+        self.config = config
+        preset = PRESETS[config.profile]
+        rates = dict(preset.rates_hz)
+        rates.update(config.rates_hz)
+        self.rates_hz = {name: rate for name, rate in rates.items() if rate > 0}
+        self.component_id = config.component_id or preset.component_id
+        self.heartbeat_identity = config.heartbeat or preset.heartbeat
+        self.odometry_frame = config.odometry_frame if "odometry_frame" in config.model_fields_set else preset.odometry_frame
+        self._r_fn: np.ndarray | None = None if self.odometry_frame == "LOCAL_FRD" else np.eye(3)
+        self._encoders = {
+            "HEARTBEAT": self.heartbeat,
+            "GPS_INPUT": self.gps_input,
+            "ODOMETRY": self.odometry,
+            "VISION_POSITION_ESTIMATE": self.vision_position_estimate,
+            "SET_GPS_GLOBAL_ORIGIN": self.set_gps_global_origin,
+            "GLOBAL_POSITION_SENSOR": self.global_position_sensor,
+            "GLOBAL_POSITION_INT": self.global_position_int,
+            "ATTITUDE": self.attitude,
+        }
+
+    # ---------------------------------------------------------------- helpers
+    def derive(self, est: NavEstimate) -> Derived:
+        lat, lon, h = est.geodetic()
+        accuracy = acc.accuracy_from_covariance(est.cov)
+        roll, pitch, yaw = acc.euler_from_quaternion(est.q_nb)
+        return Derived(
+            lat, lon, h, accuracy, acc.fix_type(accuracy, self.config.fix_type), roll, pitch, yaw, acc.rotation_matrix(est.q_nb)
+        )
+
+    def encode(self, name: str, est: NavEstimate, derived: Derived | None = None):
+        """One message ``name`` (a key of :data:`~navfuse.mavlink.config.OUTPUT_MESSAGES`) for ``est``."""
+        return self._encoders[name](est, derived or self.derive(est))
+
+    def time_usec(self, t: float) -> int:
+        """UNIX time in µs of scenario time ``t`` (s)."""
+        return int(round(unix_time_s(self.config.utc_start, t) * 1e6))
+
+    def alt_amsl(self, h_m: float) -> float:
+        return h_m - self.config.geoid_undulation_m
+
+    def local_frame(self, d: Derived) -> np.ndarray:
+        """R_fn: NED → the ODOMETRY/VISION local frame."""
+        if self._r_fn is None:
+            self._r_fn = _rz(d.yaw).T
+        return self._r_fn
+
+    def quality_percent(self, d: Derived) -> int:
+        """ODOMETRY quality: −1 when the estimate has failed, else 1…100 from the horizontal 1σ."""
+        if d.fix_type == acc.GPS_FIX_TYPE_NO_FIX:
+            return -1
+        q = 100.0 * (1.0 - d.accuracy.horizontal_m / self.config.quality_zero_sigma_m)
+        return int(np.clip(round(q), 1, 100))
+
+    # --------------------------------------------------------------- encoders
+    def heartbeat(self, est: NavEstimate, d: Derived):
+        hb = self.heartbeat_identity
+        return mavlink.MAVLink_heartbeat_message(
+            getattr(mavlink, hb.mav_type), getattr(mavlink, hb.autopilot), 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+        )
+
+    def gps_input(self, est: NavEstimate, d: Derived):
+        """GPS_INPUT: position, NED velocity, 1σ accuracies, honest fix type, GPS week/ms."""
+        week, week_ms = gps_week_ms(self.config.utc_start, est.t, self.config.leap_seconds)
+        a = d.accuracy
+        finite = a.finite
+        ignore = 0
+        if d.fix_type < acc.GPS_FIX_TYPE_3D_FIX:
+            ignore |= _GPS_IGNORE_VERTICAL
+        if not finite:
+            ignore |= (
+                mavlink.GPS_INPUT_IGNORE_FLAG_HDOP
+                | mavlink.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
+                | mavlink.GPS_INPUT_IGNORE_FLAG_HORIZONTAL_ACCURACY
+            )
+        ref = self.config.gps.hdop_reference_sigma_m
+        yaw_cdeg = 0
+        if self.config.gps.send_yaw:
+            yaw_cdeg = int(round(math.degrees(d.yaw) * 100.0)) % 36000 or 36000  # 0 means "unknown"
+        return mavlink.MAVLink_gps_input_message(
+            self.time_usec(est.t),
+            self.config.gps.gps_id,
+            ignore,
+            week_ms,
+            week,
+            d.fix_type,
+            degE7(d.lat_deg),
+            degE7(d.lon_deg),
+            float(self.alt_amsl(d.h_m)),
+            float(a.horizontal_m / ref) if finite else 0.0,
+            float(a.vertical_m / ref) if finite else 0.0,
+            float(est.v_ned[0]),
+            float(est.v_ned[1]),
+            float(est.v_ned[2]),
+            float(a.speed_mps) if finite else 0.0,
+            float(a.horizontal_m) if finite else 0.0,
+            float(a.vertical_m) if finite else 0.0,
+            self.config.gps.satellites_visible if d.fix_type >= acc.GPS_FIX_TYPE_2D_FIX else 0,
+            yaw_cdeg,
+        )
+
+    def _local_pose(self, est: NavEstimate, d: Derived):
+        r_fn = self.local_frame(d)
+        p_local = r_fn @ np.asarray(est.p_ned, dtype=float)
+        q_local = acc.quaternion_from_matrix(r_fn @ d.r_nb)
+        pose_cov = acc.pose_covariance_6x6(est.cov, est.q_nb, r_fn)
+        return p_local, q_local, pose_cov
+
+    def odometry(self, est: NavEstimate, d: Derived):
+        """ODOMETRY: pose in LOCAL_NED/LOCAL_FRD, velocity and rates in BODY_FRD, 21-element covariances."""
+        p_local, q_local, pose_cov = self._local_pose(est, d)
+        r_bn = d.r_nb.T
+        v_b = r_bn @ np.asarray(est.v_ned, dtype=float)
+        vel_cov = acc.velocity_covariance_6x6(est.cov, r_bn)
+        omega = np.asarray(est.omega_b, dtype=float)
+        return mavlink.MAVLink_odometry_message(
+            self.time_usec(est.t),
+            _FRAME_IDS[self.odometry_frame],
+            mavlink.MAV_FRAME_BODY_FRD,
+            *map(float, p_local),
+            [float(x) for x in q_local],
+            *map(float, v_b),
+            *map(float, omega),
+            acc.upper_triangle(pose_cov),
+            acc.upper_triangle(vel_cov),
+            est.reset_counter % 256,
+            mavlink.MAV_ESTIMATOR_TYPE_VIO,
+            self.quality_percent(d),
+        )
+
+    def vision_position_estimate(self, est: NavEstimate, d: Derived):
+        """VISION_POSITION_ESTIMATE: local position (m), Euler angles (rad), pose covariance."""
+        p_local, q_local, pose_cov = self._local_pose(est, d)
+        roll, pitch, yaw = acc.euler_from_quaternion(q_local)
+        return mavlink.MAVLink_vision_position_estimate_message(
+            self.time_usec(est.t), *map(float, p_local), roll, pitch, yaw, acc.upper_triangle(pose_cov), est.reset_counter % 256
+        )
+
+    def set_gps_global_origin(self, est: NavEstimate, d: Derived):
+        """SET_GPS_GLOBAL_ORIGIN: the local frame's origin (degE7, mm AMSL)."""
+        o = est.origin
+        return mavlink.MAVLink_set_gps_global_origin_message(
+            self.config.target_system,
+            degE7(o.lat_deg),
+            degE7(o.lon_deg),
+            int(round(self.alt_amsl(o.h_m) * 1000.0)),
+            self.time_usec(est.t),
+        )
+
+    def global_position_sensor(self, est: NavEstimate, d: Derived):
+        """GLOBAL_POSITION_SENSOR (PX4 aux_global_position): lat/lon, altitudes, eph/epv (1σ, m)."""
+        a = d.accuracy
+        flags = mavlink.GLOBAL_POSITION_UNHEALTHY if d.fix_type == acc.GPS_FIX_TYPE_NO_FIX else 0
+        return mavlink.MAVLink_global_position_sensor_message(
+            0,
+            0,
+            0,
+            self.time_usec(est.t),
+            0,
+            mavlink.GLOBAL_POSITION_SRC_ESTIMATOR,
+            flags,
+            degE7(d.lat_deg),
+            degE7(d.lon_deg),
+            float(d.h_m),
+            float(self.alt_amsl(d.h_m)),
+            float(a.horizontal_m),
+            float(a.vertical_m),
+        )
+
+    def global_position_int(self, est: NavEstimate, d: Derived):
+        """GLOBAL_POSITION_INT: degE7, mm AMSL, mm above the origin, cm/s NED, heading cdeg."""
+        v = np.asarray(est.v_ned, dtype=float)
+        return mavlink.MAVLink_global_position_int_message(
+            int(round(est.t * 1000.0)) & 0xFFFFFFFF,
+            degE7(d.lat_deg),
+            degE7(d.lon_deg),
+            int(round(self.alt_amsl(d.h_m) * 1000.0)),
+            int(round((d.h_m - est.origin.h_m) * 1000.0)),
+            *(int(round(x * 100.0)) for x in v),
+            int(round(math.degrees(d.yaw) * 100.0)) % 36000,
+        )
+
+    def attitude(self, est: NavEstimate, d: Derived):
+        """ATTITUDE: roll, pitch, yaw (rad) and body rates (rad/s)."""
+        omega = np.asarray(est.omega_b, dtype=float)
+        return mavlink.MAVLink_attitude_message(
+            int(round(est.t * 1000.0)) & 0xFFFFFFFF, d.roll, d.pitch, d.yaw, *map(float, omega)
+        )
