@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -91,6 +92,17 @@ class EstimatorConfig(BaseModel):
     #: Factor-graph keyframe rate, Hz, and smoother lag, s (``gtsam`` only).
     keyframe_rate_hz: float = Field(10.0, gt=0)
     smoother_lag_s: float = Field(5.0, gt=0)
+    #: ESKF: propagate the covariance once every N IMU samples with the summed Φ/Q (``eskf`` only).
+    eskf_covariance_decimation: int = Field(10, ge=1, le=100)
+    #: Model Earth rotation (gyro Earth-rate compensation and Coriolis); the IMU reports inertial rates.
+    earth_rotation: bool = True
+    #: ESKF extra states: barometer bias (m) and heading-sensor bias (rad), 1σ at start and random walk /√s.
+    baro_bias_sigma0_m: float = Field(5.0, gt=0)
+    baro_bias_rw_m: float = Field(0.02, gt=0)
+    heading_bias_sigma0_rad: float = Field(0.05, gt=0)
+    heading_bias_rw_rad: float = Field(1.0e-5, gt=0)
+    #: Fixes farther than this from the origin (m, horizontal) are bad input (outside any map).
+    max_fix_distance_m: float = Field(100_000.0, gt=0)
 
 
 def chi2_threshold(dof: int, probability: float) -> float:
@@ -110,6 +122,16 @@ def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_co
     return np.asarray(cov_ne, dtype=float) * low_confidence_inflation ** (1.0 - c)
 
 
+@dataclass(frozen=True)
+class EstimatorEvent:
+    """Something the estimator did on its own: ``kind`` is ``"reset_to_fixes"``,
+    ``"divergence"`` or ``"recovery"``; ``detail`` says why, for people."""
+
+    t: float
+    kind: str
+    detail: str = ""
+
+
 class InputCounters(Counter):
     """Counts of bad or skipped inputs by kind (``"imu_nonfinite"``, ``"imu_time_backwards"``,
     ``"fix_bad_covariance"``, ``"fix_stale"``, ``"divergence"`` …). Reported, never raised."""
@@ -124,6 +146,7 @@ class Estimator(ABC):
         self.aid_log: list[AidStatus] = []
         self.counters = InputCounters()
         self.reset_counter = 0
+        self.events: list[EstimatorEvent] = []
 
     @abstractmethod
     def initialize(self, t: float, p_ned: np.ndarray, v_ned: np.ndarray, q_nb: np.ndarray, cov: np.ndarray) -> None:

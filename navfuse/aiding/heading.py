@@ -1,0 +1,44 @@
+"""Magnetometer heading (true yaw, rad): ``ψ = atan2(R₁₀, R₀₀)`` of ``R_nb``.
+
+With the NED-frame attitude error ``R_true = (I + [δθ]×) R``, the body x axis
+``r = R[:, 0]`` moves by ``δθ × r``, so
+``∂ψ/∂δθ = [−R₀₀R₂₀, −R₁₀R₂₀, R₀₀² + R₁₀²] / (R₀₀² + R₁₀²)`` (``[0, 0, 1]`` when level).
+The innovation is wrapped to (−π, π].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from navfuse.aiding.gate import N_ERR, TH_IDX, Measurement
+
+SOURCE = "heading"
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (−π, π]."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+def check_heading(t: float, yaw_rad: float, sigma_rad: float) -> str | None:
+    if not (math.isfinite(t) and math.isfinite(yaw_rad)):
+        return "heading_nonfinite"
+    if not (math.isfinite(sigma_rad) and sigma_rad > 0):
+        return "heading_bad_sigma"
+    return None
+
+
+def yaw_of(R_nb: np.ndarray) -> float:
+    return math.atan2(R_nb[1, 0], R_nb[0, 0])
+
+
+def heading_measurement(t: float, yaw_rad: float, sigma_rad: float, R_nb: np.ndarray) -> Measurement:
+    r00, r10, r20 = R_nb[0, 0], R_nb[1, 0], R_nb[2, 0]
+    den = max(r00 * r00 + r10 * r10, 1e-9)
+    H = np.zeros((1, N_ERR))
+    H[0, TH_IDX:TH_IDX + 3] = (-r00 * r20 / den, -r10 * r20 / den, 1.0 if den > 1e-9 else 0.0)
+    yaw_pred = yaw_of(R_nb)
+    y = np.array([wrap_angle(yaw_rad - yaw_pred)])
+    return Measurement(SOURCE, t, np.array([yaw_rad]), np.array([[sigma_rad**2]]), np.array([yaw_pred]), H, innovation=y)

@@ -1,0 +1,660 @@
+"""Error-state Kalman filter (ESKF) in the origin's NED tangent frame.
+
+Nominal state ``x = (p_ned, v_ned, q_nb, b_a, b_g)`` — position m, velocity m/s, unit
+quaternion body(FRD)→NED, accelerometer bias m/s², gyro bias rad/s. Error state (15):
+``δx = [δp, δv, δθ, δb_a, δb_g]`` with the attitude error a small rotation in the NED
+frame, ``R_true = (I + [δθ]×) R`` — the order and convention of
+:class:`~navfuse.records.NavEstimate`, whose 15×15 ``cov`` is the top-left block of
+``P``. Two more states pay for themselves on the default flight and are appended:
+the barometer bias ``b_baro`` (m; the sim's baro has a 2 m turn-on bias, observable
+while GNSS altitude lasts) and the heading-sensor bias ``b_ψ`` (rad; a 1° magnetometer
+bias would otherwise turn odometry into a 0.5 m/s cross-track drift during fix
+dropouts), both random walks (17 error states in all).
+
+Strapdown (per IMU sample, ``f = f_m − b_a``, ``ω = ω_m − b_g − Rᵀω_ie``)::
+
+    a   = R f + g(p) − 2 ω_ie × v          (g toward the Earth's centre, normal gravity)
+    p  += v dt + ½ a dt²,   v += a dt,   q ← q ⊗ Exp(ω dt)
+
+Error dynamics (continuous)::
+
+    δp' = δv
+    δv' = −[R f]× δθ − 2[ω_ie]× δv − R δb_a − R n_a
+    δθ' = −[ω_ie]× δθ − R δb_g − R n_g
+    δb_a' = n_ba,  δb_g' = n_bg
+
+Covariance propagation runs once every ``config.eskf_covariance_decimation`` IMU samples
+(default 10 → 20 Hz at a 200 Hz IMU) over the summed interval ``T`` with the mean
+nav-frame specific force: ``Φ = I + F T + ½(F T)²``, ``Q = ∫ G Qc Gᵀ`` (isotropic white
+noise, so ``R n`` keeps its density: ``Q_vv = σ_a² T``, ``Q_pv = σ_a² T²/2``,
+``Q_pp = σ_a² T³/3``, ``Q_θθ = σ_g² T``, bias random walks ``σ_b² T``). Before any update
+the pending interval is propagated first, so updates always see ``P`` at the current
+sample. This keeps the per-sample cost to the nominal strapdown, written in plain floats
+(the hot loop; numpy on 3-vectors costs more in call overhead than in arithmetic).
+
+Update (Joseph form, symmetric ``P``)::
+
+    S = H P Hᵀ + R,  K = P Hᵀ S⁻¹,  δx = K y
+    P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ,   P ← ½(P + Pᵀ)
+    inject δx into the nominal state, P ← G P Gᵀ with G_θθ = I − ½[δθ]×
+
+filterpy's ``KalmanFilter`` is not used for the update: an error-state filter resets
+``δx`` to zero after every injection, gates before it updates, and changes ``H``'s
+dimension per measurement — its state-holding object fits none of that.
+
+Delayed measurements: the filter keeps a ring buffer (``config.delay_window_s``) of
+*epochs* — a snapshot of the nominal state and ``P`` taken at each covariance step,
+followed by the IMU samples and aiding updates applied after it. A fix valid at
+``t < now`` restores the snapshot just before ``t``, replays the buffer up to ``t``,
+fuses the fix there, and replays the rest to now. Replayed aiding updates keep their
+original fused/rejected decision and are not logged twice.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from navfuse.aiding import baro as baro_aid
+from navfuse.aiding import fix as fix_aid
+from navfuse.aiding import heading as heading_aid
+from navfuse.aiding import odometry as odo_aid
+from navfuse.aiding.gate import BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status, rejected_input
+from navfuse.aiding.gate import N_ERR as N_NAV
+from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, fix_covariance_from_confidence
+from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
+
+#: WGS-84 Earth rotation rate, rad/s; semi-major axis, m.
+OMEGA_IE = 7.292115e-5
+R_EARTH = 6_378_137.0
+#: Error-state size with the two appended biases, and their indices.
+BARO_IDX, HEAD_IDX = N_NAV, N_NAV + 1
+N_ERR = N_NAV + 2
+#: Largest IMU gap propagated as one step, s; longer gaps are counted (``imu_gap``).
+MAX_IMU_DT = 0.1
+
+
+def normal_gravity(lat_rad: float, h_m: float) -> float:
+    """Somigliana normal gravity at latitude ``lat_rad`` and height ``h_m``, m/s² (free-air corrected)."""
+    s2 = math.sin(lat_rad) ** 2
+    g0 = 9.7803253359 * (1.0 + 0.00193185265241 * s2) / math.sqrt(1.0 - 0.00669437999013 * s2)
+    return g0 - 3.086e-6 * h_m
+
+
+def gravity_ned(p_ned, origin: GeoOrigin) -> np.ndarray:
+    """The gravity vector the filter assumes at ``p_ned`` (m) in the origin's tangent frame, m/s².
+
+    Normal gravity at the origin's latitude and the point's height, pointing toward the
+    Earth's centre (first order in ``p/R_EARTH``). Exposed so test trajectories can
+    produce specific force consistent with the filter's model.
+    """
+    g = normal_gravity(math.radians(origin.lat_deg), origin.h_m) + 3.086e-6 * float(p_ned[2])
+    return np.array([-g * p_ned[0] / R_EARTH, -g * p_ned[1] / R_EARTH, g])
+
+
+def quat_to_rot(q) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = (float(c) for c in q)
+    return np.array(_rot_floats(w, x, y, z)).reshape(3, 3)
+
+
+def _rot_floats(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )
+
+
+def rot_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w ≥ 0, of a rotation matrix (Shepperd's method)."""
+    t = np.trace(R)
+    if t > 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * math.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 1e-12))
+        q = np.empty(4)
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def _quat_mul(a, b) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _quat_exp(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
+    """Quaternion of the rotation vector (rx, ry, rz), rad."""
+    a = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if a < 1e-12:
+        return (1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz)
+    s = math.sin(0.5 * a) / a
+    return (math.cos(0.5 * a), rx * s, ry * s, rz * s)
+
+
+def _skew(w) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _pad(m: Measurement, bias_idx: int | None = None, bias: float = 0.0, wrap: bool = False) -> Measurement:
+    """Widen a 15-state measurement to the 17 states; ``bias_idx`` adds an additive sensor bias."""
+    H = np.zeros((m.H.shape[0], N_ERR))
+    H[:, :N_NAV] = m.H
+    h, y = m.h, m.innovation
+    if bias_idx is not None:
+        H[:, bias_idx] = 1.0
+        h = h + bias
+        y = None if y is None else (np.array([heading_aid.wrap_angle(float(y[0]) - bias)]) if wrap else y - bias)
+    return Measurement(m.source, m.t, m.z, m.R, h, H, innovation=y, R_gate=m.R_gate)
+
+
+@dataclass
+class _Epoch:
+    """Snapshot at a covariance step plus what was applied after it (see module doc)."""
+
+    t: float
+    x: list[float]
+    P: np.ndarray
+    diverged: bool
+    events: list[tuple] = field(default_factory=list)
+
+
+class EskfEstimator(Estimator):
+    """Error-state Kalman filter; see the module docstring for the equations."""
+
+    def __init__(self, origin: GeoOrigin, config: EstimatorConfig | None = None) -> None:
+        super().__init__(origin, config or EstimatorConfig())
+        cfg = self.config
+        lat0 = math.radians(origin.lat_deg)
+        self._omega_ie_n = (
+            (OMEGA_IE * math.cos(lat0), 0.0, -OMEGA_IE * math.sin(lat0)) if cfg.earth_rotation else (0.0, 0.0, 0.0)
+        )
+        self._g_origin = normal_gravity(lat0, origin.h_m)
+        self._decimation = cfg.eskf_covariance_decimation
+        n = cfg.imu
+        self._q_acc, self._q_gyro = n.accel_noise**2, n.gyro_noise**2
+        self._q_ba, self._q_bg = n.accel_bias_rw**2, n.gyro_bias_rw**2
+        self._F_const = self._constant_dynamics()
+        self._I = np.eye(N_ERR)
+        # nominal state, plain floats: p(3) v(3) q(4) b_a(3) b_g(3) b_baro b_ψ
+        self._x: list[float] = [0.0] * 18
+        self._x[6] = 1.0
+        self._P = np.zeros((N_ERR, N_ERR))
+        self._t: float | None = None
+        self._initialized = False
+        self._diverged = False
+        self._last_healthy: tuple[list[float], np.ndarray] | None = None
+        self._omega_b = (0.0, 0.0, 0.0)
+        # pending covariance interval
+        self._n_pending = 0
+        self._T_pending = 0.0
+        self._dv_pending = [0.0, 0.0, 0.0]
+        self._epochs: deque[_Epoch] = deque()
+        self._replaying = False
+        self._recent_rejections: list[tuple[float, np.ndarray, np.ndarray]] = []
+
+    # ------------------------------------------------------------------ interface
+
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
+
+    def initialize(self, t: float, p_ned, v_ned, q_nb, cov) -> None:
+        """Start at ``t`` from ``p_ned`` (m), ``v_ned`` (m/s), ``q_nb`` (w, x, y, z) and a 15×15 ``cov``; zero biases."""
+        cov = np.array(cov, dtype=float)
+        if cov.shape != (N_NAV, N_NAV) or not np.all(np.isfinite(cov)):
+            raise ValueError(f"initial covariance must be a finite 15×15 matrix, got shape {cov.shape}")
+        cov = self._augmented(cov)
+        q = np.asarray(q_nb, dtype=float)
+        q = q / np.linalg.norm(q)
+        self._x = [*map(float, p_ned), *map(float, v_ned), *map(float, q)] + [0.0] * 8
+        self._P = 0.5 * (cov + cov.T)
+        self._t = float(t)
+        self._initialized = True
+        self._diverged = False
+        self._last_healthy = (list(self._x), self._P.copy())
+        self._clear_pending()
+        self._epochs.clear()
+        self._new_epoch()
+
+    def feed_imu(self, sample: ImuSample) -> None:
+        if not self._initialized:
+            self.counters["imu_before_init"] += 1
+            return
+        t = sample.t
+        f, w = sample.f_b, sample.omega_b
+        f0, f1, f2 = float(f[0]), float(f[1]), float(f[2])
+        w0, w1, w2 = float(w[0]), float(w[1]), float(w[2])
+        if not (math.isfinite(t) and math.isfinite(f0 + f1 + f2 + w0 + w1 + w2)):
+            self.counters["imu_nonfinite"] += 1
+            return
+        dt = t - self._t
+        if dt <= 0.0:
+            self.counters["imu_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
+            return
+        if dt > MAX_IMU_DT:
+            self.counters["imu_gap"] += 1
+        self._imu_step(t, (f0, f1, f2), (w0, w1, w2))
+
+    def feed_fix(self, fix: Fix) -> AidStatus:
+        reason = fix_aid.check_fix(fix, self.origin, self.config.max_fix_distance_m)
+        if reason is not None:
+            self.counters[reason] += 1
+            return self._log(rejected_input(fix.t, fix_aid.SOURCE, [fix.lat_deg, fix.lon_deg], "bad_input:" + reason))
+        if not self._initialized:
+            self.counters["fix_before_init"] += 1
+            return self._log(rejected_input(fix.t, fix_aid.SOURCE, fix_aid.fix_position_ne(fix, self.origin), "not_initialized"))
+        z_ne = fix_aid.fix_position_ne(fix, self.origin)
+        if fix.t < self._t - self.config.delay_window_s or (self._epochs and fix.t < self._epochs[0].t):
+            self.counters["fix_stale"] += 1
+            return self._log(rejected_input(fix.t, fix_aid.SOURCE, z_ne, "stale"))
+        payload = (z_ne, np.asarray(fix.cov_ne, dtype=float), float(fix.confidence))
+        if fix.t >= self._t:
+            return self._apply_aid(("fix", fix.t, payload, None))
+        return self._replay_with(("fix", fix.t, payload, None))
+
+    def feed_baro(self, t: float, alt_m: float, sigma_m: float) -> AidStatus:
+        return self._feed_simple("baro", baro_aid.check_baro(t, alt_m, sigma_m), t, (float(alt_m), float(sigma_m)), [alt_m])
+
+    def feed_heading(self, t: float, yaw_rad: float, sigma_rad: float) -> AidStatus:
+        reason = heading_aid.check_heading(t, yaw_rad, sigma_rad)
+        return self._feed_simple("heading", reason, t, (float(yaw_rad), float(sigma_rad)), [yaw_rad])
+
+    def feed_odometry(self, t: float, v_b, sigma_mps) -> AidStatus:
+        reason = odo_aid.check_odometry(t, v_b, sigma_mps)
+        payload = (np.asarray(v_b, dtype=float).copy(), np.asarray(sigma_mps, dtype=float).copy())
+        return self._feed_simple("odometry", reason, t, payload, np.atleast_1d(np.asarray(v_b, dtype=float)))
+
+    def estimate(self) -> NavEstimate:
+        x = self._x
+        return NavEstimate(
+            t=float(self._t if self._t is not None else float("nan")),
+            origin=self.origin,
+            p_ned=np.array(x[0:3]),
+            v_ned=np.array(x[3:6]),
+            q_nb=np.array(x[6:10]),
+            b_a=np.array(x[10:13]),
+            b_g=np.array(x[13:16]),
+            cov=self._propagated_P()[:N_NAV, :N_NAV],
+            reset_counter=self.reset_counter,
+            omega_b=np.array(self._omega_b),
+        )
+
+    @property
+    def diverged(self) -> bool:
+        """True between a detected divergence and its recovery at the next fix."""
+        return self._diverged
+
+    # ------------------------------------------------------------------ propagation
+
+    def _imu_step(self, t: float, f_m: tuple, w_m: tuple) -> None:
+        """Strapdown one sample (plain floats; equations in the module doc) and buffer it."""
+        x = self._x
+        dt = t - self._t
+        qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot_floats(qw, qx, qy, qz)
+        fx, fy, fz = f_m[0] - x[10], f_m[1] - x[11], f_m[2] - x[12]
+        # rotate f by the mid-interval attitude: f + ½(ω dt) × f
+        hx, hy, hz = 0.5 * dt * (w_m[0] - x[13]), 0.5 * dt * (w_m[1] - x[14]), 0.5 * dt * (w_m[2] - x[15])
+        fx, fy, fz = fx + hy * fz - hz * fy, fy + hz * fx - hx * fz, fz + hx * fy - hy * fx
+        an = r00 * fx + r01 * fy + r02 * fz
+        ae = r10 * fx + r11 * fy + r12 * fz
+        ad = r20 * fx + r21 * fy + r22 * fz
+        self._dv_pending[0] += an * dt
+        self._dv_pending[1] += ae * dt
+        self._dv_pending[2] += ad * dt
+        # gravity toward the Earth's centre (tangent-frame curvature), Coriolis
+        wn, we, wd = self._omega_ie_n
+        vn, ve, vd = x[3], x[4], x[5]
+        g = self._g_origin + 3.086e-6 * x[2]
+        an += -g * x[0] / R_EARTH - 2.0 * (we * vd - wd * ve)
+        ae += -g * x[1] / R_EARTH - 2.0 * (wd * vn - wn * vd)
+        ad += g - 2.0 * (wn * ve - we * vn)
+        x[0] += (vn + 0.5 * an * dt) * dt
+        x[1] += (ve + 0.5 * ae * dt) * dt
+        x[2] += (vd + 0.5 * ad * dt) * dt
+        x[3] += an * dt
+        x[4] += ae * dt
+        x[5] += ad * dt
+        # body rate relative to the (Earth-fixed) tangent frame
+        ox = w_m[0] - x[13] - (r00 * wn + r10 * we + r20 * wd)
+        oy = w_m[1] - x[14] - (r01 * wn + r11 * we + r21 * wd)
+        oz = w_m[2] - x[15] - (r02 * wn + r12 * we + r22 * wd)
+        self._omega_b = (ox, oy, oz)
+        qw, qx, qy, qz = _quat_mul((qw, qx, qy, qz), _quat_exp(ox * dt, oy * dt, oz * dt))
+        inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        x[6], x[7], x[8], x[9] = qw * inv, qx * inv, qy * inv, qz * inv
+        self._t = t
+        self._T_pending += dt
+        self._n_pending += 1
+        self._epochs[-1].events.append(("imu", t, f_m, w_m))
+        if self._n_pending >= self._decimation:
+            self._flush_covariance()
+            self._new_epoch()
+
+    def _constant_dynamics(self) -> np.ndarray:
+        F = np.zeros((N_ERR, N_ERR))
+        F[P_IDX:P_IDX + 3, V_IDX:V_IDX + 3] = np.eye(3)
+        w_ie = _skew(self._omega_ie_n)
+        F[V_IDX:V_IDX + 3, V_IDX:V_IDX + 3] = -2.0 * w_ie
+        F[TH_IDX:TH_IDX + 3, TH_IDX:TH_IDX + 3] = -w_ie
+        return F
+
+    def _transition(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ, Q) of the pending interval (see module doc)."""
+        T = self._T_pending
+        R = self._rot()
+        F = self._F_const.copy()
+        F[V_IDX:V_IDX + 3, TH_IDX:TH_IDX + 3] = -_skew([d / T for d in self._dv_pending])
+        F[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3] = -R
+        F[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3] = -R
+        FT = F * T
+        Phi = self._I + FT + 0.5 * (FT @ FT)
+        Q = np.zeros((N_ERR, N_ERR))
+        qa = self._q_acc
+        for i in range(3):
+            Q[P_IDX + i, P_IDX + i] = qa * T**3 / 3.0
+            Q[P_IDX + i, V_IDX + i] = Q[V_IDX + i, P_IDX + i] = qa * T**2 / 2.0
+            Q[V_IDX + i, V_IDX + i] = qa * T
+            Q[TH_IDX + i, TH_IDX + i] = self._q_gyro * T
+            Q[BA_IDX + i, BA_IDX + i] = self._q_ba * T
+            Q[BG_IDX + i, BG_IDX + i] = self._q_bg * T
+        Q[BARO_IDX, BARO_IDX] = self.config.baro_bias_rw_m**2 * T
+        Q[HEAD_IDX, HEAD_IDX] = self.config.heading_bias_rw_rad**2 * T
+        return Phi, Q
+
+    def _propagated_P(self) -> np.ndarray:
+        if self._T_pending <= 0.0:
+            return self._P.copy()
+        Phi, Q = self._transition()
+        P = Phi @ self._P @ Phi.T + Q
+        return 0.5 * (P + P.T)
+
+    def _flush_covariance(self) -> None:
+        if self._T_pending > 0.0:
+            self._P = self._propagated_P()
+            self._check_health("propagation")
+        self._clear_pending()
+
+    def _clear_pending(self) -> None:
+        self._n_pending = 0
+        self._T_pending = 0.0
+        self._dv_pending = [0.0, 0.0, 0.0]
+
+    def _rot(self) -> np.ndarray:
+        return quat_to_rot(self._x[6:10])
+
+    # ------------------------------------------------------------------ delayed buffer
+
+    def _new_epoch(self) -> None:
+        self._epochs.append(_Epoch(self._t, list(self._x), self._P.copy(), self._diverged))
+        horizon = self._t - self.config.delay_window_s
+        while len(self._epochs) > 2 and self._epochs[1].t <= horizon:
+            self._epochs.popleft()
+
+    def _replay_with(self, event: tuple) -> AidStatus:
+        """Restore the snapshot before ``event``'s time, replay the buffer with ``event`` inserted."""
+        t_event = event[1]
+        idx = max(i for i, ep in enumerate(self._epochs) if ep.t <= t_event)
+        tail = [self._epochs[i] for i in range(idx, len(self._epochs))]
+        for _ in range(len(tail)):
+            self._epochs.pop()
+        start = tail[0]
+        self._x, self._P, self._t, self._diverged = list(start.x), start.P.copy(), start.t, start.diverged
+        self._clear_pending()
+        self._epochs.append(_Epoch(start.t, list(start.x), start.P.copy(), start.diverged))
+        events = [ev for ep in tail for ev in ep.events]
+        status = None
+        self._replaying = True
+        try:
+            for ev in events:
+                if status is None and ev[1] > t_event:
+                    status = self._live(event)
+                self._replay_event(ev)
+            if status is None:
+                status = self._live(event)
+        finally:
+            self._replaying = False
+        return status
+
+    def _live(self, event: tuple) -> AidStatus:
+        self._replaying = False
+        try:
+            return self._apply_aid(event)
+        finally:
+            self._replaying = True
+
+    def _replay_event(self, ev: tuple) -> None:
+        kind = ev[0]
+        if kind == "imu":
+            self._imu_step(ev[1], ev[2], ev[3])
+        elif kind == "reset":
+            self._flush_covariance()
+            self._shift_position(*ev[2])
+            self._epochs[-1].events.append(ev)
+        elif kind == "recovery":
+            self._flush_covariance()
+            self._x[0], self._x[1] = ev[2][0]
+            self._P = ev[2][1].copy()
+            self._diverged = False
+            self._epochs[-1].events.append(ev)
+        else:
+            self._apply_aid(ev)
+
+    # ------------------------------------------------------------------ aiding
+
+    def _feed_simple(self, kind: str, reason: str | None, t: float, payload: tuple, observation) -> AidStatus:
+        if reason is not None:
+            self.counters[reason] += 1
+            return self._log(rejected_input(t, kind, observation, "bad_input:" + reason))
+        if not self._initialized:
+            self.counters[f"{kind}_before_init"] += 1
+            return self._log(rejected_input(t, kind, observation, "not_initialized"))
+        if t < self._t - self.config.delay_window_s:
+            self.counters[f"{kind}_stale"] += 1
+            return self._log(rejected_input(t, kind, observation, "stale"))
+        if t < self._t and self._epochs and t >= self._epochs[0].t:
+            return self._replay_with((kind, float(t), payload, None))
+        return self._apply_aid((kind, float(t), payload, None))
+
+    def _measurement(self, kind: str, t: float, payload: tuple) -> Measurement:
+        x = self._x
+        p, v = np.array(x[0:3]), np.array(x[3:6])
+        dt = t - self._t
+        if kind == "fix":
+            z_ne, cov_ne, confidence = payload
+            R_fused = fix_covariance_from_confidence(cov_ne, confidence, self.config.fix_low_confidence_inflation)
+            return _pad(fix_aid.fix_measurement(t, z_ne, R_fused, cov_ne, p, v, dt))
+        if kind == "baro":
+            m = baro_aid.baro_measurement(t, payload[0], payload[1], self.origin.h_m, p, v, dt)
+            return _pad(m, BARO_IDX, x[16])
+        if kind == "heading":
+            m = heading_aid.heading_measurement(t, payload[0], payload[1], self._rot())
+            return _pad(m, HEAD_IDX, x[17], wrap=True)
+        return _pad(odo_aid.odometry_measurement(t, payload[0], payload[1], self._rot(), v))
+
+    def _apply_aid(self, event: tuple) -> AidStatus | None:
+        """Gate and fuse one aiding event; a replayed event (decision set) keeps its decision."""
+        kind, t, payload, decision = event
+        self._flush_covariance()
+        m = self._measurement(kind, t, payload)
+        if self._diverged and not self._replaying:
+            if kind == "fix":
+                return self._recover_from_fix(event, m)
+            self._epochs[-1].events.append((kind, t, payload, False))
+            return self._log(nominal_status(m, m.R, float("nan"), False, "diverged"))
+        if decision is not None:
+            if decision:
+                self._update(m)
+            self._epochs[-1].events.append(event)
+            return None
+        probability = (self.config.fix_gate if kind == "fix" else self.config.aid_gate).probability
+        test_ratio, S, _ = gate_measurement(m, self._P, probability)
+        fused = test_ratio <= 1.0
+        if fused:
+            fused = self._update(m, S)
+        self._epochs[-1].events.append((kind, t, payload, fused))
+        status = nominal_status(m, S, test_ratio, fused, "" if fused else ("gate" if test_ratio > 1.0 else "numerical"))
+        if kind == "fix":
+            self._track_rejections(status, m)
+        return self._log(status)
+
+    def _update(self, m: Measurement, S: np.ndarray | None = None) -> bool:
+        """Joseph-form update and injection; False (and divergence) when it is not finite."""
+        P = self._P
+        if S is None:
+            S = m.H @ P @ m.H.T + m.R
+        PHt = P @ m.H.T
+        try:
+            K = np.linalg.solve(S, PHt.T).T
+        except np.linalg.LinAlgError:
+            self._declare_divergence(m.t, f"singular innovation covariance in {m.source} update")
+            return False
+        dx = K @ m.y
+        if not np.all(np.isfinite(dx)):
+            self._declare_divergence(m.t, f"non-finite correction in {m.source} update")
+            return False
+        IKH = self._I - K @ m.H
+        P = IKH @ P @ IKH.T + K @ m.R @ K.T
+        self._P = 0.5 * (P + P.T)
+        self._inject(dx)
+        return self._check_health(m.source + " update")
+
+    def _inject(self, dx: np.ndarray) -> None:
+        x = self._x
+        for i in range(6):
+            x[i] += float(dx[i])
+        dq = _quat_exp(float(dx[6]), float(dx[7]), float(dx[8]))
+        q = _quat_mul(dq, (x[6], x[7], x[8], x[9]))  # global (NED-frame) error: q ← δq ⊗ q
+        n = math.sqrt(sum(c * c for c in q))
+        x[6:10] = [c / n for c in q]
+        for i in range(9, N_ERR):
+            x[i + 1] += float(dx[i])
+        G = self._I.copy()
+        G[TH_IDX:TH_IDX + 3, TH_IDX:TH_IDX + 3] -= 0.5 * _skew(dx[6:9])
+        P = G @ self._P @ G.T
+        self._P = 0.5 * (P + P.T)
+
+    # ------------------------------------------------------------------ health, resets
+
+    def _check_health(self, where: str) -> bool:
+        d = np.diag(self._P)
+        if not np.all(np.isfinite(self._P)) or not all(math.isfinite(c) for c in self._x):
+            return self._declare_divergence(self._t, f"non-finite state or covariance after {where}")
+        if np.any(d <= 0.0):
+            return self._declare_divergence(self._t, f"non-positive covariance diagonal after {where}")
+        sigma_h = math.sqrt(d[0] + d[1])
+        if sigma_h > self.config.max_position_sigma_m:
+            return self._declare_divergence(self._t, f"horizontal σ {sigma_h:.0f} m beyond bound after {where}")
+        if not self._diverged and not self._replaying:
+            self._last_healthy = (list(self._x), self._P.copy())
+        return True
+
+    def _declare_divergence(self, t: float, detail: str) -> bool:
+        if not self._diverged:
+            self._diverged = True
+            if not self._replaying:
+                self.counters["divergence"] += 1
+                self.events.append(EstimatorEvent(float(t), "divergence", detail))
+        if not all(math.isfinite(c) for c in self._x) or not np.all(np.isfinite(self._P)):
+            x_good, P_good = self._last_healthy
+            self._x, self._P = list(x_good), P_good.copy()
+        return False
+
+    def _recover_from_fix(self, event: tuple, m: Measurement) -> AidStatus:
+        """Divergence recovery: horizontal position from the fix, covariance from the initial-style prior."""
+        kind, t, payload, _ = event
+        dt = t - self._t
+        self._x[0] = float(m.z[0] - self._x[3] * dt)
+        self._x[1] = float(m.z[1] - self._x[4] * dt)
+        self._P = self._recovery_prior(m.R)
+        self._diverged = False
+        self.reset_counter += 1
+        self.events.append(EstimatorEvent(float(t), "recovery", "position reset to fix after divergence"))
+        self._epochs[-1].events.append(("recovery", t, (self._x[0:2], self._P.copy()), True))
+        self._last_healthy = (list(self._x), self._P.copy())
+        return self._log(nominal_status(m, m.R, 0.0, True, "recovery"))
+
+    def _augmented(self, cov15: np.ndarray) -> np.ndarray:
+        P = np.zeros((N_ERR, N_ERR))
+        P[:N_NAV, :N_NAV] = cov15
+        P[BARO_IDX, BARO_IDX] = self.config.baro_bias_sigma0_m**2
+        P[HEAD_IDX, HEAD_IDX] = self.config.heading_bias_sigma0_rad**2
+        return P
+
+    def _recovery_prior(self, R_ne: np.ndarray) -> np.ndarray:
+        n = self.config.imu
+        P = self._augmented(np.zeros((N_NAV, N_NAV)))
+        P[0:2, 0:2] = R_ne
+        P[2, 2] = 100.0
+        P[3:6, 3:6] = np.eye(3) * 25.0
+        P[6:9, 6:9] = np.eye(3) * math.radians(10.0) ** 2
+        P[9:12, 9:12] = np.eye(3) * n.accel_bias_sigma0**2
+        P[12:15, 12:15] = np.eye(3) * n.gyro_bias_sigma0**2
+        return P
+
+    def _track_rejections(self, status: AidStatus, m: Measurement) -> None:
+        """Reset-to-fixes rule (:class:`~navfuse.estimators.base.ResetConfig`).
+
+        Consecutive gate rejections are remembered with their innovations. When
+        ``after_rejections`` of them span ``min_span_s`` and their innovations agree
+        within ``consistency_m`` of their mean (the estimate, not the fixes, is off), the
+        horizontal position shifts by the mean innovation and its covariance becomes the
+        mean fix covariance.
+        """
+        if self._replaying:
+            return
+        if status.fused:
+            self._recent_rejections.clear()
+            return
+        if status.reason != "gate":
+            return
+        rc = self.config.reset
+        self._recent_rejections.append((m.t, np.array(m.y), m.R))
+        self._recent_rejections = self._recent_rejections[-rc.after_rejections:]
+        if len(self._recent_rejections) < rc.after_rejections:
+            return
+        times = [r[0] for r in self._recent_rejections]
+        if times[-1] - times[0] < rc.min_span_s:
+            return
+        innovations = np.array([r[1] for r in self._recent_rejections])
+        mean = innovations.mean(axis=0)
+        if np.max(np.linalg.norm(innovations - mean, axis=1)) > rc.consistency_m:
+            return
+        R_mean = np.mean([r[2] for r in self._recent_rejections], axis=0)
+        self._shift_position(mean, R_mean)
+        self._epochs[-1].events.append(("reset", m.t, (mean, R_mean), True))
+        self.reset_counter += 1
+        self.events.append(EstimatorEvent(
+            float(m.t), "reset_to_fixes",
+            f"{rc.after_rejections} fixes rejected over {times[-1] - times[0]:.1f} s agreed; "
+            f"shifted {float(np.hypot(*mean)):.1f} m",
+        ))
+        self._recent_rejections.clear()
+
+    def _shift_position(self, shift_ne: np.ndarray, R_ne: np.ndarray) -> None:
+        self._x[0] += float(shift_ne[0])
+        self._x[1] += float(shift_ne[1])
+        self._P[0:2, :] = 0.0
+        self._P[:, 0:2] = 0.0
+        self._P[0:2, 0:2] = R_ne
+
+    def _log(self, status: AidStatus) -> AidStatus:
+        self.aid_log.append(status)
+        return status
