@@ -1,0 +1,558 @@
+"""Factor-graph backend (``gtsam``): IMU preintegration between keyframes, solved
+incrementally with iSAM2 inside a fixed lag.
+
+Graph
+-----
+* Keyframes ``k`` at ``EstimatorConfig.keyframe_rate_hz`` (10 Hz default), each with
+  pose ``X(k)`` (``gtsam.Pose3``: ``R_nb``, ``p_ned``), velocity ``V(k)`` (NED, m/s) and
+  IMU bias ``B(k)`` (``imuBias.ConstantBias``: accelerometer m/s², gyro rad/s).
+* ``CombinedImuFactor`` between consecutive keyframes from
+  ``PreintegratedCombinedMeasurements`` with ``PreintegrationCombinedParams.MakeSharedD``
+  (NED, gravity ``+g`` down; GTSAM 4.3 default ``Logmap`` error mode). The bias random
+  walk lives inside the combined factor.
+* Fixes: a horizontal-only factor on ``(X, V)`` (:mod:`.factor_graph_factors`), noise
+  = the fix covariance inflated by its confidence
+  (:func:`~navfuse.estimators.base.fix_covariance_from_confidence`), wrapped in a Huber
+  robust model (k = 1.345) — after a χ² pre-gate on the innovation against the
+  smoother's marginal covariance. A partial (2-D) factor rather than a 3-D ``GPSFactor``
+  with a huge vertical σ: no artificial information, and the fix's NE cross-covariance
+  is kept exactly.
+* Baro: altitude factor (1-D), odometry: body-frame velocity factor (3-D), heading:
+  yaw factor (1-D); each χ²-gated at ``aid_gate``.
+* A measurement valid at ``t`` is attached to the keyframe nearest ``t`` (past keyframes
+  up to the lag for late fixes, or the next keyframe) and predicted there with the
+  keyframe's velocity, ``p(t) ≈ p_k + v_k (t − t_k)``; so a fix 1 s late lands where it
+  belongs and the state streamed at "now" reflects it after the next keyframe update.
+* ``gtsam.IncrementalFixedLagSmoother`` with ``smoother_lag_s`` marginalises old
+  keyframes, so cost and memory stay flat; single keys are read after each update.
+
+Covariance
+----------
+The smoother's per-key marginals of ``X`` (tangent ``[δθ_b, δt_b]``), ``V`` and ``B`` are
+mapped into NavEstimate's 15×15 order: ``δp_ned = R δt_b``, ``δθ_ned = R δθ_b``. Cross
+terms between ``X``, ``V`` and ``B`` are not available per key and are left at zero
+(block-diagonal across the three keys). :meth:`FactorGraphEstimator.estimate` adds the
+pending preintegration's covariance and the ``δp += δv·Δt`` coupling since the keyframe.
+
+Failures
+--------
+Bad inputs are counted in :attr:`~navfuse.estimators.base.Estimator.counters` and
+skipped. A GTSAM ``IndeterminantLinearSystem`` (or any solver error), a non-finite
+state or a position σ beyond ``max_position_sigma_m`` is a divergence: counted
+(``"divergence"``), the smoother is restarted from the last good estimate with a wide
+prior, and ``reset_counter`` increments. Repeated gate rejections with mutually
+consistent innovations trigger a position reset to the fixes (``ResetConfig``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from navfuse.aiding import baro as baro_aid
+from navfuse.aiding import fix as fix_aid
+from navfuse.aiding import heading as heading_aid
+from navfuse.aiding import odometry as odo_aid
+from navfuse.aiding.gate import Measurement, gate_measurement, nominal_status, rejected_input
+from navfuse.estimators import factor_graph_factors as ff
+from navfuse.estimators.eskf import normal_gravity
+from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, fix_covariance_from_confidence
+from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
+
+#: WGS-84 Earth rotation rate, rad/s.
+OMEGA_IE = 7.292115e-5
+#: Huber threshold on the whitened fix residual (GTSAM's customary 1.345).
+HUBER_K = 1.345
+#: Floors of the "wide prior" used when restarting after a divergence (1σ).
+WIDE_PRIOR_SIGMA = {"p_h": 100.0, "p_d": 20.0, "v": 5.0, "theta": 0.05, "b_a": 0.1, "b_g": 0.01}
+
+
+@dataclass
+class _Pending:
+    """A measurement waiting for the smoother update that adds its factor."""
+
+    key_index: int
+    kind: str
+    t: float
+    measurement: object
+    noise_model: object
+
+
+def ned_covariance_from_keys(R_nb: np.ndarray, cov_pose: np.ndarray, cov_v: np.ndarray, cov_b: np.ndarray) -> np.ndarray:
+    """15×15 NavEstimate covariance [δp, δv, δθ_ned, δb_a, δb_g] from per-key marginals.
+
+    ``cov_pose`` is 6×6 in Pose3's tangent ``[δθ_b, δt_b]``; ``δp = R δt_b``, ``δθ_n = R δθ_b``.
+    """
+    T = np.zeros((6, 6))  # [δp, δθ_n] = T [δθ_b, δt_b]
+    T[0:3, 3:6] = R_nb
+    T[3:6, 0:3] = R_nb
+    pose_ned = T @ cov_pose @ T.T
+    cov = np.zeros((15, 15))
+    cov[0:3, 0:3] = pose_ned[0:3, 0:3]
+    cov[0:3, 6:9] = pose_ned[0:3, 3:6]
+    cov[6:9, 0:3] = pose_ned[3:6, 0:3]
+    cov[6:9, 6:9] = pose_ned[3:6, 3:6]
+    cov[3:6, 3:6] = cov_v
+    cov[9:15, 9:15] = cov_b
+    return 0.5 * (cov + cov.T)
+
+
+def pose_covariance_from_ned(R_nb: np.ndarray, cov_ned: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`ned_covariance_from_keys` for the pose block: 6×6 in ``[δθ_b, δt_b]``."""
+    idx = np.r_[6:9, 0:3]  # [δθ_n, δp]
+    block = cov_ned[np.ix_(idx, idx)]
+    T = np.zeros((6, 6))
+    T[0:3, 0:3] = R_nb.T
+    T[3:6, 3:6] = R_nb.T
+    out = T @ block @ T.T
+    return 0.5 * (out + out.T)
+
+
+class FactorGraphEstimator(Estimator):
+    """GTSAM fixed-lag smoother over IMU-preintegrated keyframes (see module doc).
+
+    ``gravity_mps2``: gravity magnitude for preintegration, m/s² (default: normal gravity
+    at the origin, as the ESKF). With ``config.earth_rotation`` the gyro is taken to read
+    inertial rates and GTSAM's Coriolis terms use the Earth rate in NED at the origin.
+    ``update_times_s`` records the wall time of every keyframe update (smoother update +
+    reading the newest keys and their marginals), s.
+    """
+
+    def __init__(
+        self,
+        origin: GeoOrigin,
+        config: EstimatorConfig | None = None,
+        *,
+        gravity_mps2: float | None = None,
+    ) -> None:
+        import gtsam
+
+        super().__init__(origin, config or EstimatorConfig(backend="gtsam"))
+        self._gtsam = gtsam
+        lat0 = np.radians(origin.lat_deg)
+        self.gravity_mps2 = float(gravity_mps2) if gravity_mps2 is not None else normal_gravity(lat0, origin.h_m)
+        self._omega_ie_n = OMEGA_IE * np.array([np.cos(lat0), 0.0, -np.sin(lat0)])
+        self.update_times_s: list[float] = []
+        self._keyframe_dt = 1.0 / self.config.keyframe_rate_hz
+        self._pim_params = self._make_pim_params()
+        self._initialized = False
+        self._diverged = False
+        self._rejected_fix_innovations: deque = deque(maxlen=self.config.reset.after_rejections)
+
+    # ----------------------------------------------------------------------------------
+    # setup
+    # ----------------------------------------------------------------------------------
+
+    def _make_pim_params(self):
+        gtsam = self._gtsam
+        imu = self.config.imu
+        params = gtsam.PreintegrationCombinedParams.MakeSharedD(self.gravity_mps2)
+        params.setAccelerometerCovariance(np.eye(3) * imu.accel_noise**2)
+        params.setGyroscopeCovariance(np.eye(3) * imu.gyro_noise**2)
+        params.setIntegrationCovariance(np.eye(3) * 1e-8)
+        params.setBiasAccCovariance(np.eye(3) * imu.accel_bias_rw**2)
+        params.setBiasOmegaCovariance(np.eye(3) * imu.gyro_bias_rw**2)
+        if self.config.earth_rotation:
+            params.setOmegaCoriolis(self._omega_ie_n)
+        return params
+
+    def _new_smoother(self):
+        gtsam = self._gtsam
+        isam_params = gtsam.ISAM2Params()
+        isam_params.setRelinearizeThreshold(0.01)
+        isam_params.relinearizeSkip = 1
+        isam_params.setFactorization("QR")
+        return gtsam.IncrementalFixedLagSmoother(self.config.smoother_lag_s, isam_params)
+
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
+
+    def initialize(self, t: float, p_ned: np.ndarray, v_ned: np.ndarray, q_nb: np.ndarray, cov: np.ndarray) -> None:
+        """Start at ``t`` from ``p_ned`` (m), ``v_ned`` (m/s), ``q_nb`` (w, x, y, z) and a 15×15 ``cov``."""
+        gtsam = self._gtsam
+        cov = np.asarray(cov, dtype=float)
+        if not fix_aid.is_valid_covariance(cov, 15):
+            raise ValueError("FactorGraphEstimator.initialize: cov must be a finite, symmetric, positive-definite 15x15 matrix")
+        q = np.asarray(q_nb, dtype=float)
+        q = q / np.linalg.norm(q)
+        rot = gtsam.Rot3.Quaternion(q[0], q[1], q[2], q[3])
+        state = gtsam.NavState(rot, np.asarray(p_ned, float), np.asarray(v_ned, float))
+        self._key_index = -1
+        self._restart(float(t), state, gtsam.imuBias.ConstantBias(), cov)
+        self._initialized = True
+
+    def _restart(self, t: float, state, bias, cov_ned: np.ndarray) -> None:
+        """Fresh smoother with priors on a new keyframe at ``t`` (used by init, reset, recovery)."""
+        gtsam = self._gtsam
+        from gtsam.symbol_shorthand import B, V, X
+
+        k = self._key_index + 1
+        R = state.attitude().matrix()
+        graph = gtsam.NonlinearFactorGraph()
+        pose_noise = gtsam.noiseModel.Gaussian.Covariance(pose_covariance_from_ned(R, cov_ned))
+        graph.add(gtsam.PriorFactorPose3(X(k), state.pose(), pose_noise))
+        graph.add(gtsam.PriorFactorVector(V(k), state.velocity(), gtsam.noiseModel.Gaussian.Covariance(cov_ned[3:6, 3:6])))
+        graph.add(
+            gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Gaussian.Covariance(cov_ned[9:15, 9:15]))
+        )
+        values = gtsam.Values()
+        values.insert(X(k), state.pose())
+        values.insert(V(k), state.velocity())
+        values.insert(B(k), bias)
+        self._smoother = self._new_smoother()
+        self._smoother.update(graph, values, {X(k): t, V(k): t, B(k): t})
+        self._key_index = k
+        self._key_times = {k: t}
+        self._pending: list[_Pending] = []
+        self._t_imu = t
+        self._t_next_keyframe = t + self._keyframe_dt
+        self._omega_b = np.zeros(3)
+        self._state_k, self._bias_k, self._cov_k = state, bias, 0.5 * (cov_ned + cov_ned.T)
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
+        self._rejected_fix_innovations.clear()
+
+    # ----------------------------------------------------------------------------------
+    # IMU and keyframes
+    # ----------------------------------------------------------------------------------
+
+    def feed_imu(self, sample: ImuSample) -> None:
+        """Integrate one sample over ``(t_prev, t]`` (specific force m/s², rate rad/s, body FRD)."""
+        f_b = np.asarray(sample.f_b, dtype=float)
+        omega_b = np.asarray(sample.omega_b, dtype=float)
+        if not (np.isfinite(sample.t) and np.all(np.isfinite(f_b)) and np.all(np.isfinite(omega_b))):
+            self.counters["imu_nonfinite"] += 1
+            return
+        if not self._initialized:
+            self.counters["imu_before_init"] += 1
+            return
+        dt = float(sample.t) - self._t_imu
+        if dt <= 0.0:
+            self.counters["imu_time_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
+            return
+        self._pim.integrateMeasurement(f_b, omega_b, dt)
+        self._t_imu = float(sample.t)
+        self._omega_b = omega_b
+        if self._t_imu >= self._t_next_keyframe - 0.25 * dt:
+            self._add_keyframe()
+
+    def _add_keyframe(self) -> None:
+        gtsam = self._gtsam
+        from gtsam.symbol_shorthand import B, V, X
+
+        start = time.perf_counter()
+        i, j, t = self._key_index, self._key_index + 1, self._t_imu
+        predicted = self._pim.predict(self._state_k, self._bias_k)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.CombinedImuFactor(X(i), V(i), X(j), V(j), B(i), B(j), self._pim))
+        values = gtsam.Values()
+        values.insert(X(j), predicted.pose())
+        values.insert(V(j), predicted.velocity())
+        values.insert(B(j), self._bias_k)
+        self._key_times[j] = t
+        self._add_pending_factors(graph, upto=j)
+        last_good = (self._state_k, self._bias_k, self._cov_k, predicted)
+        try:
+            self._smoother.update(graph, values, {X(j): t, V(j): t, B(j): t})
+            self._key_index = j
+            self._read_newest()
+        except RuntimeError:  # IndeterminantLinearSystemException and kin
+            self._recover_from_divergence(last_good, "GTSAM solver error in the smoother update")
+            return
+        self._prune_key_times()
+        self._t_next_keyframe += self._keyframe_dt
+        if self._t_next_keyframe <= t:  # after an IMU gap, re-anchor the grid
+            self._t_next_keyframe = t + self._keyframe_dt
+        self.update_times_s.append(time.perf_counter() - start)
+        self._check_bounds(last_good)
+
+    def _add_pending_factors(self, graph, upto: int) -> None:
+        from gtsam.symbol_shorthand import V, X
+
+        keep: list[_Pending] = []
+        for item in self._pending:
+            if item.key_index > upto:
+                keep.append(item)
+                continue
+            if item.key_index not in self._key_times:
+                self.counters[f"{item.kind}_missed_window"] += 1
+                continue
+            dt = item.t - self._key_times[item.key_index]
+            graph.add(ff.make_factor(item.kind, X(item.key_index), V(item.key_index), dt, item.measurement, item.noise_model))
+        self._pending = keep
+
+    def _read_newest(self) -> None:
+        from gtsam.symbol_shorthand import B, V, X
+
+        k = self._key_index
+        pose = self._smoother.calculateEstimatePose3(X(k))
+        velocity = self._smoother.calculateEstimateVector(V(k))
+        self._bias_k = self._smoother.calculateEstimateConstantBias(B(k))
+        self._state_k = self._gtsam.NavState(pose, velocity)
+        self._cov_k = self._key_covariance(k, pose.rotation().matrix())
+        self._pim.resetIntegrationAndSetBias(self._bias_k)
+
+    def _key_covariance(self, k: int, R_nb: np.ndarray) -> np.ndarray:
+        from gtsam.symbol_shorthand import B, V, X
+
+        s = self._smoother
+        return ned_covariance_from_keys(R_nb, s.marginalCovariance(X(k)), s.marginalCovariance(V(k)), s.marginalCovariance(B(k)))
+
+    def _prune_key_times(self) -> None:
+        oldest = self._t_imu - self.config.smoother_lag_s + self._keyframe_dt
+        for k in [k for k, t in self._key_times.items() if t < oldest]:
+            del self._key_times[k]
+
+    # ----------------------------------------------------------------------------------
+    # divergence, resets
+    # ----------------------------------------------------------------------------------
+
+    def _check_bounds(self, last_good) -> None:
+        """Divergence on a non-finite state/covariance (restart now) or a position σ beyond
+        ``max_position_sigma_m`` (flagged; the next usable fix resets the position)."""
+        finite = bool(np.all(np.isfinite(self._cov_k)) and np.all(np.isfinite(self._state_k.position())))
+        if not finite:
+            self._recover_from_divergence(last_good, "non-finite state or covariance after update")
+            return
+        sigma_h = float(np.sqrt(self._cov_k[0, 0] + self._cov_k[1, 1]))
+        if sigma_h > self.config.max_position_sigma_m and not self._diverged:
+            self._diverged = True
+            self.counters["divergence"] += 1
+            self.events.append(EstimatorEvent(self._t_imu, "divergence", f"horizontal σ {sigma_h:.0f} m beyond bound"))
+
+    def _recover_from_divergence(self, last_good, detail: str) -> None:
+        """Restart from the last good estimate (propagated to now) with a wide prior."""
+        state_k, bias_k, cov_k, predicted = last_good
+        self.counters["divergence"] += 1
+        self.reset_counter += 1
+        self.events.append(EstimatorEvent(self._t_imu, "divergence", detail + "; restarted from the last good estimate"))
+        state = predicted if np.all(np.isfinite(predicted.position())) else state_k
+        self._restart(self._t_imu, state, bias_k, widen_covariance(cov_k))
+
+    def _reset_position(self, delta_ne: np.ndarray, cov_ne: np.ndarray, kind: str, detail: str) -> None:
+        """Shift the horizontal position at "now" by ``delta_ne`` (m), give it ``cov_ne``
+        (m², no cross terms) and restart the smoother there; ``kind`` is the event logged.
+        After a divergence the other blocks restart from :func:`widen_covariance`."""
+        nav = self.estimate()
+        p = nav.p_ned.copy()
+        p[:2] += delta_ne
+        cov = widen_covariance(nav.cov) if self._diverged else nav.cov.copy()
+        cov[0:2, :] = 0.0
+        cov[:, 0:2] = 0.0
+        cov[0:2, 0:2] = cov_ne
+        state = self._gtsam.NavState(self._gtsam.Rot3.Quaternion(*nav.q_nb), p, nav.v_ned)
+        bias = self._gtsam.imuBias.ConstantBias(nav.b_a, nav.b_g)
+        self.reset_counter += 1
+        self._diverged = False
+        self.events.append(EstimatorEvent(self._t_imu, kind, detail))
+        self._restart(self._t_imu, state, bias, cov)
+
+    # ----------------------------------------------------------------------------------
+    # prediction at a measurement time
+    # ----------------------------------------------------------------------------------
+
+    def _attach_index(self, t: float) -> int | None:
+        """Keyframe index nearest ``t``: an existing one in the window, or the next one."""
+        k = self._key_index
+        if t > self._key_times[k] + 0.5 * self._keyframe_dt:
+            return k + 1 if t <= self._t_next_keyframe + 0.5 * self._keyframe_dt else None
+        best = min(self._key_times, key=lambda i: abs(self._key_times[i] - t))
+        return best if abs(self._key_times[best] - t) <= self._keyframe_dt else None
+
+    def _state_for(self, key_index: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """(R_nb, p_ned, v_ned, 15×15 NED covariance, dt) of the state a measurement at ``t``
+        on ``key_index`` is predicted from; ``dt = t − t_state`` (the aiding modules' convention)."""
+        from gtsam.symbol_shorthand import V, X
+
+        if key_index > self._key_index:  # the next keyframe: extrapolate from "now"
+            nav = self.estimate()
+            R = self._gtsam.Rot3.Quaternion(*nav.q_nb).matrix()
+            return R, nav.p_ned, nav.v_ned, nav.cov, t - nav.t
+        if key_index == self._key_index:
+            pose, v, cov = self._state_k.pose(), self._state_k.velocity(), self._cov_k
+        else:
+            pose = self._smoother.calculateEstimatePose3(X(key_index))
+            v = self._smoother.calculateEstimateVector(V(key_index))
+            cov = self._key_covariance(key_index, pose.rotation().matrix())
+        R = pose.rotation().matrix()
+        return R, np.asarray(pose.translation()), np.asarray(v), cov, t - self._key_times[key_index]
+
+    # ----------------------------------------------------------------------------------
+    # aiding (checks and linearised measurements from navfuse.aiding, shared with the ESKF)
+    # ----------------------------------------------------------------------------------
+
+    def _log(self, status: AidStatus) -> AidStatus:
+        self.aid_log.append(status)
+        return status
+
+    def _admit(self, kind: str, reason: str | None, t: float, observation) -> tuple[int | None, AidStatus | None]:
+        """Common checks; returns (keyframe index, None) or (None, logged rejection)."""
+        if reason is not None:
+            self.counters[reason] += 1
+            return None, self._log(rejected_input(t, kind, observation, "bad_input:" + reason))
+        if not self._initialized:
+            self.counters[f"{kind}_before_init"] += 1
+            return None, self._log(rejected_input(t, kind, observation, "not_initialized"))
+        if t < self._t_imu - self.config.delay_window_s:
+            self.counters[f"{kind}_stale"] += 1
+            return None, self._log(rejected_input(t, kind, observation, "stale"))
+        index = self._attach_index(t)
+        if index is None:
+            self.counters[f"{kind}_outside_window"] += 1
+            return None, self._log(rejected_input(t, kind, observation, "outside_window"))
+        return index, None
+
+    def _gate_and_queue(self, m: Measurement, P: np.ndarray, index: int, probability: float, factor_measurement, noise_model):
+        """χ² gate ``m`` against ``P``; queue its factor for the next update when it passes."""
+        test_ratio, S, _ = gate_measurement(m, P, probability)
+        fused = bool(test_ratio <= 1.0)
+        if fused:
+            self._pending.append(_Pending(index, m.source, m.t, factor_measurement, noise_model))
+        else:
+            self.counters[f"{m.source}_rejected"] += 1
+        return self._log(nominal_status(m, S, test_ratio, fused, "" if fused else "gate"))
+
+    def feed_fix(self, fix: Fix) -> AidStatus:
+        """Gate and attach a horizontal fix at its time of validity (see module doc).
+
+        The gate tests against the *reported* ``cov_ne`` (a low confidence cannot widen the
+        gate); the factor uses the confidence-inflated covariance under a Huber model.
+        """
+        gtsam = self._gtsam
+        reason = fix_aid.check_fix(fix, self.origin, self.config.max_fix_distance_m)
+        z_ne = fix_aid.fix_position_ne(fix, self.origin) if reason is None else [fix.lat_deg, fix.lon_deg]
+        index, rejection = self._admit("fix", reason, fix.t, z_ne)
+        if rejection is not None:
+            return rejection
+        cov_reported = np.asarray(fix.cov_ne, dtype=float)
+        R_fix = fix_covariance_from_confidence(cov_reported, fix.confidence, self.config.fix_low_confidence_inflation)
+        R_nb, p_ned, v_ned, P, dt = self._state_for(index, fix.t)
+        m = fix_aid.fix_measurement(fix.t, z_ne, R_fix, cov_reported, p_ned, v_ned, dt)
+        if self._diverged:  # recovery: the next usable fix resets the position, whatever the gate says
+            self._reset_position(m.y, R_fix, "recovery", "position reset to fix after divergence")
+            return self._log(nominal_status(m, P[0:2, 0:2] + R_fix, 0.0, True, "recovery"))
+        noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gtsam.noiseModel.Gaussian.Covariance(R_fix)
+        )
+        status = self._gate_and_queue(m, P, index, self.config.fix_gate.probability, np.asarray(z_ne, float), noise)
+        self._track_rejections(status, m)
+        return status
+
+    def _track_rejections(self, status: AidStatus, m: Measurement) -> None:
+        """Reset-to-fixes rule (:class:`~navfuse.estimators.base.ResetConfig`), as in the ESKF.
+
+        ``after_rejections`` consecutive gate rejections spanning ``min_span_s`` whose
+        innovations agree within ``consistency_m`` of their mean (the estimate, not the
+        fixes, is off) shift the position by the mean innovation.
+        """
+        if status.fused:
+            self._rejected_fix_innovations.clear()
+            return
+        rule = self.config.reset
+        self._rejected_fix_innovations.append((m.t, np.array(m.y), m.R))
+        if len(self._rejected_fix_innovations) < rule.after_rejections:
+            return
+        times = [item[0] for item in self._rejected_fix_innovations]
+        if times[-1] - times[0] < rule.min_span_s:
+            return
+        innovations = np.array([item[1] for item in self._rejected_fix_innovations])
+        mean = innovations.mean(axis=0)
+        if np.max(np.linalg.norm(innovations - mean, axis=1)) > rule.consistency_m:
+            return
+        R_mean = np.mean([item[2] for item in self._rejected_fix_innovations], axis=0)
+        detail = (
+            f"{rule.after_rejections} fixes rejected over {times[-1] - times[0]:.1f} s agreed; "
+            f"shifted {float(np.hypot(*mean)):.1f} m"
+        )
+        self._reset_position(mean, R_mean, "reset_to_fixes", detail)
+
+    def feed_baro(self, t: float, alt_m: float, sigma_m: float) -> AidStatus:
+        """Altitude (m, positive up, same datum as ``origin.h_m``) with 1σ ``sigma_m``."""
+        index, rejection = self._admit("baro", baro_aid.check_baro(t, alt_m, sigma_m), t, [alt_m])
+        if rejection is not None:
+            return rejection
+        _, p_ned, v_ned, P, dt = self._state_for(index, t)
+        m = baro_aid.baro_measurement(t, float(alt_m), float(sigma_m), self.origin.h_m, p_ned, v_ned, dt)
+        noise = self._gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_m))
+        return self._gate_and_queue(m, P, index, self.config.aid_gate.probability, float(alt_m) - self.origin.h_m, noise)
+
+    def feed_heading(self, t: float, yaw_rad: float, sigma_rad: float) -> AidStatus:
+        """True yaw (rad) with 1σ ``sigma_rad``."""
+        index, rejection = self._admit("heading", heading_aid.check_heading(t, yaw_rad, sigma_rad), t, [yaw_rad])
+        if rejection is not None:
+            return rejection
+        R_nb, _, _, P, _ = self._state_for(index, t)
+        m = heading_aid.heading_measurement(t, float(yaw_rad), float(sigma_rad), R_nb)
+        noise = self._gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_rad))
+        return self._gate_and_queue(m, P, index, self.config.aid_gate.probability, float(yaw_rad), noise)
+
+    def feed_odometry(self, t: float, v_b: np.ndarray, sigma_mps: np.ndarray) -> AidStatus:
+        """Body-frame (FRD) velocity (m/s) with per-axis 1σ (m/s)."""
+        reason = odo_aid.check_odometry(t, v_b, sigma_mps)
+        index, rejection = self._admit("odometry", reason, t, np.atleast_1d(np.asarray(v_b, dtype=float)))
+        if rejection is not None:
+            return rejection
+        v_b = np.asarray(v_b, dtype=float).copy()
+        sigma = np.asarray(sigma_mps, dtype=float)
+        R_nb, _, v_ned, P, _ = self._state_for(index, t)
+        m = odo_aid.odometry_measurement(t, v_b, sigma, R_nb, v_ned)
+        noise = self._gtsam.noiseModel.Diagonal.Sigmas(sigma)
+        return self._gate_and_queue(m, P, index, self.config.aid_gate.probability, v_b, noise)
+
+    # ----------------------------------------------------------------------------------
+    # output
+    # ----------------------------------------------------------------------------------
+
+    def estimate(self) -> NavEstimate:
+        """State at the latest IMU time: last keyframe propagated through the pending preintegration."""
+        if not self._initialized:
+            raise RuntimeError("FactorGraphEstimator.estimate() called before initialize()")
+        nav = self._pim.predict(self._state_k, self._bias_k)
+        dt = self._pim.deltaTij()
+        R_k = self._state_k.attitude().matrix()
+        Phi = np.eye(15)
+        Phi[0:3, 3:6] = np.eye(3) * dt
+        cov = Phi @ self._cov_k @ Phi.T + self._preintegration_cov_ned(R_k)
+        cov = 0.5 * (cov + cov.T)
+        q = nav.attitude().toQuaternion()
+        return NavEstimate(
+            t=self._t_imu,
+            origin=self.origin,
+            p_ned=np.asarray(nav.position(), dtype=float),
+            v_ned=np.asarray(nav.velocity(), dtype=float),
+            q_nb=np.array([q.w(), q.x(), q.y(), q.z()]),
+            b_a=np.asarray(self._bias_k.accelerometer(), dtype=float),
+            b_g=np.asarray(self._bias_k.gyroscope(), dtype=float),
+            cov=cov,
+            reset_counter=self.reset_counter,
+            omega_b=self._omega_b - np.asarray(self._bias_k.gyroscope(), dtype=float),
+        )
+
+    def _preintegration_cov_ned(self, R_k: np.ndarray) -> np.ndarray:
+        """Pending preintegration covariance ([δθ, δp, δv, δb_a, δb_g] in keyframe body axes) in NED order."""
+        if self._pim.deltaTij() <= 0.0:
+            return np.zeros((15, 15))
+        Q = np.asarray(self._pim.preintMeasCov())
+        order = np.r_[3:6, 6:9, 0:3, 9:15]  # → [δp, δv, δθ, δb_a, δb_g]
+        Q = Q[np.ix_(order, order)]
+        T = np.eye(15)
+        for s in (slice(0, 3), slice(3, 6), slice(6, 9)):
+            T[s, s] = R_k
+        return T @ Q @ T.T
+
+
+def widen_covariance(cov_ned: np.ndarray) -> np.ndarray:
+    """``cov_ned`` with each block's diagonal raised to at least :data:`WIDE_PRIOR_SIGMA`² (cross terms dropped)."""
+    floors = np.r_[
+        [WIDE_PRIOR_SIGMA["p_h"]] * 2,
+        WIDE_PRIOR_SIGMA["p_d"],
+        [WIDE_PRIOR_SIGMA["v"]] * 3,
+        [WIDE_PRIOR_SIGMA["theta"]] * 3,
+        [WIDE_PRIOR_SIGMA["b_a"]] * 3,
+        [WIDE_PRIOR_SIGMA["b_g"]] * 3,
+    ] ** 2
+    diag = np.diag(cov_ned) if np.all(np.isfinite(cov_ned)) else floors
+    return np.diag(np.maximum(diag, floors))

@@ -1,0 +1,126 @@
+"""Measurement factors of the factor-graph backend, as ``gtsam.CustomFactor`` error functions.
+
+All factors act on a keyframe's pose ``X`` (``gtsam.Pose3``: ``R_nb`` and ``p_ned``) and
+velocity ``V`` (NED, m/s). GTSAM's Pose3 tangent is ``[δθ_b, δt_b]`` with, to first order,
+``R ← R·Exp(δθ_b)`` and ``p ← p + R·δt_b``; the Jacobians below are written against it.
+
+A measurement valid at ``t`` attached to a keyframe at ``t_k`` is predicted with the
+keyframe's own velocity, ``p(t) ≈ p_k + v_k·(t − t_k)`` (``|t − t_k|`` ≤ half a keyframe
+interval, so the neglected ``½·a·dt²`` is millimetres at 10 Hz keyframes).
+
+Each module-level ``*_error`` function is pure: state in, residual (and Jacobians) out,
+so the same maths serves the factor and the tests.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v]×: the cross-product matrix, ``skew(a) @ b == cross(a, b)``."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Wrap to (−π, π]."""
+    return float(np.pi - np.mod(np.pi - angle_rad, 2.0 * np.pi))
+
+
+# --------------------------------------------------------------------------------------
+# Pure residuals: (R_nb, p_ned, v_ned, measurement) -> residual, d/dPose3, d/dV
+# --------------------------------------------------------------------------------------
+
+
+def horizontal_position_error(
+    R_nb: np.ndarray, p_ned: np.ndarray, v_ned: np.ndarray, dt_s: float, z_ne: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fix residual ``(p + v·dt)_NE − z_NE`` (m) and its Jacobians (2×6 pose, 2×3 velocity)."""
+    residual = p_ned[:2] + v_ned[:2] * dt_s - z_ne
+    H_pose = np.zeros((2, 6))
+    H_pose[:, 3:6] = R_nb[:2, :]
+    H_vel = np.zeros((2, 3))
+    H_vel[0, 0] = H_vel[1, 1] = dt_s
+    return residual, H_pose, H_vel
+
+
+def altitude_error(
+    R_nb: np.ndarray, p_ned: np.ndarray, v_ned: np.ndarray, dt_s: float, z_up_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Altitude residual ``−(p_d + v_d·dt) − z_up`` (m, ``z_up`` relative to the origin height)."""
+    residual = np.array([-(p_ned[2] + v_ned[2] * dt_s) - z_up_m])
+    H_pose = np.zeros((1, 6))
+    H_pose[0, 3:6] = -R_nb[2, :]
+    H_vel = np.array([[0.0, 0.0, -dt_s]])
+    return residual, H_pose, H_vel
+
+
+def body_velocity_error(
+    R_nb: np.ndarray, p_ned: np.ndarray, v_ned: np.ndarray, dt_s: float, z_v_b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Odometry residual ``R_nbᵀ·v_ned − z_b`` (m/s, body FRD) and its Jacobians.
+
+    With ``R ← R·Exp(δθ)``: ``(R·Exp(δθ))ᵀ v ≈ Rᵀv − [δθ]×Rᵀv = Rᵀv + [Rᵀv]×δθ``.
+    """
+    v_b = R_nb.T @ v_ned
+    residual = v_b - z_v_b
+    H_pose = np.zeros((3, 6))
+    H_pose[:, 0:3] = skew(v_b)
+    return residual, H_pose, R_nb.T.copy()
+
+
+def yaw_of(R_nb: np.ndarray) -> float:
+    """ZYX yaw (rad) of a body→NED rotation."""
+    return float(np.arctan2(R_nb[1, 0], R_nb[0, 0]))
+
+
+def yaw_error(
+    R_nb: np.ndarray, p_ned: np.ndarray, v_ned: np.ndarray, dt_s: float, z_yaw_rad: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Heading residual ``wrap(ψ(R) − z)`` (rad) and its Jacobians.
+
+    ``ψ = atan2(r10, r00)``; with ``R ← R(I + [δθ]×)`` the first column changes by
+    ``d r_i0 = R[i,1]·δθ_z − R[i,2]·δθ_y``.
+    """
+    r00, r10 = R_nb[0, 0], R_nb[1, 0]
+    norm2 = max(r00 * r00 + r10 * r10, 1e-12)
+    d_r00 = np.array([0.0, -R_nb[0, 2], R_nb[0, 1]])
+    d_r10 = np.array([0.0, -R_nb[1, 2], R_nb[1, 1]])
+    H_pose = np.zeros((1, 6))
+    H_pose[0, 0:3] = (r00 * d_r10 - r10 * d_r00) / norm2
+    residual = np.array([wrap_angle(yaw_of(R_nb) - z_yaw_rad)])
+    return residual, H_pose, np.zeros((1, 3))
+
+
+# --------------------------------------------------------------------------------------
+# gtsam glue
+# --------------------------------------------------------------------------------------
+
+
+def _custom_error(residual_fn, dt_s, measurement, this, values, jacobians):
+    keys = this.keys()
+    pose = values.atPose3(keys[0])
+    v_ned = values.atVector(keys[1])
+    residual, H_pose, H_vel = residual_fn(pose.rotation().matrix(), pose.translation(), v_ned, dt_s, measurement)
+    if jacobians is not None:
+        jacobians[0] = H_pose
+        jacobians[1] = H_vel
+    return residual
+
+
+RESIDUALS = {
+    "fix": horizontal_position_error,
+    "baro": altitude_error,
+    "odometry": body_velocity_error,
+    "heading": yaw_error,
+}
+
+
+def make_factor(kind: str, pose_key: int, vel_key: int, dt_s: float, measurement, noise_model):
+    """A ``gtsam.CustomFactor`` of ``kind`` (``fix``/``baro``/``odometry``/``heading``) on (X, V)."""
+    import gtsam
+
+    error_fn = partial(_custom_error, RESIDUALS[kind], float(dt_s), measurement)
+    return gtsam.CustomFactor(noise_model, gtsam.KeyVector([pose_key, vel_key]), error_fn)
