@@ -1,0 +1,329 @@
+"""Height-field ray caster in torch (pip-only, CPU): RGB, metric depth, normals.
+
+Every pixel's ray ``p(t) = c + t·r`` (``r`` with unit optical-axis component, so ``t``
+*is* the depth along the optical axis) is marched over the DSM:
+
+1. **Coarse**: steps of one coarse cell (``coarse_factor`` DSM cells) horizontally,
+   tested against a max-pooled DSM dilated by one coarse cell. A step whose lowest
+   point (its end: rays descend) lies below that conservative maximum *may* hit.
+2. **Fine**: inside each candidate coarse step, steps of ⅔ DSM cell against the DSM
+   itself (nearest cell: buildings are steps), until the first sample below the surface.
+3. **Bisection** between the last sample above and the first below.
+
+A hit whose height lies below the DSM of its cell by more than ``facade_tolerance_m``
+came in through the side of a height step: a **facade**. Its normal is horizontal, across
+the cell boundary the ray crossed, and its colour is the building's facade colour with a
+floor/window pattern (3.2 m floors, 2.6 m bays). Roof and ground hits take the
+orthophoto colour and the DSM-gradient normal (one-sided differences so that a step next
+to a roof cell does not tilt the roof's normal).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from navfuse.records import CameraPose
+from sim.world.base import OrthoRaster
+
+FLOOR_HEIGHT_M = 3.2
+BAY_WIDTH_M = 2.6
+
+
+@dataclass
+class RenderResult:
+    """One rendered frame. ``depth_m``: along the optical axis, ``inf`` where no surface;
+    ``normal_ned``: unit surface normals in NED (zeros where no surface); ``facade``: bool."""
+
+    rgb: np.ndarray  # uint8 [H, W, 3]
+    depth_m: np.ndarray  # float32 [H, W]
+    normal_ned: np.ndarray  # float32 [H, W, 3]
+    facade: np.ndarray  # bool [H, W]
+
+
+class Terrain:
+    """An :class:`OrthoRaster` prepared for ray casting (torch tensors, max-mip)."""
+
+    def __init__(self, raster: OrthoRaster, coarse_factor: int = 16, sun_ned=(-0.4, -0.6, -0.7)) -> None:
+        import torch
+
+        win = raster.window
+        self.raster = raster
+        self.window = win
+        self.gsd = float(win.gsd_m)
+        self.north_max = float(win.north_max_m)
+        self.east_min = float(win.east_min_m)
+        self.height_px, self.width_px = win.height, win.width
+        dsm = np.ascontiguousarray(raster.dsm_m, dtype=np.float32)
+        self.dsm = torch.from_numpy(dsm)
+        self.dsm_flat = self.dsm.reshape(-1)
+        self.h_max = float(dsm.max())
+        self.h_min = float(dsm.min())
+        self.rgb_flat = torch.from_numpy(raster.rgb.reshape(-1, 3).astype(np.float32) / 255.0)
+        facade = raster.facade_rgb if raster.facade_rgb is not None else np.zeros_like(raster.rgb)
+        self.facade_flat = torch.from_numpy(facade.reshape(-1, 3).astype(np.float32) / 255.0)
+        self.has_facade = torch.from_numpy((facade.reshape(-1, 3).max(axis=1) > 0))
+        self.normal_flat = torch.from_numpy(_dsm_normals(dsm, self.gsd).reshape(-1, 3))
+        self.coarse_factor = int(coarse_factor)
+        f = self.coarse_factor
+        pooled = torch.nn.functional.max_pool2d(self.dsm[None, None], kernel_size=f, stride=f, ceil_mode=True)
+        dilated = torch.nn.functional.max_pool2d(pooled, kernel_size=3, stride=1, padding=1)
+        self.coarse = dilated[0, 0].contiguous()
+        self.coarse_flat = self.coarse.reshape(-1)
+        sun = np.asarray(sun_ned, dtype=np.float32)
+        self.sun_ned = torch.from_numpy(sun / np.linalg.norm(sun))
+
+    # cell index of NED points (clamped to the window)
+    def cell_rc(self, north, east):
+        import torch
+
+        col = torch.floor((east - self.east_min) / self.gsd).long().clamp_(0, self.width_px - 1)
+        row = torch.floor((self.north_max - north) / self.gsd).long().clamp_(0, self.height_px - 1)
+        return row, col
+
+    def height_at(self, north, east):
+        row, col = self.cell_rc(north, east)
+        return self.dsm_flat[row * self.width_px + col]
+
+    def coarse_at(self, north, east):
+        import torch
+
+        f = self.coarse_factor * self.gsd
+        col = torch.floor((east - self.east_min) / f).long().clamp_(0, self.coarse.shape[1] - 1)
+        row = torch.floor((self.north_max - north) / f).long().clamp_(0, self.coarse.shape[0] - 1)
+        return self.coarse_flat[row * self.coarse.shape[1] + col]
+
+
+def _dsm_normals(dsm: np.ndarray, gsd: float) -> np.ndarray:
+    """Upward unit normals (NED) from the DSM with the smaller one-sided difference."""
+
+    def grad(axis):
+        fwd = np.diff(dsm, axis=axis, append=np.take(dsm, [-1], axis=axis)) / gsd
+        bwd = np.diff(dsm, axis=axis, prepend=np.take(dsm, [0], axis=axis)) / gsd
+        return np.where(np.abs(fwd) < np.abs(bwd), fwd, bwd)
+
+    dh_dsouth = grad(0)  # rows run south
+    dh_deast = grad(1)
+    n = np.stack([dh_dsouth, -dh_deast, -np.ones_like(dsm)], axis=-1)  # (-dh/dn, -dh/de, -1)
+    return (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
+
+
+def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, bisection_steps: int = 10,
+           sky_rgb=(0.62, 0.72, 0.85)) -> RenderResult:
+    """Render ``pose`` over ``terrain`` (see module doc). Pure computation, no I/O."""
+    import torch
+
+    k = pose.intrinsics
+    v, u = torch.meshgrid(torch.arange(k.height, dtype=torch.float32), torch.arange(k.width, dtype=torch.float32), indexing="ij")
+    rays_c = torch.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, torch.ones_like(u)], dim=-1).reshape(-1, 3)
+    R_nc = torch.from_numpy(np.asarray(pose.R_nc, dtype=np.float32))
+    rays = rays_c @ R_nc.T
+    c = torch.from_numpy(np.asarray(pose.p_ned, dtype=np.float32))
+    t_hit, facade, ta = cast(terrain, c, rays, bisection_steps, facade_tolerance_m)
+    return _shade(terrain, c, rays, t_hit, facade, ta, k, sky_rgb)
+
+
+def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3):
+    """March ``rays`` (``[N, 3]`` NED, unit optical-axis component) from ``c`` (NED).
+
+    Returns (t_hit ``[N]`` with ``inf`` for no hit, facade ``[N]`` bool, t_above ``[N]``:
+    the last parameter known above the surface, used to find the crossed cell boundary).
+    """
+    import torch
+
+    n_rays = rays.shape[0]
+    dn, de, dd = rays[:, 0], rays[:, 1], rays[:, 2]
+    down = dd > 1e-6
+    safe_dd = torch.where(down, dd, torch.ones_like(dd))
+    # parameters where the ray is at the top / bottom of the height slab (height = -d)
+    t_top = ((-terrain.h_max - 0.01 - c[2]) / safe_dd).clamp_(min=0.0)
+    t_bot = (-terrain.h_min - c[2]) / safe_dd
+    horiz = torch.sqrt(dn * dn + de * de).clamp_(min=1e-9)
+    coarse_len = terrain.coarse_factor * terrain.gsd
+    dt_c = torch.minimum(coarse_len / horiz, (t_bot - t_top).clamp(min=1e-6))
+    n_coarse = torch.ceil((t_bot - t_top) / dt_c).clamp_(min=1).long()
+    n_coarse = torch.where(down, n_coarse, torch.zeros_like(n_coarse))
+    max_steps = int(n_coarse.max().item()) if n_rays else 0
+
+    t_hit = torch.full((n_rays,), float("inf"))
+    t_above = torch.full((n_rays,), float("inf"))
+    if max_steps == 0:
+        return t_hit, torch.zeros(n_rays, dtype=torch.bool), t_above
+    ks = torch.arange(max_steps, dtype=torch.float32)
+    t0 = t_top[:, None] + dt_c[:, None] * ks[None, :]  # [N, K] segment starts
+    t1 = torch.minimum(t0 + dt_c[:, None], t_bot[:, None])
+    valid = ks[None, :] < n_coarse[:, None].float()
+    cmax = terrain.coarse_at(c[0] + t0 * dn[:, None], c[1] + t0 * de[:, None])
+    h_end = -(c[2] + t1 * dd[:, None])
+    candidate = valid & (h_end <= cmax)
+    # the last segment always reaches the lowest surface: make it a candidate
+    last = (n_coarse - 1).clamp(min=0)
+    candidate[torch.arange(n_rays), last] |= down
+
+    n_fine = int(np.ceil(1.5 * terrain.coarse_factor)) + 1
+    fine_k = torch.arange(1, n_fine + 1, dtype=torch.float32) / n_fine
+    active = down.clone()
+    while True:
+        idx = torch.nonzero(active & candidate.any(dim=1)).squeeze(1)
+        if idx.numel() == 0:
+            break
+        first = torch.argmax(candidate[idx].float(), dim=1)
+        seg_t0 = t0[idx, first]
+        seg_t1 = t1[idx, first]
+        candidate[idx, first] = False
+        ts = seg_t0[:, None] + (seg_t1 - seg_t0)[:, None] * fine_k[None, :]
+        r = rays[idx]
+        below = -(c[2] + ts * r[:, 2:3]) <= terrain.height_at(c[0] + ts * r[:, 0:1], c[1] + ts * r[:, 1:2])
+        found = below.any(dim=1)
+        if found.any():
+            fi = torch.argmax(below.float(), dim=1)
+            hit_rows = idx[found]
+            f = fi[found]
+            tb = ts[found, f]
+            prev = ts[found, (f - 1).clamp(min=0)]
+            ta = torch.where(f > 0, prev, seg_t0[found])
+            t_hit[hit_rows] = tb
+            t_above[hit_rows] = ta
+            active[hit_rows] = False
+    hit = torch.isfinite(t_hit)
+    idx = torch.nonzero(hit).squeeze(1)
+    ta, tb, r = t_above[idx], t_hit[idx], rays[idx]
+    for _ in range(bisection_steps):
+        tm = 0.5 * (ta + tb)
+        below = -(c[2] + tm * r[:, 2]) <= terrain.height_at(c[0] + tm * r[:, 0], c[1] + tm * r[:, 1])
+        tb = torch.where(below, tm, tb)
+        ta = torch.where(below, ta, tm)
+    # a roof/ground hit: the ray meets the surface height; a facade hit: it is well below it
+    gap = terrain.height_at(c[0] + tb * r[:, 0], c[1] + tb * r[:, 1]) + (c[2] + tb * r[:, 2])
+    is_facade = gap > facade_tolerance_m
+    # a facade hit sits on the cell boundary: report the point where the ray enters the wall
+    t_hit[idx] = torch.where(is_facade, ta, tb)
+    t_above[idx] = ta
+    facade = torch.zeros(n_rays, dtype=torch.bool)
+    facade[idx] = is_facade
+    return t_hit, facade, t_above
+
+
+def _shade(terrain: Terrain, c, rays, t_hit, facade, t_above, k, sky_rgb) -> RenderResult:
+    import torch
+
+    n_rays = rays.shape[0]
+    rgb = torch.empty((n_rays, 3))
+    rgb[:] = torch.tensor(sky_rgb)
+    normal = torch.zeros((n_rays, 3))
+    hit = torch.isfinite(t_hit)
+
+    top = hit & ~facade
+    idx = torch.nonzero(top).squeeze(1)
+    if idx.numel():
+        p = c + t_hit[idx, None] * rays[idx]
+        rgb[idx] = _bilinear_rgb(terrain, p[:, 0], p[:, 1])
+        row, col = terrain.cell_rc(p[:, 0], p[:, 1])
+        normal[idx] = terrain.normal_flat[row * terrain.width_px + col]
+
+    idx = torch.nonzero(facade).squeeze(1)
+    if idx.numel():
+        r = rays[idx]
+        p = c + t_hit[idx, None] * r
+        # the wall's cell lies a little beyond the entry point along the ray
+        p_in = p + r * (0.25 * terrain.gsd / torch.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2).clamp(min=1e-6))[:, None]
+        p_out = p - r * (0.25 * terrain.gsd / torch.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2).clamp(min=1e-6))[:, None]
+        row_b, col_b = terrain.cell_rc(p_in[:, 0], p_in[:, 1])
+        row_a, col_a = terrain.cell_rc(p_out[:, 0], p_out[:, 1])
+        cell_b = row_b * terrain.width_px + col_b
+        col_changed = col_a != col_b
+        n_face = torch.zeros((idx.numel(), 3))
+        n_face[:, 1] = torch.where(col_changed, -torch.sign(r[:, 1]), torch.zeros_like(r[:, 1]))
+        n_face[:, 0] = torch.where(col_changed, torch.zeros_like(r[:, 0]), -torch.sign(r[:, 0]))
+        n_face = n_face / n_face.norm(dim=1, keepdim=True).clamp(min=1e-6)
+        normal[idx] = n_face
+        base = torch.where(terrain.has_facade[cell_b][:, None], terrain.facade_flat[cell_b], terrain.rgb_flat[cell_b])
+        # floors and windows, counted from the ground in front of the wall
+        ground = terrain.dsm_flat[row_a * terrain.width_px + col_a]
+        z = -p[:, 2] - ground
+        along = torch.where(col_changed, p[:, 0], p[:, 1])
+        floor_frac = torch.remainder(z / FLOOR_HEIGHT_M, 1.0)
+        bay_frac = torch.remainder(along / BAY_WIDTH_M, 1.0)
+        window = (floor_frac > 0.3) & (floor_frac < 0.78) & (bay_frac > 0.2) & (bay_frac < 0.8) & (z > 1.0)
+        window &= terrain.has_facade[cell_b]
+        glass = torch.tensor([0.22, 0.27, 0.33])
+        colour = torch.where(window[:, None], 0.75 * glass + 0.25 * base, base)
+        lambert = (n_face @ (-terrain.sun_ned)).clamp(min=0.0)
+        rgb[idx] = colour * (0.55 + 0.6 * lambert)[:, None]
+
+    depth = torch.where(hit, t_hit, torch.full_like(t_hit, float("inf")))
+    h, w = k.height, k.width
+    return RenderResult(
+        rgb=(rgb.clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).reshape(h, w, 3).numpy(),
+        depth_m=depth.reshape(h, w).numpy().astype(np.float32),
+        normal_ned=normal.reshape(h, w, 3).numpy(),
+        facade=facade.reshape(h, w).numpy(),
+    )
+
+
+def _bilinear_rgb(terrain: Terrain, north, east):
+    import torch
+
+    x = (east - terrain.east_min) / terrain.gsd - 0.5
+    y = (terrain.north_max - north) / terrain.gsd - 0.5
+    x0 = torch.floor(x)
+    y0 = torch.floor(y)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    x0 = x0.long()
+    y0 = y0.long()
+    w = terrain.width_px
+
+    def at(yy, xx):
+        return terrain.rgb_flat[yy.clamp(0, terrain.height_px - 1) * w + xx.clamp(0, w - 1)]
+
+    top = at(y0, x0) * (1 - fx) + at(y0, x0 + 1) * fx
+    bottom = at(y0 + 1, x0) * (1 - fx) + at(y0 + 1, x0 + 1) * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def view_window(pose: CameraPose, origin, gsd_m: float, ground_h_m: float = 0.0, top_h_m: float = 120.0,
+                max_range_m: float = 1500.0, margin_m: float = 10.0):
+    """The north-up :class:`GroundWindow` a frame from ``pose`` can see (m).
+
+    The image border rays are cut with the planes at heights ``ground_h_m`` and
+    ``top_h_m`` (up); rays that do not reach the ground within ``max_range_m``
+    (horizontal) are cut there.
+    """
+    from sim.camera.model import pixel_rays_ned
+    from sim.world.georef import GroundWindow
+
+    k = pose.intrinsics
+    border_u = np.concatenate([np.linspace(0, k.width - 1, 9), np.full(9, k.width - 1), np.linspace(0, k.width - 1, 9), np.zeros(9)])
+    border_v = np.concatenate([np.zeros(9), np.linspace(0, k.height - 1, 9), np.full(9, k.height - 1), np.linspace(0, k.height - 1, 9)])
+    rays = pixel_rays_ned(pose, border_u - 0.5 * np.sign(border_u - k.cx), border_v - 0.5 * np.sign(border_v - k.cy))
+    c = pose.p_ned
+    pts = [c[:2]]
+    for h in (ground_h_m, top_h_m):
+        t = (-h - c[2]) / np.where(rays[:, 2] > 1e-9, rays[:, 2], np.nan)
+        horiz = np.hypot(rays[:, 0], rays[:, 1])
+        t_max = max_range_m / np.maximum(horiz, 1e-9)
+        t = np.where(np.isfinite(t) & (t > 0), np.minimum(t, t_max), t_max)
+        pts.append(c[:2] + t[:, None] * rays[:, :2])
+    pts = np.vstack(pts)
+    n0, e0 = pts.min(axis=0) - margin_m
+    n1, e1 = pts.max(axis=0) + margin_m
+    return GroundWindow.covering(origin, float(n0), float(n1), float(e0), float(e1), gsd_m)
+
+
+def render_view(source, pose: CameraPose, variant: str = "drone", gsd_m: float = 0.5, max_range_m: float = 1500.0) -> RenderResult:
+    """Read the terrain a frame sees from ``source`` and render it (convenience)."""
+    from sim.world.appearance import CAPTURES
+
+    window = view_window(pose, source.origin, gsd_m, max_range_m=max_range_m)
+    terrain = Terrain(source.read(window, variant), sun_ned=sun_vector_ned(CAPTURES[variant]))
+    return render(terrain, pose)
+
+
+def sun_vector_ned(style) -> np.ndarray:
+    """Unit vector from the sun towards the ground (NED) of a capture style."""
+    az = np.radians(style.sun_azimuth_deg)
+    el = np.radians(style.sun_elevation_deg)
+    towards_sun = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+    return -towards_sun

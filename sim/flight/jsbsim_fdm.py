@@ -1,0 +1,149 @@
+"""A thin, quiet JSBSim wrapper: load an airframe, start in the air, read truth rows.
+
+JSBSim properties are in feet/degrees; conversion to SI happens here and only here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+from collections.abc import Iterator
+
+import numpy as np
+
+from navfuse.records import TRUTH_DTYPE, GeoOrigin
+from sim.flight.frames import quaternion_from_rotation, rotation_from_euler, rotation_ned_to_ecef
+
+FT_M = 0.3048
+G0_MPS2 = 9.80665  # JSBSim's StandardGravity (32.174049 ft/s²) in m/s²
+
+#: Properties read every step, in the column order of a raw truth row.
+RAW_PROPERTIES = (
+    "simulation/sim-time-sec",
+    "position/lat-geod-rad",
+    "position/long-gc-rad",
+    "position/geod-alt-ft",
+    "velocities/v-north-fps",
+    "velocities/v-east-fps",
+    "velocities/v-down-fps",
+    "attitude/phi-rad",
+    "attitude/theta-rad",
+    "attitude/psi-rad",
+    "velocities/pi-rad_sec",
+    "velocities/qi-rad_sec",
+    "velocities/ri-rad_sec",
+    "accelerations/Nx",
+    "accelerations/Ny",
+    "accelerations/Nz",
+    "position/h-agl-ft",
+    "velocities/vt-fps",
+)
+RAW_WIDTH = len(RAW_PROPERTIES)
+
+
+@contextlib.contextmanager
+def _quiet_stdio() -> Iterator[None]:
+    """Silence JSBSim's C++ banner and load messages (they go to the process's fd 1/2)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
+def load_fdm(airframe: str, dt_s: float):
+    """A ``jsbsim.FGFDMExec`` with ``airframe`` loaded from the bundled aircraft, output off."""
+    import jsbsim
+
+    with _quiet_stdio():
+        fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+        fdm.set_debug_level(0)
+        if not fdm.load_model(airframe):
+            raise ValueError(f"JSBSim could not load airframe {airframe!r}")
+    fdm.disable_output()
+    fdm.set_dt(dt_s)
+    return fdm
+
+
+def set_initial_conditions(
+    fdm, origin: GeoOrigin, p_ne_m: tuple[float, float], h_agl_m: float, speed_mps: float, heading_rad: float
+) -> None:
+    """Place the vehicle at north/east ``p_ne_m`` from ``origin``, ``h_agl_m`` above flat terrain."""
+    lat, lon, _ = origin.to_geodetic(np.array([p_ne_m[0], p_ne_m[1], 0.0]))
+    fdm["ic/lat-geod-deg"] = float(lat)
+    fdm["ic/long-gc-deg"] = float(lon)
+    fdm["ic/terrain-elevation-ft"] = origin.h_m / FT_M
+    fdm["ic/h-agl-ft"] = h_agl_m / FT_M
+    fdm["ic/vt-fps"] = speed_mps / FT_M
+    fdm["ic/psi-true-deg"] = math.degrees(heading_rad)
+
+
+def set_atmosphere(fdm, wind, jsbsim_seed: int, turbulence_seed: int) -> None:
+    """Steady wind (NED m/s) and Milspec/Dryden turbulence; seeds for JSBSim's own draws."""
+    fdm["simulation/randomseed"] = jsbsim_seed
+    fdm["atmosphere/randomseed"] = turbulence_seed
+    fdm["atmosphere/wind-north-fps"] = wind.north_mps / FT_M
+    fdm["atmosphere/wind-east-fps"] = wind.east_mps / FT_M
+    fdm["atmosphere/wind-down-fps"] = wind.down_mps / FT_M
+    turb = wind.turbulence
+    if turb.severity > 0 and turb.windspeed_at_20ft_mps > 0:
+        fdm["atmosphere/turb-type"] = 3
+        fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = turb.windspeed_at_20ft_mps / FT_M
+        fdm["atmosphere/turbulence/milspec/severity"] = turb.severity
+    else:
+        fdm["atmosphere/turb-type"] = 0
+
+
+def read_raw_row(fdm, out: np.ndarray) -> None:
+    """Fill ``out`` (length :data:`RAW_WIDTH`) with the current values of :data:`RAW_PROPERTIES`."""
+    for i, name in enumerate(RAW_PROPERTIES):
+        out[i] = fdm[name]
+
+
+def raw_to_truth(raw: np.ndarray, origin: GeoOrigin, *, t_offset_s: float = 0.0) -> np.ndarray:
+    """Convert raw rows ``[n, RAW_WIDTH]`` (JSBSim units, local frame) to ``TRUTH_DTYPE`` (SI, origin NED).
+
+    Specific force is taken at the centre of gravity: ``f_b = g0 (Nx, Ny, −Nz)``.
+    """
+    n = len(raw)
+    truth = np.zeros(n, dtype=TRUTH_DTYPE)
+    if n == 0:
+        return truth
+    lat_rad, lon_rad, alt_m = raw[:, 1], raw[:, 2], raw[:, 3] * FT_M
+    truth["t"] = raw[:, 0] - t_offset_s
+    truth["lat_deg"] = np.degrees(lat_rad)
+    truth["lon_deg"] = np.degrees(lon_rad)
+    truth["alt_m"] = alt_m
+    truth["p_ned"] = origin.to_ned(truth["lat_deg"], truth["lon_deg"], alt_m)
+    r_en0 = rotation_ned_to_ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg))
+    r_n0n = np.einsum("ji,njk->nik", r_en0, rotation_ned_to_ecef(lat_rad, lon_rad))
+    v_local = raw[:, 4:7] * FT_M
+    truth["v_ned"] = np.einsum("nij,nj->ni", r_n0n, v_local)
+    r_nb_local = rotation_from_euler(raw[:, 7], raw[:, 8], raw[:, 9])
+    truth["q_nb"] = quaternion_from_rotation(np.einsum("nij,njk->nik", r_n0n, r_nb_local))
+    truth["omega_ib_b"] = raw[:, 10:13]
+    truth["f_b"] = G0_MPS2 * np.stack([raw[:, 13], raw[:, 14], -raw[:, 15]], axis=-1)
+    truth["h_agl_m"] = raw[:, 16] * FT_M
+    truth["airspeed_mps"] = raw[:, 17] * FT_M
+    return truth
+
+
+def make_quaternions_continuous(q: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+    """Flip signs of ``q`` ``[n, 4]`` in place so consecutive quaternions have a positive dot product."""
+    if len(q) == 0:
+        return q
+    dots = np.einsum("ni,ni->n", q[1:], q[:-1])
+    first = 1.0 if previous is None or float(np.dot(q[0], previous)) >= 0 else -1.0
+    signs = np.concatenate([[first], np.where(dots < 0, -1.0, 1.0)])
+    q *= np.cumprod(signs)[:, None]
+    return q
