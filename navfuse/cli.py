@@ -32,6 +32,9 @@ def version() -> None:
 
 
 # --- command registration (one line per command module) ---------------------------
+from navfuse.commands import fly as _fly  # noqa: E402
+
+app.command("fly")(_fly.fly)
 
 
 def main() -> None:
