@@ -77,6 +77,7 @@ class Link:
         self._backoff_s = config.backoff_initial_s
         self._next_attempt = -float("inf")
         self._ever_open = False
+        self._last_sent: str | None = None
 
     # ------------------------------------------------------------------ state
     def _ensure_open(self) -> bool:
@@ -102,6 +103,7 @@ class Link:
         self._backoff_s = min(2.0 * self._backoff_s, self.config.backoff_max_s)
 
     def _fail(self, reason: str) -> None:
+        self._last_sent = None
         try:
             self.transport.close()
         except OSError:
@@ -125,11 +127,20 @@ class Link:
             self.stats.dropped[name] += 1
             self.stats.drop_reasons["no_peer"] += 1
             return False
+        except ConnectionRefusedError as exc:
+            # UDP: the ICMP "port unreachable" answers the previous datagram, lost too.
+            if self._last_sent is not None and self.stats.sent[self._last_sent] > 0:
+                self.stats.sent[self._last_sent] -= 1
+                self.stats.dropped[self._last_sent] += 1
+            self.stats.dropped[name] += 1
+            self._fail(type(exc).__name__)
+            return False
         except OSError as exc:
             self.stats.dropped[name] += 1
             self._fail(type(exc).__name__)
             return False
         self.stats.sent[name] += 1
+        self._last_sent = name
         return True
 
     def read_bytes(self) -> bytes:

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
 from navfuse.mavlink.config import LinkConfig, OutputConfig
 from navfuse.mavlink.link import Link
+from navfuse.mavlink.pacing import Pacer
 from navfuse.mavlink.profiles import ProfileEncoder
 from navfuse.records import NavEstimate
 
@@ -56,3 +61,44 @@ class Streamer:
         for name in names:
             self.link.send(self.encoder.encode(name, est, derived))
         return names
+
+
+@dataclass
+class StreamReport:
+    """What a streaming run did: estimates published, scenario and wall time, pacing, link counts."""
+
+    estimates: int
+    scenario_s: float
+    wall_s: float
+    max_lateness_s: float
+    link: dict
+
+    def as_dict(self) -> dict:
+        return {
+            "estimates": self.estimates,
+            "scenario_s": self.scenario_s,
+            "wall_s": self.wall_s,
+            "max_lateness_s": self.max_lateness_s,
+            "link": self.link,
+        }
+
+
+def run_stream(
+    estimates: Iterable[NavEstimate],
+    streamer: Streamer,
+    pacer: Pacer,
+    after_each: Callable[[NavEstimate], None] | None = None,
+) -> StreamReport:
+    """Publish every estimate at its pace. Link failures are counted, never raised."""
+    wall0 = time.monotonic()
+    count, t_first, t_last = 0, None, None
+    for est in estimates:
+        pacer.wait_until(est.t)
+        streamer.publish(est)
+        if after_each is not None:
+            after_each(est)
+        count += 1
+        t_first = est.t if t_first is None else t_first
+        t_last = est.t
+    scenario_s = 0.0 if t_first is None else float(t_last - t_first)
+    return StreamReport(count, scenario_s, time.monotonic() - wall0, pacer.max_lateness_s, streamer.link.stats.as_dict())

@@ -1,0 +1,245 @@
+"""The stream over loopback: rates, signing, link loss and recovery, transports."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import pytest
+
+from navfuse.mavlink.config import LinkConfig, OutputConfig, PacingConfig
+from navfuse.mavlink.pacing import Pacer
+from navfuse.mavlink.streamer import Streamer, run_stream
+from navfuse.mavlink.transport import parse_url
+
+from .conftest import Receiver, circling_estimates
+
+RATES_ALL = {
+    "HEARTBEAT": 1.0,
+    "GPS_INPUT": 5.0,
+    "ODOMETRY": 30.0,
+    "VISION_POSITION_ESTIMATE": 30.0,
+    "SET_GPS_GLOBAL_ORIGIN": 0.2,
+    "GLOBAL_POSITION_SENSOR": 5.0,
+    "GLOBAL_POSITION_INT": 10.0,
+    "ATTITUDE": 10.0,
+}
+
+
+def stream_afap(receiver: Receiver, duration_s: float, rate_hz: float, output: OutputConfig, **link):
+    streamer = Streamer.open(output, LinkConfig(url=f"udpout:127.0.0.1:{receiver.port}", **link))
+    report = run_stream(
+        circling_estimates(duration_s, rate_hz), streamer, Pacer(PacingConfig(mode="afap")), lambda _e: receiver.poll()
+    )
+    receiver.poll(wait_s=0.2)
+    streamer.link.close()
+    return report
+
+
+def counts(messages) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for m in messages:
+        out[m.get_type()] = out.get(m.get_type(), 0) + 1
+    return out
+
+
+def test_every_message_arrives_at_its_rate_within_5_percent_over_20_s(receiver):
+    stream_afap(receiver, 20.0, 100.0, OutputConfig(profile="all"))
+    got = counts(receiver.messages)
+    for name, rate in RATES_ALL.items():
+        assert got.get(name, 0) == pytest.approx(rate * 20.0, rel=0.05), name
+
+
+def test_configured_rates_hold_when_estimates_arrive_at_an_odd_rate(receiver):
+    output = OutputConfig(profile="ardupilot-extnav", rates_hz={"ODOMETRY": 50.0, "GPS_INPUT": 4.0})
+    stream_afap(receiver, 20.0, 137.0, output)
+    got = counts(receiver.messages)
+    assert got["ODOMETRY"] == pytest.approx(1000, rel=0.05)
+    assert got["GPS_INPUT"] == pytest.approx(80, rel=0.05)
+    assert got["HEARTBEAT"] == pytest.approx(20, rel=0.05)
+
+
+def test_ids_in_every_packet_are_the_configured_system_and_component(receiver):
+    stream_afap(receiver, 2.0, 50.0, OutputConfig(profile="px4-extnav", system_id=42, component_id=198))
+    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in receiver.messages} == {(42, 198)}
+
+
+def write_key(path, passphrase: str):
+    path.write_text(passphrase + "\n")
+    return path
+
+
+def test_signed_stream_is_accepted_with_the_right_key(tmp_path):
+    from navfuse.mavlink.signing import load_key
+
+    key_file = write_key(tmp_path / "key", "correct horse battery staple")
+    r = Receiver(key=load_key(key_file))
+    try:
+        stream_afap(r, 3.0, 50.0, OutputConfig(profile="gcs"), signing_key_file=key_file)
+        assert counts(r.messages)["GLOBAL_POSITION_INT"] == 30
+        assert r.mav.signing.goodsig_count == len(r.messages) and r.mav.signing.badsig_count == 0
+    finally:
+        r.close()
+
+
+def test_signed_stream_is_rejected_with_a_wrong_key(tmp_path):
+    from navfuse.mavlink.signing import load_key
+
+    key_file = write_key(tmp_path / "key", "correct horse battery staple")
+    r = Receiver(key=load_key(write_key(tmp_path / "other", "wrong key")))
+    try:
+        stream_afap(r, 3.0, 50.0, OutputConfig(profile="gcs"), signing_key_file=key_file)
+        assert r.messages == []
+        assert r.mav.signing.badsig_count == 30 + 30 + 3  # GLOBAL_POSITION_INT, ATTITUDE, HEARTBEAT
+    finally:
+        r.close()
+
+
+def test_signing_key_file_of_64_hex_characters_is_the_raw_key(tmp_path):
+    from navfuse.mavlink.signing import load_key
+
+    (tmp_path / "k").write_text("ab" * 32)
+    assert load_key(tmp_path / "k") == bytes([0xAB] * 32)
+
+
+def test_link_loss_udp_receiver_gone_5_s_stream_resumes_and_estimator_never_pauses():
+    receiver = Receiver()
+    port = receiver.port
+    rate_hz, duration_s, gone_at, back_at = 100.0, 8.0, 1.0, 6.0
+    events: dict[str, float] = {}
+
+    def vanish_and_return():
+        time.sleep(gone_at)
+        receiver.poll()
+        events["before"] = len(receiver.messages)
+        receiver.close()
+        time.sleep(back_at - gone_at)
+        receiver.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        receiver.sock.bind(("127.0.0.1", port))
+        receiver.sock.setblocking(False)
+        events["back"] = time.monotonic()
+
+    streamer = Streamer.open(OutputConfig(profile="gcs"), LinkConfig(url=f"udpout:127.0.0.1:{port}", backoff_max_s=1.0))
+    arrivals: list[float] = []
+
+    def drain(_est):
+        if "back" in events:
+            before = len(receiver.messages)
+            receiver.poll()
+            arrivals.extend([time.monotonic()] * (len(receiver.messages) - before))
+
+    thread = threading.Thread(target=vanish_and_return)
+    t_start = time.monotonic()
+    thread.start()
+    report = run_stream(circling_estimates(duration_s, rate_hz), streamer, Pacer(PacingConfig(mode="realtime")), drain)
+    thread.join()
+    receiver.close()
+    link = report.link
+    assert report.estimates == 800 and report.max_lateness_s < 0.05  # estimator ran on, on time
+    assert report.wall_s == pytest.approx(duration_s, abs=0.2)
+    assert events["before"] > 0 and arrivals, "stream did not resume"
+    assert arrivals[0] - events["back"] < 1.0 + 0.2  # within the back-off ceiling
+    total_rate = 10 + 10 + 1  # GLOBAL_POSITION_INT, ATTITUDE, HEARTBEAT
+    assert link["sent_total"] + link["dropped_total"] == pytest.approx(total_rate * duration_s, abs=3)
+    # 5 s away, plus up to one back-off ceiling (1 s) before the link is tried again
+    assert 0.9 * total_rate * 5.0 <= link["dropped_total"] <= total_rate * 6.2
+    assert link["outages"] >= 1 and link["reopened"] >= 1
+    assert time.monotonic() - t_start < duration_s + 1.0
+
+
+def test_link_loss_tcp_server_closes_and_returns_stream_reconnects():
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listener.bind(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+    listener.listen(1)
+    received = {"first": 0, "second": 0}
+
+    def serve():
+        for phase, hold_s in (("first", 1.0), ("second", 1.5)):
+            listener.settimeout(3.0)
+            conn, _ = listener.accept()
+            conn.settimeout(0.05)
+            end = time.monotonic() + hold_s
+            while time.monotonic() < end:
+                try:
+                    received[phase] += len(conn.recv(65536))
+                except TimeoutError:
+                    pass
+            conn.close()
+            if phase == "first":
+                time.sleep(1.0)  # nobody accepts; the client's reconnects are refused or pending
+
+    thread = threading.Thread(target=serve)
+    thread.start()
+    streamer = Streamer.open(OutputConfig(profile="gcs"), LinkConfig(url=f"tcp:127.0.0.1:{port}", backoff_max_s=0.4))
+    report = run_stream(circling_estimates(4.0, 100.0), streamer, Pacer(PacingConfig(mode="realtime")))
+    thread.join()
+    listener.close()
+    streamer.link.close()
+    assert received["first"] > 0 and received["second"] > 0
+    assert report.link["outages"] >= 1 and report.link["reopened"] >= 1 and report.link["dropped_total"] > 0
+    assert report.estimates == 400 and report.max_lateness_s < 0.05
+
+
+def test_sending_with_nobody_listening_counts_drops_and_never_raises():
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()  # nothing listens on this port now
+    streamer = Streamer.open(OutputConfig(profile="gcs"), LinkConfig(url=f"udpout:127.0.0.1:{port}"))
+    report = run_stream(circling_estimates(1.0, 50.0), streamer, Pacer(PacingConfig(mode="afap")))
+    assert report.estimates == 50
+    assert report.link["sent_total"] <= 1  # the last datagram, whose ICMP error had no later send to report it
+    assert report.link["sent_total"] + report.link["dropped_total"] == 10 + 10 + 1
+
+
+@pytest.mark.parametrize(
+    ("url", "kind", "host", "port"),
+    [("udpout:127.0.0.1:14550", "udpout", "127.0.0.1", 14550), ("udpin:127.0.0.1:14551", "udpin", "127.0.0.1", 14551), ("tcp:localhost:5760", "tcp", "localhost", 5760)],
+)
+def test_connection_strings_parse_like_pymavlink(url, kind, host, port):
+    endpoint = parse_url(url)
+    assert (endpoint.kind, endpoint.host, endpoint.port) == (kind, host, port)
+
+
+def test_serial_connection_string_with_baud():
+    endpoint = parse_url("/dev/ttyUSB0,921600")
+    assert (endpoint.kind, endpoint.device, endpoint.baud) == ("serial", "/dev/ttyUSB0", 921600)
+
+
+def test_remote_host_needs_allow_remote():
+    with pytest.raises(ValueError, match="not loopback"):
+        LinkConfig(url="udpout:192.168.1.10:14550")
+    assert LinkConfig(url="udpout:192.168.1.10:14550", allow_remote=True).allow_remote
+
+
+def test_unplugged_serial_device_is_retried_not_raised(tmp_path):
+    streamer = Streamer.open(OutputConfig(profile="gcs"), LinkConfig(url=f"serial:{tmp_path}/ttyNONE:57600"))
+    report = run_stream(circling_estimates(1.0, 50.0), streamer, Pacer(PacingConfig(mode="afap")))
+    assert report.link["sent_total"] == 0 and report.link["dropped_total"] == 10 + 10 + 1
+
+
+def test_udpin_answers_the_peer_that_spoke_first():
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    streamer = Streamer.open(OutputConfig(profile="gcs"), LinkConfig(url=f"udpin:127.0.0.1:{port}"))
+    peer = Receiver()
+    try:
+        estimates = list(circling_estimates(1.0, 50.0))
+        streamer.publish(estimates[0])  # nobody has spoken yet: dropped as no_peer
+        assert streamer.link.stats.drop_reasons["no_peer"] == 3
+        hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 255, 190))
+        peer.sock.sendto(hb, ("127.0.0.1", port))
+        time.sleep(0.05)
+        for est in estimates[1:]:
+            streamer.publish(est)
+        assert counts(peer.poll(wait_s=0.2))["GLOBAL_POSITION_INT"] == 9
+    finally:
+        peer.close()
+        streamer.link.close()
