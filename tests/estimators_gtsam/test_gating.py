@@ -1,0 +1,87 @@
+"""χ² pre-gate, aid-status contents, reset to fixes, divergence recovery."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from estimators_gtsam.replay import initialize_from_truth, replay, truth_fixes
+from navfuse.estimators.base import chi2_threshold
+
+
+def _shifted(fix, origin, d_north_m, d_east_m=0.0):
+    p = origin.to_ned(fix.lat_deg, fix.lon_deg, origin.h_m)
+    lat, lon, _ = origin.to_geodetic(p + np.array([d_north_m, d_east_m, 0.0]))
+    return dataclasses.replace(fix, lat_deg=float(lat), lon_deg=float(lon))
+
+
+def test_single_200m_outlier_is_rejected_and_does_not_move_the_estimate(flight_120s, make_estimator):
+    log = flight_120s
+    est = make_estimator(log)
+    initialize_from_truth(est, log)
+    fixes = [f for f in truth_fixes(log) if f.t < 40.0]
+    outlier_index = next(i for i, f in enumerate(fixes) if abs(f.t - 30.0) < 1e-6)
+    fixes[outlier_index] = _shifted(fixes[outlier_index], log.origin, 200.0)
+    replay(est, log, fixes, until_s=40.0)
+    statuses = [s for s in est.aid_log if s.source == "fix"]
+    outlier = statuses[outlier_index]
+    assert not outlier.fused and outlier.reason == "gate"
+    assert outlier.test_ratio > 100.0
+    assert abs(outlier.innovation[0] - 200.0) < 1.0
+    assert sum(s.fused for s in statuses) == len(statuses) - 1
+    i = int(np.searchsorted(log.truth["t"], 40.0))
+    assert np.hypot(*(est.estimate().p_ned[:2] - log.truth["p_ned"][i][:2])) < 0.5
+    assert est.counters["fix_rejected"] == 1
+
+
+def test_fix_status_reports_innovation_its_variance_and_test_ratio(flight_120s, make_estimator):
+    log = flight_120s
+    est = make_estimator(log)
+    initialize_from_truth(est, log)  # position σ 1 m per axis
+    replay(est, log, until_s=5.0)
+    P_ne = est.estimate().cov[0:2, 0:2]
+    fix = [f for f in truth_fixes(log, sigma_m=2.0) if abs(f.t - 5.0) < 1e-6][0]
+    status = est.feed_fix(_shifted(fix, log.origin, 3.0, -4.0))
+    assert np.allclose(status.innovation, [3.0, -4.0], atol=0.05)
+    assert np.allclose(status.observation_variance, [4.0, 4.0])
+    assert np.allclose(status.innovation_variance, np.diag(P_ne) + 4.0, rtol=0.05)
+    S = P_ne + 4.0 * np.eye(2)
+    expected_ratio = float(status.innovation @ np.linalg.solve(S, status.innovation)) / chi2_threshold(2, 0.99)
+    assert abs(status.test_ratio - expected_ratio) < 0.05 * expected_ratio
+    assert status.fused
+
+
+def test_consistent_rejected_fixes_reset_the_position(flight_120s, make_estimator):
+    log = flight_120s
+    est = make_estimator(log)
+    initialize_from_truth(est, log)
+    # the estimate is 80 m off (started wrong with a confident prior): fixes disagree with it consistently
+    row = log.truth[0]
+    cov = np.diag([1.0] * 3 + [0.01] * 3 + [1e-4] * 3 + [1e-4] * 3 + [1e-6] * 3)
+    est.initialize(float(row["t"]), row["p_ned"] + np.array([80.0, 0.0, 0.0]), row["v_ned"], row["q_nb"], cov)
+    replay(est, log, [f for f in truth_fixes(log) if f.t < 20.0], until_s=20.0)
+    statuses = [s for s in est.aid_log if s.source == "fix"]
+    assert [s.fused for s in statuses[:5]] == [False] * 5
+    assert est.reset_counter == 1
+    assert [e.kind for e in est.events] == ["reset_to_fixes"]
+    assert all(s.fused for s in statuses[5:])
+    i = int(np.searchsorted(log.truth["t"], 20.0))
+    assert np.hypot(*(est.estimate().p_ned[:2] - log.truth["p_ned"][i][:2])) < 1.0
+    assert est.estimate().reset_counter == 1
+
+
+def test_position_sigma_beyond_bound_is_divergence_recovered_by_next_fix(flight_120s, make_estimator):
+    log = flight_120s
+    est = make_estimator(log, max_position_sigma_m=2.0)
+    initialize_from_truth(est, log)  # σ_h = √2 m at start, grows without fixes
+    replay(est, log, aids=("baro",), until_s=30.0)
+    assert est.counters["divergence"] == 1
+    assert est.reset_counter == 0
+    fix = [f for f in truth_fixes(log) if abs(f.t - 30.0) < 1e-6][0]
+    status = est.feed_fix(_shifted(fix, log.origin, 40.0))  # 40 m off: accepted as the recovery fix
+    assert status.fused and status.reason == "recovery"
+    assert est.reset_counter == 1
+    i = int(np.searchsorted(log.truth["t"], 30.0))
+    assert abs(est.estimate().p_ned[0] - (log.truth["p_ned"][i][0] + 40.0)) < 1.0
+    assert [e.kind for e in est.events] == ["divergence", "recovery"]

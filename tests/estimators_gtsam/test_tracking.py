@@ -1,0 +1,67 @@
+"""Tracking truth on an ideal IMU with fixes; the late-fix equivalence."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimators_gtsam.replay import initialize_from_truth, replay, truth_fixes
+
+
+def _horizontal_errors(est, log, every: int = 200):
+    errors = []
+
+    def record(i):
+        if i % every == 0:
+            errors.append(float(np.hypot(*(est.estimate().p_ned[:2] - log.truth["p_ned"][i][:2]))))
+
+    return errors, record
+
+
+def test_tracks_truth_within_half_metre_over_ten_minutes_on_ideal_imu(flight_600s, make_estimator):
+    log = flight_600s
+    est = make_estimator(log)
+    initialize_from_truth(est, log)
+    errors, record = _horizontal_errors(est, log)
+    replay(est, log, truth_fixes(log, every_s=1.0, sigma_m=1.0), on_step=record)
+    assert len(errors) == 600
+    assert max(errors) < 0.5
+    assert est.counters.total() == 0
+    assert len(est.update_times_s) >= 5990  # one update per 10 Hz keyframe
+
+
+def test_estimate_velocity_and_attitude_follow_truth(flight_120s, make_estimator):
+    log = flight_120s
+    est = make_estimator(log)
+    initialize_from_truth(est, log)
+    replay(est, log, truth_fixes(log))
+    nav = est.estimate()
+    truth = log.truth[-1]
+    assert nav.t == float(truth["t"])
+    assert np.linalg.norm(nav.v_ned - truth["v_ned"]) < 0.05
+    # quaternion angle between estimate and truth
+    dot = abs(float(np.dot(nav.q_nb, truth["q_nb"])))
+    assert 2.0 * np.degrees(np.arccos(min(dot, 1.0))) < 0.1
+    assert np.all(np.linalg.eigvalsh(nav.cov) > 0.0)
+
+
+def _run_with_single_fix(log, make_estimator, fix_latency_s: float, until_s: float):
+    """Start 10 m off in north with σ 10 m; one exact fix valid at t = 10 s."""
+    est = make_estimator(log)
+    row = log.truth[0]
+    cov = np.diag([100.0, 100.0, 1.0] + [0.01] * 3 + [1e-4] * 3 + [1e-4] * 3 + [1e-6] * 3)
+    est.initialize(float(row["t"]), row["p_ned"] + np.array([10.0, 0.0, 0.0]), row["v_ned"], row["q_nb"], cov)
+    fix = [f for f in truth_fixes(log, every_s=1.0, sigma_m=1.0, latency_s=fix_latency_s) if abs(f.t - 10.0) < 1e-6]
+    replay(est, log, fix, until_s=until_s)
+    return est
+
+
+def test_fix_one_second_late_gives_the_same_estimate_as_on_time(flight_120s, make_estimator):
+    log = flight_120s
+    on_time = _run_with_single_fix(log, make_estimator, 0.0, until_s=11.25)
+    late = _run_with_single_fix(log, make_estimator, 1.0, until_s=11.25)
+    no_fix = _run_with_single_fix(log, make_estimator, 100.0, until_s=11.25)
+    late_status = [s for s in late.aid_log if s.source == "fix"]
+    assert len(late_status) == 1 and late_status[0].fused
+    p_on, p_late = on_time.estimate().p_ned, late.estimate().p_ned
+    assert np.linalg.norm(p_on - no_fix.estimate().p_ned) > 5.0  # the fix matters
+    assert np.linalg.norm(p_on - p_late) < 0.2
