@@ -1,0 +1,92 @@
+"""Retrieval evaluation exactly as the University-1652 reference code.
+
+For each query, the gallery is ranked by cosine similarity of L2-normalised descriptors
+(descending; ties keep gallery order). Gallery items labelled −1 are junk and removed.
+With ``ngood`` true matches at 0-based ranks r_0 < r_1 < …, the AP is the trapezoid
+``Σ_i (1/ngood)·(p_old + p_i)/2`` with ``p_i = (i+1)/(r_i+1)`` and ``p_old = i/r_i``
+(1 when r_i = 0); the CMC curve is 1 from r_0 on. Queries without a true match add 0 but
+are counted (the reference divides by the number of queries). Recall@K = CMC[K−1];
+Recall@1% = CMC[round(0.01·G)] (the reference's index, G = gallery size).
+
+Memory-bounded: queries are processed in chunks (``chunk`` × G similarities at a time).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+
+def retrieval_metrics(
+    query_desc: torch.Tensor,
+    query_labels: torch.Tensor,
+    gallery_desc: torch.Tensor,
+    gallery_labels: torch.Tensor,
+    ks: Sequence[int] = (1, 5, 10),
+    chunk: int = 1024,
+) -> dict[str, float]:
+    """``{"R@1": …, "R@5": …, "R@10": …, "R@1%": …, "AP": …}`` as fractions in [0, 1]."""
+    keep = gallery_labels != -1
+    gallery_desc, gallery_labels = gallery_desc[keep], gallery_labels[keep]
+    n_gallery = len(gallery_labels)
+    one_percent = min(round(0.01 * n_gallery), n_gallery - 1)
+    cols = sorted(set(k - 1 for k in ks if k <= n_gallery) | {one_percent})
+    cmc_hits = torch.zeros(len(cols), dtype=torch.float64)
+    ap_sum = 0.0
+    cols_t = torch.tensor(cols)
+    positions = torch.arange(n_gallery, dtype=torch.float64)
+    for start in range(0, len(query_labels), chunk):
+        q = query_desc[start : start + chunk]
+        ql = query_labels[start : start + chunk]
+        sim = q.float() @ gallery_desc.float().T
+        order = torch.sort(sim, dim=1, descending=True, stable=True).indices
+        good = (gallery_labels[order] == ql.unsqueeze(1)).to(torch.float64)  # [q, G] in rank order
+        n_good = good.sum(dim=1)
+        first = torch.where(n_good > 0, good.argmax(dim=1), torch.full_like(ql, n_gallery))
+        cmc_hits += (first.unsqueeze(1) <= cols_t.unsqueeze(0)).sum(dim=0).to(torch.float64)
+        cum = good.cumsum(dim=1)  # i+1 at true matches
+        precision = cum / (positions + 1)
+        old = torch.where(positions > 0, (cum - 1) / positions.clamp_min(1), torch.ones_like(cum))
+        ap = ((old + precision) / 2 * good).sum(dim=1) / n_good.clamp_min(1)
+        ap_sum += float(ap.sum())
+    n_query = len(query_labels)
+    out = {f"R@{k}": float(cmc_hits[cols.index(k - 1)]) / n_query for k in ks if k <= n_gallery}
+    out["R@1%"] = float(cmc_hits[cols.index(one_percent)]) / n_query
+    out["AP"] = ap_sum / n_query
+    return out
+
+
+@torch.no_grad()
+def compute_descriptors(model, dataset, batch_size: int = 32, progress: bool = False, desc: str = "describe"):
+    """``(descriptors [N, D], labels [N])`` for a :class:`~mgs2net.data.views.ViewDataset`."""
+    from torch.utils.data import DataLoader
+    from tqdm import tqdm
+
+    from mgs2net.data.views import collate
+
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate)
+    descs, labels = [], []
+    model.eval()
+    for batch in tqdm(loader, desc=desc, disable=not progress, leave=False):
+        descs.append(model(batch["image"], batch.get("depth")).descriptor)
+        labels.append(batch["label"])
+    return torch.cat(descs), torch.cat(labels)
+
+
+def evaluate_split(model, split, image_size: int, depth_source, batch_size: int = 32, progress: bool = False) -> dict:
+    """Both directions of a :class:`~mgs2net.data.university1652.RetrievalSplit`:
+    ``{"drone_to_satellite": metrics, "satellite_to_drone": metrics, "counts": …}``."""
+    from mgs2net.data.views import ViewDataset
+
+    source = depth_source if model.config.uses_depth else None
+    d = {}
+    for name in ("query_drone", "gallery_satellite", "query_satellite", "gallery_drone"):
+        d[name] = compute_descriptors(
+            model, ViewDataset(getattr(split, name), image_size, source), batch_size, progress, name
+        )
+    return {
+        "drone_to_satellite": retrieval_metrics(*d["query_drone"], *d["gallery_satellite"]),
+        "satellite_to_drone": retrieval_metrics(*d["query_satellite"], *d["gallery_drone"]),
+        "counts": {name: len(getattr(split, name)) for name in d},
+    }
