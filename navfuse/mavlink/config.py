@@ -161,3 +161,24 @@ class PacingConfig(_Frozen):
 
     mode: Literal["realtime", "afap"] = "afap"
     speed: float = Field(1.0, gt=0)
+
+
+class InputConfig(_Frozen):
+    """The vehicle input: which messages feed the estimator, and how they scale.
+
+    ``imu_source``: ``auto`` takes the first of HIGHRES_IMU / SCALED_IMU / RAW_IMU
+    that arrives and ignores the others (counted). HIGHRES_IMU is in m/s² and rad/s,
+    SCALED_IMU in mG and mrad/s; RAW_IMU is in sensor counts scaled by
+    ``raw_accel_mps2_per_lsb`` / ``raw_gyro_radps_per_lsb`` (defaults: ArduPilot,
+    which fills RAW_IMU in mG and mrad/s). Barometric altitude from SCALED_PRESSURE
+    uses the ISA with ``qnh_hpa``. ``vehicle_system_id``: messages from any other
+    system are skipped and counted.
+    """
+
+    vehicle_system_id: int = Field(1, ge=1, le=255)
+    imu_source: Literal["auto", "HIGHRES_IMU", "SCALED_IMU", "RAW_IMU"] = "auto"
+    raw_accel_mps2_per_lsb: float = Field(9.80665e-3, gt=0)
+    raw_gyro_radps_per_lsb: float = Field(1.0e-3, gt=0)
+    qnh_hpa: float = Field(1013.25, gt=800, lt=1100)
+    baro_sigma_m: float = Field(0.5, gt=0)
+    heading_sigma_rad: float = Field(0.05, gt=0)

@@ -153,6 +153,16 @@ class Link:
             self._fail(type(exc).__name__)
             return b""
 
+    def read_chunks(self) -> list[bytes]:
+        """Like :meth:`read_bytes`, one chunk per datagram on UDP."""
+        if not self._ensure_open():
+            return []
+        try:
+            return self.transport.read_chunks()
+        except OSError as exc:
+            self._fail(type(exc).__name__)
+            return []
+
     def close(self) -> None:
         if self.is_open:
             try:

@@ -81,8 +81,16 @@ class Transport(ABC):
     @abstractmethod
     def write(self, data: bytes) -> None: ...
 
+    #: Whether reads return whole datagrams (UDP), so a packet never spans two reads.
+    datagrams = False
+
     @abstractmethod
     def read(self) -> bytes: ...
+
+    def read_chunks(self) -> list[bytes]:
+        """What is waiting, one chunk per datagram for UDP (one chunk otherwise)."""
+        data = self.read()
+        return [data] if data else []
 
     @abstractmethod
     def close(self) -> None: ...
@@ -107,16 +115,21 @@ class UdpOut(Transport):
         self.sock.setblocking(False)
         self.sock.connect((self.endpoint.host, self.endpoint.port))
 
+    datagrams = True
+
     def write(self, data: bytes) -> None:
         self.sock.send(data)
 
     def read(self) -> bytes:
+        return b"".join(self.read_chunks())
+
+    def read_chunks(self) -> list[bytes]:
         chunks = []
         while True:
             try:
                 chunks.append(self.sock.recv(65536))
             except (BlockingIOError, InterruptedError):
-                return b"".join(chunks)
+                return chunks
 
     def close(self) -> None:
         self.sock.close()
@@ -126,6 +139,7 @@ class UdpIn(Transport):
     """Listens on HOST:PORT; sends to whoever sent last (as pymavlink's ``udpin``)."""
 
     peer: tuple[str, int] | None = None
+    datagrams = True
 
     def open(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -141,12 +155,15 @@ class UdpIn(Transport):
         self.sock.sendto(data, self.peer)
 
     def read(self) -> bytes:
+        return b"".join(self.read_chunks())
+
+    def read_chunks(self) -> list[bytes]:
         chunks = []
         while True:
             try:
                 data, self.peer = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
-                return b"".join(chunks)
+                return chunks
             except ConnectionRefusedError:  # ICMP from a peer that went away
                 continue
             chunks.append(data)
