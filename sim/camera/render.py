@@ -4,8 +4,8 @@ Every pixel's ray ``p(t) = c + t·r`` (``r`` with unit optical-axis component, s
 *is* the depth along the optical axis) is marched over the DSM:
 
 1. **Coarse**: steps of one coarse cell (``coarse_factor`` DSM cells) horizontally,
-   tested against a max-pooled DSM dilated by one coarse cell. A step whose lowest
-   point (its end: rays descend) lies below that conservative maximum *may* hit.
+   tested against a max-pooled DSM over the ≤ 2×2 coarse cells the step spans. A step
+   whose lowest point (its end: rays descend) lies below that maximum *may* hit.
 2. **Fine**: inside each candidate coarse step, steps of ⅔ DSM cell against the DSM
    itself (nearest cell: buildings are steps), until the first sample below the surface.
 3. **Bisection** between the last sample above and the first below.
@@ -45,7 +45,7 @@ class RenderResult:
 class Terrain:
     """An :class:`OrthoRaster` prepared for ray casting (torch tensors, max-mip)."""
 
-    def __init__(self, raster: OrthoRaster, coarse_factor: int = 16, sun_ned=(-0.4, -0.6, -0.7)) -> None:
+    def __init__(self, raster: OrthoRaster, coarse_factor: int = 4, sun_ned=(-0.4, -0.6, -0.7)) -> None:
         import torch
 
         win = raster.window
@@ -66,11 +66,7 @@ class Terrain:
         self.has_facade = torch.from_numpy((facade.reshape(-1, 3).max(axis=1) > 0))
         self.normal_flat = torch.from_numpy(_dsm_normals(dsm, self.gsd).reshape(-1, 3))
         self.coarse_factor = int(coarse_factor)
-        f = self.coarse_factor
-        pooled = torch.nn.functional.max_pool2d(self.dsm[None, None], kernel_size=f, stride=f, ceil_mode=True)
-        dilated = torch.nn.functional.max_pool2d(pooled, kernel_size=3, stride=1, padding=1)
-        self.coarse = dilated[0, 0].contiguous()
-        self.coarse_flat = self.coarse.reshape(-1)
+        self._build_clearance(dsm)
         sun = np.asarray(sun_ned, dtype=np.float32)
         self.sun_ned = torch.from_numpy(sun / np.linalg.norm(sun))
 
@@ -86,13 +82,43 @@ class Terrain:
         row, col = self.cell_rc(north, east)
         return self.dsm_flat[row * self.width_px + col]
 
-    def coarse_at(self, north, east):
+    def _build_clearance(self, dsm: np.ndarray) -> None:
+        """Per height level, the horizontal distance (m) from each coarse cell to the
+        nearest point of any coarse cell whose maximum height reaches that level."""
+        import cv2
         import torch
 
+        f = self.coarse_factor
+        hc, wc = -(-dsm.shape[0] // f), -(-dsm.shape[1] // f)
+        padded = np.full((hc * f, wc * f), dsm.min(), dtype=np.float32)
+        padded[: dsm.shape[0], : dsm.shape[1]] = dsm
+        coarse_max = padded.reshape(hc, f, wc, f).max(axis=(1, 3))
+        base = float(dsm.min())
+        rel = [0.0, 0.25, 1.0, 2.0, 4.0, 6.0, 9.0, 13.0, 18.0, 25.0, 35.0, 50.0, 70.0, 100.0, 140.0, 200.0]
+        levels = [base + x for x in rel if base + x <= self.h_max + 1.0] or [base]
+        cell_m = f * self.gsd
+        maps = []
+        for lv in levels:
+            free = (coarse_max < lv).astype(np.uint8)
+            if free.all():
+                dist = np.full(free.shape, 1e6, dtype=np.float32)
+            else:
+                dist = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            maps.append(np.clip((dist - np.sqrt(2.0)) * cell_m, 0.0, None).astype(np.float32))
+        self.levels = torch.tensor(levels, dtype=torch.float32)
+        self.clearance = torch.from_numpy(np.stack(maps).reshape(-1))
+        self.coarse_shape = (hc, wc)
+
+    def clearance_at(self, level, north, east):
+        """Safe horizontal run (m) at level index ``level`` (−1: none) from (north, east)."""
+        import torch
+
+        hc, wc = self.coarse_shape
         f = self.coarse_factor * self.gsd
-        col = torch.floor((east - self.east_min) / f).long().clamp_(0, self.coarse.shape[1] - 1)
-        row = torch.floor((self.north_max - north) / f).long().clamp_(0, self.coarse.shape[0] - 1)
-        return self.coarse_flat[row * self.coarse.shape[1] + col]
+        col = torch.floor((east - self.east_min) / f).long().clamp_(0, wc - 1)
+        row = torch.floor((self.north_max - north) / f).long().clamp_(0, hc - 1)
+        value = self.clearance[level.clamp(min=0) * (hc * wc) + row * wc + col]
+        return torch.where(level >= 0, value, torch.zeros_like(value))
 
 
 def _dsm_normals(dsm: np.ndarray, gsd: float) -> np.ndarray:
@@ -109,7 +135,7 @@ def _dsm_normals(dsm: np.ndarray, gsd: float) -> np.ndarray:
     return (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
 
 
-def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, bisection_steps: int = 10,
+def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, bisection_steps: int = 14,
            sky_rgb=(0.62, 0.72, 0.85)) -> RenderResult:
     """Render ``pose`` over ``terrain`` (see module doc). Pure computation, no I/O."""
     import torch
@@ -124,11 +150,11 @@ def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, 
     return _shade(terrain, c, rays, t_hit, facade, ta, k, sky_rgb)
 
 
-def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3):
+def cast(terrain: Terrain, c, rays, bisection_steps: int = 14, facade_tolerance_m: float = 0.3, max_iterations: int = 400):
     """March ``rays`` (``[N, 3]`` NED, unit optical-axis component) from ``c`` (NED).
 
     Returns (t_hit ``[N]`` with ``inf`` for no hit, facade ``[N]`` bool, t_above ``[N]``:
-    the last parameter known above the surface, used to find the crossed cell boundary).
+    the last parameter known above the surface).
     """
     import torch
 
@@ -136,56 +162,40 @@ def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_
     dn, de, dd = rays[:, 0], rays[:, 1], rays[:, 2]
     down = dd > 1e-6
     safe_dd = torch.where(down, dd, torch.ones_like(dd))
-    # parameters where the ray is at the top / bottom of the height slab (height = -d)
     t_top = ((-terrain.h_max - 0.01 - c[2]) / safe_dd).clamp_(min=0.0)
-    t_bot = (-terrain.h_min - c[2]) / safe_dd
+    t_bot = (-terrain.h_min + 0.01 - c[2]) / safe_dd
     horiz = torch.sqrt(dn * dn + de * de).clamp_(min=1e-9)
-    coarse_len = terrain.coarse_factor * terrain.gsd
-    dt_c = torch.minimum(coarse_len / horiz, (t_bot - t_top).clamp(min=1e-6))
-    n_coarse = torch.ceil((t_bot - t_top) / dt_c).clamp_(min=1).long()
-    n_coarse = torch.where(down, n_coarse, torch.zeros_like(n_coarse))
-    max_steps = int(n_coarse.max().item()) if n_rays else 0
+    fine_dt = 0.7 * terrain.gsd / horiz
 
     t_hit = torch.full((n_rays,), float("inf"))
     t_above = torch.full((n_rays,), float("inf"))
-    if max_steps == 0:
-        return t_hit, torch.zeros(n_rays, dtype=torch.bool), t_above
-    ks = torch.arange(max_steps, dtype=torch.float32)
-    t0 = t_top[:, None] + dt_c[:, None] * ks[None, :]  # [N, K] segment starts
-    t1 = torch.minimum(t0 + dt_c[:, None], t_bot[:, None])
-    valid = ks[None, :] < n_coarse[:, None].float()
-    cmax = terrain.coarse_at(c[0] + t0 * dn[:, None], c[1] + t0 * de[:, None])
-    h_end = -(c[2] + t1 * dd[:, None])
-    candidate = valid & (h_end <= cmax)
-    # the last segment always reaches the lowest surface: make it a candidate
-    last = (n_coarse - 1).clamp(min=0)
-    candidate[torch.arange(n_rays), last] |= down
-
-    n_fine = int(np.ceil(1.5 * terrain.coarse_factor)) + 1
-    fine_k = torch.arange(1, n_fine + 1, dtype=torch.float32) / n_fine
-    active = down.clone()
-    while True:
-        idx = torch.nonzero(active & candidate.any(dim=1)).squeeze(1)
+    idx = torch.nonzero(down).squeeze(1)
+    t = t_top[idx]
+    for _ in range(max_iterations):
         if idx.numel() == 0:
             break
-        first = torch.argmax(candidate[idx].float(), dim=1)
-        seg_t0 = t0[idx, first]
-        seg_t1 = t1[idx, first]
-        candidate[idx, first] = False
-        ts = seg_t0[:, None] + (seg_t1 - seg_t0)[:, None] * fine_k[None, :]
         r = rays[idx]
-        below = -(c[2] + ts * r[:, 2:3]) <= terrain.height_at(c[0] + ts * r[:, 0:1], c[1] + ts * r[:, 1:2])
-        found = below.any(dim=1)
-        if found.any():
-            fi = torch.argmax(below.float(), dim=1)
-            hit_rows = idx[found]
-            f = fi[found]
-            tb = ts[found, f]
-            prev = ts[found, (f - 1).clamp(min=0)]
-            ta = torch.where(f > 0, prev, seg_t0[found])
-            t_hit[hit_rows] = tb
-            t_above[hit_rows] = ta
-            active[hit_rows] = False
+        hz = horiz[idx]
+        pn = c[0] + t * r[:, 0]
+        pe = c[1] + t * r[:, 1]
+        h = -(c[2] + t * r[:, 2])
+        level = torch.bucketize(h, terrain.levels, right=True) - 1
+        safe_h = terrain.clearance_at(level, pn, pe)
+        floor_h = terrain.levels[level.clamp(min=0)]
+        drop_h = (h - floor_h).clamp(min=0.0) * hz / r[:, 2]  # horizontal run until the level floor
+        dt = torch.maximum(torch.minimum(safe_h, drop_h) / hz, fine_dt[idx])
+        t_new = torch.minimum(t + dt, t_bot[idx])
+        below = -(c[2] + t_new * r[:, 2]) <= terrain.height_at(c[0] + t_new * r[:, 0], c[1] + t_new * r[:, 1])
+        done = below | (t_new >= t_bot[idx])
+        if done.any():
+            d_idx = idx[done]
+            t_hit[d_idx] = t_new[done]
+            t_above[d_idx] = t[done]
+            keep = ~done
+            idx = idx[keep]
+            t = t_new[keep]
+        else:
+            t = t_new
     hit = torch.isfinite(t_hit)
     idx = torch.nonzero(hit).squeeze(1)
     ta, tb, r = t_above[idx], t_hit[idx], rays[idx]

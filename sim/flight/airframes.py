@@ -7,7 +7,7 @@
   (``fcs/{aileron,elevator,rudder}-cmd-norm`` → 0.75 rad/s per unit). The position,
   velocity and attitude loops are written here, cascaded as in PX4's multicopter
   controller: position P → velocity PID → acceleration → thrust vector and attitude
-  → quaternion attitude P → body rates.
+  → attitude P (per Euler angle) → body rates.
 
 Controllers read position and velocity from the navigation source (truth or estimate);
 attitude, body rates and airspeed come from the airframe's own autopilot sensors
@@ -76,13 +76,13 @@ class C172xController:
 
 
 class F450Controller:
-    """PX4-style cascade for the F450: position P → velocity PID → thrust vector → attitude P → rates."""
+    """PX4-style cascade for the F450: position P → velocity PI → thrust vector → attitude P → rates."""
 
     airframe = "F450"
     default_lookahead_m = 20.0
     default_acceptance_radius_m = 2.0
     switch_on_pass = False
-    control_period_s = 0.005  # attitude loop every JSBSim step at 200 Hz
+    control_period_s = 0.01  # velocity + attitude loops at 100 Hz (JSBSim's rate loop runs every step)
     navigation_period_s = 0.02  # position/velocity from the navigation source at 50 Hz
 
     hover_throttle = 0.42
@@ -96,11 +96,15 @@ class F450Controller:
         self.kp_pos_z = 1.0  # 1/s
         self.kp_vel_xy, self.ki_vel_xy = 1.8, 0.4  # 1/s, 1/s²
         self.kp_vel_z, self.ki_vel_z = 4.0, 2.0
-        self.kp_att = np.array([6.5, 6.5, 2.8])  # 1/s (PX4 MC_ROLL_P, MC_PITCH_P, MC_YAW_P)
+        self.kp_att = (6.5, 6.5, 2.8)  # 1/s (PX4 MC_ROLL_P, MC_PITCH_P, MC_YAW_P)
         self.max_speed_z_mps = 3.0
         self.approach_decel_mps2 = 3.0
-        self._vel_integral = np.zeros(3)
+        self._vel_integral = [0.0, 0.0, 0.0]
         self._yaw_cmd = 0.0
+        self._v_cmd: tuple[float, float, float] | None = None
+        self._cycles = 0
+        self._acc_h_max = GRAVITY_MPS2 * math.tan(self.max_tilt_rad)
+        self.guidance_every = 2  # velocity setpoint from guidance at 50 Hz, the navigation rate
 
     def start(self, fdm) -> None:
         fdm.run_ic()
@@ -108,78 +112,96 @@ class F450Controller:
         fdm["fcs/ScasEngage"] = 1
         fdm["fcs/throttle-cmd-norm"] = self.hover_throttle
         self._yaw_cmd = fdm["attitude/psi-rad"]
+        node = fdm.get_property_manager().get_node
+        self._get_attitude = [node(f"attitude/{a}-rad").get_double_value for a in ("phi", "theta", "psi")]
+        self._get_r = node("velocities/ri-rad_sec").get_double_value
+        self._set_commands = [
+            node(name).set_double_value
+            for name in (
+                "fcs/aileron-cmd-norm",
+                "fcs/elevator-cmd-norm",
+                "fcs/rudder-cmd-norm",
+                "fcs/throttle-cmd-norm",
+                "sensor/imu/gyroZ_rps",
+            )
+        ]
 
-    def velocity_command(self, p_ned: np.ndarray, guidance: WaypointGuidance, h_agl_m: float) -> np.ndarray:
+    def velocity_command(self, p_ned, guidance: WaypointGuidance, h_agl_m: float) -> tuple[float, float, float]:
         """NED velocity setpoint (m/s): along the L1 direction, slowing to pass the waypoint accurately."""
-        p_ne = p_ned[:2]
-        to_l1 = guidance.l1_point(p_ne) - p_ne
-        dist_l1 = float(np.hypot(*to_l1))
+        p_ne = (float(p_ned[0]), float(p_ned[1]))
+        l1 = guidance.l1_point(p_ne)
+        dn, de = l1[0] - p_ne[0], l1[1] - p_ne[1]
+        dist_l1 = math.hypot(dn, de)
         dist_target = guidance.distance_to_target(p_ne)
         approach = math.sqrt(2.0 * self.approach_decel_mps2 * dist_target) + 0.5
         speed = min(self.speed_mps, approach) if not guidance.progress.finished else 0.0
-        v_ne = to_l1 / dist_l1 * speed if dist_l1 > 1e-3 else np.zeros(2)
-        vz = float(np.clip(self.kp_pos_z * (h_agl_m - self.altitude_agl_m), -self.max_speed_z_mps, self.max_speed_z_mps))
-        return np.array([v_ne[0], v_ne[1], vz])
+        vn, ve = (dn / dist_l1 * speed, de / dist_l1 * speed) if dist_l1 > 1e-3 else (0.0, 0.0)
+        vz = _clip(self.kp_pos_z * (h_agl_m - self.altitude_agl_m), self.max_speed_z_mps)
+        return vn, ve, vz
 
     def control(self, fdm, p_ned, v_ned, guidance: WaypointGuidance, h_agl_m: float) -> None:
+        """One cycle of the cascade. Scalar Python on purpose: it runs at 100 Hz inside the stepping loop."""
         dt = self.control_period_s
-        v_cmd = self.velocity_command(p_ned, guidance, h_agl_m)
-        v_err = v_cmd - v_ned
-        kp = np.array([self.kp_vel_xy, self.kp_vel_xy, self.kp_vel_z])
-        ki = np.array([self.ki_vel_xy, self.ki_vel_xy, self.ki_vel_z])
-        self._vel_integral = np.clip(self._vel_integral + v_err * dt, -5.0, 5.0)
-        acc_cmd = kp * v_err + ki * self._vel_integral
-        acc_h_max = GRAVITY_MPS2 * math.tan(self.max_tilt_rad)
-        acc_h = float(np.hypot(acc_cmd[0], acc_cmd[1]))
-        if acc_h > acc_h_max:
-            acc_cmd[:2] *= acc_h_max / acc_h
-        # Thrust vector: specific force needed = a − g; the body −z axis points along it.
-        f_cmd = acc_cmd - np.array([0.0, 0.0, GRAVITY_MPS2])
-        f_norm = float(np.linalg.norm(f_cmd))
-        speed_h = math.hypot(v_cmd[0], v_cmd[1])
-        if speed_h > 2.0:  # face the direction of travel, as a camera-carrying multirotor would
+        self._cycles += 1
+        if self._v_cmd is None or self._cycles % self.guidance_every == 0:
+            self._v_cmd = self.velocity_command(p_ned, guidance, h_agl_m)
+        v_cmd, vi = self._v_cmd, self._vel_integral
+        v_now = (float(v_ned[0]), float(v_ned[1]), float(v_ned[2]))
+        acc = [0.0, 0.0, 0.0]
+        for k in range(3):
+            err = v_cmd[k] - v_now[k]
+            kp, ki = (self.kp_vel_z, self.ki_vel_z) if k == 2 else (self.kp_vel_xy, self.ki_vel_xy)
+            vi[k] = min(max(vi[k] + err * dt, -5.0), 5.0)
+            acc[k] = kp * err + ki * vi[k]
+        acc_h = math.hypot(acc[0], acc[1])
+        if acc_h > self._acc_h_max:
+            acc[0] *= self._acc_h_max / acc_h
+            acc[1] *= self._acc_h_max / acc_h
+        if math.hypot(v_cmd[0], v_cmd[1]) > 2.0:  # face the direction of travel, as a camera-carrying multirotor would
             self._yaw_cmd = math.atan2(v_cmd[1], v_cmd[0])
-        r_nb_cmd = _attitude_from_thrust(-f_cmd / f_norm, self._yaw_cmd)
-        r_nb = _r_nb_from_fdm(fdm)
-        rates = self._attitude_rates(r_nb, r_nb_cmd)
-        throttle = self.hover_throttle * math.sqrt(f_norm / GRAVITY_MPS2)  # thrust ∝ throttle² (propeller)
+        rates, lift_mps2 = self._attitude_loop(fdm, acc)
+        throttle = self.hover_throttle * math.sqrt(lift_mps2 / GRAVITY_MPS2)  # thrust ∝ throttle² (propeller)
         self._apply(fdm, rates, throttle)
 
-    def _attitude_rates(self, r_nb: np.ndarray, r_nb_cmd: np.ndarray) -> np.ndarray:
-        """Body rate setpoint (rad/s) from the attitude error rotation (small-angle vector form)."""
-        r_err = r_nb.T @ r_nb_cmd  # body → commanded body
-        angle_axis = 0.5 * np.array([r_err[2, 1] - r_err[1, 2], r_err[0, 2] - r_err[2, 0], r_err[1, 0] - r_err[0, 1]])
-        return np.clip(self.kp_att * angle_axis, -self.max_rate_rad_s, self.max_rate_rad_s)
+    def _attitude_loop(self, fdm, acc) -> tuple[tuple[float, float, float], float]:
+        """Thrust vector for the NED acceleration ``acc`` → attitude setpoint → body-rate setpoint (rad/s).
 
-    def _apply(self, fdm, rates: np.ndarray, throttle: float) -> None:
+        The specific force needed is ``a − g``; the body −z axis is pointed along it with
+        the commanded yaw. Attitude errors are taken per Euler angle (tilt ≤ 35° here) and
+        turned into body rates through the Euler kinematics.
+        """
+        phi, theta, psi = (get() for get in self._get_attitude)
+        cy, sy = math.cos(self._yaw_cmd), math.sin(self._yaw_cmd)
+        a_fwd = cy * acc[0] + sy * acc[1]
+        a_right = -sy * acc[0] + cy * acc[1]
+        up = GRAVITY_MPS2 - acc[2]  # −f_z in the heading frame
+        theta_cmd = math.atan2(-a_fwd, up)
+        phi_cmd = math.atan2(a_right, math.hypot(a_fwd, up))
+        kr, kq, ky = self.kp_att
+        phi_dot = kr * (phi_cmd - phi)
+        theta_dot = kq * (theta_cmd - theta)
+        psi_dot = ky * wrap_angle(self._yaw_cmd - psi)
+        sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+        lim = self.max_rate_rad_s
+        p = min(max(phi_dot - st * psi_dot, -lim), lim)
+        q = min(max(cf * theta_dot + sf * ct * psi_dot, -lim), lim)
+        r = min(max(-sf * theta_dot + cf * ct * psi_dot, -lim), lim)
+        lift = math.sqrt(a_fwd * a_fwd + a_right * a_right + up * up)
+        return (p, q, r), lift
+
+    def _apply(self, fdm, rates, throttle: float) -> None:
         g = self.rate_gain_rad_s_per_unit
-        fdm["fcs/aileron-cmd-norm"] = float(np.clip(rates[0] / g, -1.0, 1.0))
-        fdm["fcs/elevator-cmd-norm"] = float(np.clip(rates[1] / g, -1.0, 1.0))
-        fdm["fcs/rudder-cmd-norm"] = float(np.clip(rates[2] / g, -1.0, 1.0))
-        fdm["fcs/throttle-cmd-norm"] = float(np.clip(throttle, 0.0, 1.0))
+        set_aileron, set_elevator, set_rudder, set_throttle, set_gyro_z = self._set_commands
+        set_aileron(min(max(rates[0] / g, -1.0), 1.0))
+        set_elevator(min(max(rates[1] / g, -1.0), 1.0))
+        set_rudder(min(max(rates[2] / g, -1.0), 1.0))
+        set_throttle(min(max(throttle, 0.0), 1.0))
         # The bundled yaw-rate loop reads a gyro property no file provides; feed it the body rate.
-        fdm["sensor/imu/gyroZ_rps"] = fdm["velocities/ri-rad_sec"]
+        set_gyro_z(self._get_r())
 
 
-def _attitude_from_thrust(z_b_ned: np.ndarray, yaw_rad: float) -> np.ndarray:
-    """``R_nb`` whose body z axis is ``z_b_ned`` (unit, NED) and whose heading is ``yaw_rad``."""
-    x_c = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
-    y_b = np.cross(z_b_ned, x_c)
-    y_b /= np.linalg.norm(y_b)
-    x_b = np.cross(y_b, z_b_ned)
-    return np.column_stack([x_b, y_b, z_b_ned])
-
-
-def _r_nb_from_fdm(fdm) -> np.ndarray:
-    phi, theta, psi = fdm["attitude/phi-rad"], fdm["attitude/theta-rad"], fdm["attitude/psi-rad"]
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
-    return np.array(
-        [
-            [ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
-            [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
-            [-st, sf * ct, cf * ct],
-        ]
-    )
+def _clip(x: float, limit: float) -> float:
+    return min(max(x, -limit), limit)
 
 
 CONTROLLERS = {"c172x": C172xController, "F450": F450Controller}

@@ -46,13 +46,18 @@ class TruthNavigation:
 
 @dataclass
 class RouteProgress:
-    """Which leg is flown and which waypoints were reached (with the closest approach, m)."""
+    """Which leg is flown and which waypoints were reached.
+
+    ``closest_approach_m[i]``: closest horizontal approach (m) to waypoint ``i`` on the
+    current lap; ``reached_closest_m``: that distance for every waypoint reached so far.
+    """
 
     leg_start_ne: np.ndarray
     target_index: int = 0
     reached_count: int = 0
     finished: bool = False
     closest_approach_m: list[float] = field(default_factory=list)
+    reached_closest_m: list[float] = field(default_factory=list)  # closest approach of each reached waypoint, in order
 
 
 class WaypointGuidance:
@@ -85,52 +90,59 @@ class WaypointGuidance:
     def target_ne(self) -> np.ndarray:
         return self.waypoints_ne[self.progress.target_index]
 
-    def update(self, p_ne: np.ndarray) -> None:
-        """Advance the route given the navigation position ``p_ne`` (m)."""
+    def update(self, p_ne) -> None:
+        """Advance the route given the navigation position ``p_ne`` (north, east m)."""
         prog = self.progress
         if prog.finished:
             return
-        target = self.target_ne
-        dist = float(np.hypot(*(target - p_ne)))
         i = prog.target_index
-        prog.closest_approach_m[i] = min(prog.closest_approach_m[i], dist)
-        leg = target - prog.leg_start_ne
-        passed = self.switch_on_pass and float(np.dot(p_ne - target, leg)) > 0.0
+        pn, pe = float(p_ne[0]), float(p_ne[1])
+        tn, te = float(self.waypoints_ne[i, 0]), float(self.waypoints_ne[i, 1])
+        dist = math.hypot(tn - pn, te - pe)
+        if dist < prog.closest_approach_m[i]:
+            prog.closest_approach_m[i] = dist
+        leg_n, leg_e = tn - float(prog.leg_start_ne[0]), te - float(prog.leg_start_ne[1])
+        passed = self.switch_on_pass and (pn - tn) * leg_n + (pe - te) * leg_e > 0.0
         if dist <= self.acceptance_radius_m or passed:
-            prog.reached_count += 1
-            prog.leg_start_ne = target.copy()
-            nxt = i + 1
-            if nxt >= len(self.waypoints_ne):
-                if not self.loop:
-                    prog.finished = True
-                    return
-                nxt = 0
-                prog.closest_approach_m[:] = [math.inf] * len(self.waypoints_ne)
-            prog.target_index = nxt
+            self._advance()
 
-    def l1_point(self, p_ne: np.ndarray) -> np.ndarray:
-        """The point on the current leg at distance ``L1`` ahead of ``p_ne`` (or the target, if closer)."""
-        a, b = self.progress.leg_start_ne, self.target_ne
-        leg = b - a
-        length = float(np.hypot(*leg))
-        if length < 1e-6:
-            return b.copy()
-        u = leg / length
-        along = float(np.dot(p_ne - a, u))
-        cross = float(np.cross(u, p_ne - a))
+    def _advance(self) -> None:
+        prog = self.progress
+        prog.reached_count += 1
+        prog.reached_closest_m.append(prog.closest_approach_m[prog.target_index])
+        prog.leg_start_ne = self.target_ne.copy()
+        nxt = prog.target_index + 1
+        if nxt >= len(self.waypoints_ne):
+            if not self.loop:
+                prog.finished = True
+                return
+            nxt = 0
+            prog.closest_approach_m[:] = [math.inf] * len(self.waypoints_ne)
+        prog.target_index = nxt
+
+    def l1_point(self, p_ne) -> tuple[float, float]:
+        """The point (north, east m) on the current leg at distance ``L1`` ahead of ``p_ne`` (or the target)."""
+        an, ae = float(self.progress.leg_start_ne[0]), float(self.progress.leg_start_ne[1])
+        bn, be = float(self.target_ne[0]), float(self.target_ne[1])
+        pn, pe = float(p_ne[0]), float(p_ne[1])
+        length = math.hypot(bn - an, be - ae)
+        if length < 1e-6 or math.hypot(bn - pn, be - pe) < self.lookahead_m:
+            return bn, be
+        un, ue = (bn - an) / length, (be - ae) / length
+        along = (pn - an) * un + (pe - ae) * ue
+        cross = un * (pe - ae) - ue * (pn - an)
         ahead = math.sqrt(max(self.lookahead_m**2 - cross**2, 0.0))
         s = min(along + ahead, length)
-        if float(np.hypot(*(b - p_ne))) < self.lookahead_m:
-            return b.copy()
-        return a + s * u
+        return an + s * un, ae + s * ue
 
-    def course_command(self, p_ne: np.ndarray) -> float:
+    def course_command(self, p_ne) -> float:
         """Commanded course over ground (rad, from north, clockwise) toward the L1 point."""
-        d = self.l1_point(p_ne) - p_ne
-        return math.atan2(d[1], d[0])
+        ln, le = self.l1_point(p_ne)
+        return math.atan2(le - float(p_ne[1]), ln - float(p_ne[0]))
 
-    def distance_to_target(self, p_ne: np.ndarray) -> float:
-        return float(np.hypot(*(self.target_ne - p_ne)))
+    def distance_to_target(self, p_ne) -> float:
+        t = self.target_ne
+        return math.hypot(float(t[0]) - float(p_ne[0]), float(t[1]) - float(p_ne[1]))
 
 
 def wrap_angle(angle_rad: float) -> float:

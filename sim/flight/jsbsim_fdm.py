@@ -104,10 +104,15 @@ def set_atmosphere(fdm, wind, jsbsim_seed: int, turbulence_seed: int) -> None:
         fdm["atmosphere/turb-type"] = 0
 
 
-def read_raw_row(fdm, out: np.ndarray) -> None:
-    """Fill ``out`` (length :data:`RAW_WIDTH`) with the current values of :data:`RAW_PROPERTIES`."""
-    for i, name in enumerate(RAW_PROPERTIES):
-        out[i] = fdm[name]
+def property_getters(fdm) -> list:
+    """Bound getters of :data:`RAW_PROPERTIES` (property nodes: ~10× cheaper than ``fdm[name]``)."""
+    manager = fdm.get_property_manager()
+    return [manager.get_node(name).get_double_value for name in RAW_PROPERTIES]
+
+
+def read_raw_row(fdm) -> np.ndarray:
+    """The current values of :data:`RAW_PROPERTIES` (one raw truth row)."""
+    return np.array([fdm[name] for name in RAW_PROPERTIES])
 
 
 def raw_to_truth(raw: np.ndarray, origin: GeoOrigin, *, t_offset_s: float = 0.0) -> np.ndarray:
@@ -136,6 +141,42 @@ def raw_to_truth(raw: np.ndarray, origin: GeoOrigin, *, t_offset_s: float = 0.0)
     truth["h_agl_m"] = raw[:, 16] * FT_M
     truth["airspeed_mps"] = raw[:, 17] * FT_M
     return truth
+
+
+_WGS84_A_M = 6378137.0
+_WGS84_E2 = 6.69437999014e-3
+
+
+def _ecef(lat_rad: float, lon_rad: float, h_m: float) -> tuple[float, float, float]:
+    sl, cl = math.sin(lat_rad), math.cos(lat_rad)
+    n = _WGS84_A_M / math.sqrt(1.0 - _WGS84_E2 * sl * sl)
+    return ((n + h_m) * cl * math.cos(lon_rad), (n + h_m) * cl * math.sin(lon_rad), (n * (1.0 - _WGS84_E2) + h_m) * sl)
+
+
+class OriginFrame:
+    """Fast scalar conversion of one raw row to origin-NED position and velocity (guidance's truth source).
+
+    Same maths as :func:`raw_to_truth` (WGS-84 ECEF, then the origin's tangent plane), without
+    array overheads: it runs at the navigation rate inside the stepping loop.
+    """
+
+    def __init__(self, origin: GeoOrigin) -> None:
+        lat0, lon0 = math.radians(origin.lat_deg), math.radians(origin.lon_deg)
+        self._ecef0 = np.array(_ecef(lat0, lon0, origin.h_m))
+        self._r_ne0_rows = rotation_ned_to_ecef(np.array(lat0), np.array(lon0)).T.tolist()
+
+    def position_velocity(self, raw_row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lat, lon, h = float(raw_row[1]), float(raw_row[2]), float(raw_row[3]) * FT_M
+        x, y, z = _ecef(lat, lon, h)
+        d = (x - self._ecef0[0], y - self._ecef0[1], z - self._ecef0[2])
+        r = self._r_ne0_rows
+        p_ned = [r[i][0] * d[0] + r[i][1] * d[1] + r[i][2] * d[2] for i in range(3)]
+        # v in ECEF from the local NED velocity, then into the origin's NED
+        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+        vn, ve, vd = (float(raw_row[4]) * FT_M, float(raw_row[5]) * FT_M, float(raw_row[6]) * FT_M)
+        ve_ecef = (-sl * co * vn - so * ve - cl * co * vd, -sl * so * vn + co * ve - cl * so * vd, cl * vn - sl * vd)
+        v_ned = [r[i][0] * ve_ecef[0] + r[i][1] * ve_ecef[1] + r[i][2] * ve_ecef[2] for i in range(3)]
+        return np.array(p_ned), np.array(v_ned)
 
 
 def make_quaternions_continuous(q: np.ndarray, previous: np.ndarray | None) -> np.ndarray:

@@ -20,11 +20,12 @@ from sim.flight.airframes import CONTROLLERS
 from sim.flight.guidance import NavigationSource, TruthNavigation, WaypointGuidance
 from sim.flight.jsbsim_fdm import (
     FT_M,
+    OriginFrame,
     RAW_WIDTH,
     load_fdm,
     make_quaternions_continuous,
     raw_to_truth,
-    read_raw_row,
+    property_getters,
     set_atmosphere,
     set_initial_conditions,
 )
@@ -73,12 +74,13 @@ class FlightSimulator:
         self.sensors = SensorSuite(scenario.sensors, scenario.seed)
         self._control_every = max(1, round(controller_cls.control_period_s / self.dt_s))
         self._navigation_every = max(1, round(controller_cls.navigation_period_s / self.dt_s))
+        self._origin_frame = OriginFrame(self.origin)
         self._p_nav = np.zeros(3)
         self._v_nav = np.zeros(3)
         self.fdm = self._start_fdm()
         self.step_index = 0
-        self._raw_now = np.empty(RAW_WIDTH)
-        read_raw_row(self.fdm, self._raw_now)
+        self._getters = property_getters(self.fdm)
+        self._raw_now = [g() for g in self._getters]
         self._t0_s = float(self._raw_now[0])
         self._initial_pending = True
         self._last_q: np.ndarray | None = None
@@ -115,19 +117,19 @@ class FlightSimulator:
         """Advance to ``min(t_end_s, duration)`` and return the samples produced on the way."""
         t_end_s = min(t_end_s, self.duration_s)
         n_steps = max(0, int(math.floor((t_end_s - self.t) / self.dt_s + 1e-6)))
-        raw = np.empty((n_steps + int(self._initial_pending), RAW_WIDTH))
-        row = 0
+        rows: list[list[float]] = []
         if self._initial_pending:
-            raw[0] = self._raw_now
-            row, self._initial_pending = 1, False
-        for _ in range(n_steps):
-            if self.step_index % self._control_every == 0:
+            rows.append(list(self._raw_now))
+            self._initial_pending = False
+        run, getters, every = self.fdm.run, self._getters, self._control_every
+        for _ in range(n_steps):  # the hot loop: keep it lean (see benchmarks/flight.py)
+            if self.step_index % every == 0:
                 self._control()
-            self.fdm.run()
+            run()
             self.step_index += 1
-            read_raw_row(self.fdm, self._raw_now)
-            raw[row] = self._raw_now
-            row += 1
+            self._raw_now = [g() for g in getters]
+            rows.append(self._raw_now)
+        raw = np.array(rows, dtype=float).reshape(-1, RAW_WIDTH)
         self._check_state(raw)
         return self._chunk_from_raw(raw)
 
@@ -136,8 +138,7 @@ class FlightSimulator:
         h_agl_m = raw[16] * FT_M
         if self.step_index % self._navigation_every == 0:
             if self._truth_nav is not None:
-                truth = raw_to_truth(raw[None, :], self.origin, t_offset_s=self._t0_s)[0]
-                self._truth_nav.update(truth["p_ned"], truth["v_ned"])
+                self._truth_nav.update(*self._origin_frame.position_velocity(raw))
             p_ned, v_ned = self.navigation_source.position_velocity(self.t)
             self._p_nav = np.asarray(p_ned, dtype=float)
             self._v_nav = np.asarray(v_ned, dtype=float)
@@ -185,7 +186,11 @@ class FlightSimulator:
             "dt_s": self.dt_s,
             "jsbsim_version": jsbsim.__version__,
             "units": LOG_UNITS,
-            "route": {"waypoints_reached": prog.reached_count, "target_index": prog.target_index},
+            "route": {
+                "waypoints_reached": prog.reached_count,
+                "target_index": prog.target_index,
+                "reached_closest_approach_m": prog.reached_closest_m,
+            },
             "sensor_constants_truth": constants,
         }
 
