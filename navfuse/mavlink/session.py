@@ -1,0 +1,203 @@
+"""Run the estimator on a vehicle's MAVLink input and stream the result back.
+
+Samples (from a live link or a ``.tlog``) feed the estimator: IMU → ``feed_imu``,
+ATTITUDE yaw → ``feed_heading``, SCALED_PRESSURE → ``feed_baro``. The filter starts
+at the first ATTITUDE (its roll/pitch/yaw) at the origin, at rest within the
+configured 1σ; barometric altitude is referenced so that the first sample reads the
+origin's height (the vehicle starts at the origin). No absolute fixes are fed yet:
+frames are paired with the stream, fixes from them come with the CVGL pipeline.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from navfuse.mavlink.accuracy import quaternion_from_euler
+from navfuse.mavlink.config import InputConfig
+from navfuse.mavlink.frames import FramePairer
+from navfuse.mavlink.inputs import AttitudeSample, BaroSample, InputSample, VehicleDecoder, read_tlog
+from navfuse.mavlink.link import Link
+from navfuse.mavlink.pacing import Pacer
+from navfuse.mavlink.streamer import Streamer
+from navfuse.records import ImuSample
+
+
+class InitialUncertainty(BaseModel):
+    """1σ of the starting state: position (m), velocity (m/s), roll/pitch and yaw (rad)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    position_m: float = Field(10.0, gt=0)
+    velocity_mps: float = Field(1.0, gt=0)
+    tilt_rad: float = Field(0.02, gt=0)
+    yaw_rad: float = Field(0.1, gt=0)
+
+
+def initial_covariance(u: InitialUncertainty, accel_bias_sigma: float, gyro_bias_sigma: float) -> np.ndarray:
+    """15×15 diagonal covariance in NavEstimate order."""
+    sig = [u.position_m] * 3 + [u.velocity_mps] * 3 + [u.tilt_rad, u.tilt_rad, u.yaw_rad]
+    sig += [accel_bias_sigma] * 3 + [gyro_bias_sigma] * 3
+    return np.diag(np.square(sig))
+
+
+@dataclass
+class SessionReport:
+    samples: Counter = field(default_factory=Counter)
+    estimates_published: int = 0
+    scenario_s: float = 0.0
+    wall_s: float = 0.0
+    input_counters: dict = field(default_factory=dict)
+    estimator_counters: dict = field(default_factory=dict)
+    link: dict = field(default_factory=dict)
+    frames_paired: int = 0
+    frames_unpaired: int = 0
+    last_estimate: dict | None = None
+
+    def as_dict(self) -> dict:
+        return {
+            "samples": dict(self.samples),
+            "estimates_published": self.estimates_published,
+            "scenario_s": self.scenario_s,
+            "wall_s": self.wall_s,
+            "input_counters": self.input_counters,
+            "estimator_counters": self.estimator_counters,
+            "link": self.link,
+            "frames_paired": self.frames_paired,
+            "frames_unpaired": self.frames_unpaired,
+            "last_estimate": self.last_estimate,
+        }
+
+
+class VehicleSession:
+    """Feeds samples into ``estimator`` and publishes its estimate whenever a message is due."""
+
+    def __init__(
+        self,
+        estimator,
+        streamer: Streamer,
+        input_config: InputConfig,
+        initial: InitialUncertainty = InitialUncertainty(),
+        pairer: FramePairer | None = None,
+    ) -> None:
+        self.estimator = estimator
+        self.streamer = streamer
+        self.input_config = input_config
+        self.initial = initial
+        self.pairer = pairer
+        self.counters: Counter = Counter()
+        self._baro_ref: float | None = None
+        self.last_estimate = None
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+
+    def _initialize(self, att: AttitudeSample) -> None:
+        imu = self.estimator.config.imu
+        cov = initial_covariance(self.initial, imu.accel_bias_sigma0, imu.gyro_bias_sigma0)
+        q_nb = quaternion_from_euler(att.roll, att.pitch, att.yaw)
+        self.estimator.initialize(att.t, np.zeros(3), np.zeros(3), q_nb, cov)
+
+    def on_sample(self, sample: InputSample) -> None:
+        self.t_first = sample.t if self.t_first is None else self.t_first
+        self.t_last = sample.t
+        if not self.estimator.initialized:
+            if isinstance(sample, AttitudeSample):
+                self._initialize(sample)
+                self.counters["initialized_at_attitude"] += 1
+            else:
+                self.counters["before_initialization"] += 1
+            return
+        if isinstance(sample, ImuSample):
+            self.estimator.feed_imu(sample)
+            self.counters["imu"] += 1
+            self._publish(sample.t)
+        elif isinstance(sample, AttitudeSample):
+            self.estimator.feed_heading(sample.t, sample.yaw, self.input_config.heading_sigma_rad)
+            self.counters["heading"] += 1
+        elif isinstance(sample, BaroSample):
+            if self._baro_ref is None:
+                self._baro_ref = sample.alt_m - self.estimator.origin.h_m
+            self.estimator.feed_baro(sample.t, sample.alt_m - self._baro_ref, sample.sigma_m)
+            self.counters["baro"] += 1
+
+    def _publish(self, t: float) -> None:
+        names = self.streamer.schedule.due(t)
+        frame_due = self.pairer is not None and self.pairer.due(t)
+        if not names and not frame_due:
+            return
+        est = self.estimator.estimate()
+        self.last_estimate = est
+        if names:
+            derived = self.streamer.encoder.derive(est)
+            for name in names:
+                self.streamer.link.send(self.streamer.encoder.encode(name, est, derived))
+            self.counters["estimates_published"] += 1
+        if frame_due:
+            self.pairer.pair(est)
+
+    def report(self, decoder: VehicleDecoder, wall_s: float) -> SessionReport:
+        rep = SessionReport(
+            samples=Counter({k: v for k, v in self.counters.items() if k != "estimates_published"}),
+            estimates_published=self.counters["estimates_published"],
+            scenario_s=0.0 if self.t_first is None else float(self.t_last - self.t_first),
+            wall_s=wall_s,
+            input_counters=dict(decoder.counters),
+            estimator_counters=dict(self.estimator.counters),
+            link=self.streamer.link.stats.as_dict(),
+        )
+        if self.pairer is not None:
+            rep.frames_paired, rep.frames_unpaired = len(self.pairer.paired), self.pairer.unpaired
+        if self.last_estimate is not None:
+            lat, lon, h = self.last_estimate.geodetic()
+            sig_h = float(np.sqrt(np.linalg.eigvalsh(self.last_estimate.cov[0:2, 0:2]).max()))
+            rep.last_estimate = {"t": self.last_estimate.t, "lat_deg": lat, "lon_deg": lon, "h_m": h, "sigma_h_m": sig_h}
+        return rep
+
+
+def tlog_samples(path: str | Path, decoder: VehicleDecoder) -> Iterator[InputSample]:
+    """Samples of a recorded ``.tlog``."""
+    return decoder.samples(read_tlog(path, decoder.counters))
+
+
+def live_samples(
+    link: Link,
+    decoder: VehicleDecoder,
+    duration_s: float,
+    idle_timeout_s: float,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> Iterator[InputSample]:
+    """Samples from a live link until ``duration_s`` (wall) has passed or nothing arrived for ``idle_timeout_s``."""
+    start = last_data = clock()
+    datagrams = link.transport.datagrams
+    while True:
+        now = clock()
+        if now - start >= duration_s or now - last_data >= idle_timeout_s:
+            return
+        chunks = link.read_chunks()
+        if not chunks:
+            sleep(0.001)
+            continue
+        last_data = now
+        for chunk in chunks:
+            yield from decoder.feed_bytes(chunk, datagram=datagrams)
+
+
+def run_session(
+    samples: Iterable[InputSample], session: VehicleSession, pacer: Pacer | None = None, progress=None
+) -> float:
+    """Feed every sample (paced on its time when ``pacer`` is given); returns the wall time (s)."""
+    wall0 = time.monotonic()
+    for sample in samples:
+        if pacer is not None:
+            pacer.wait_until(sample.t)
+        session.on_sample(sample)
+        if progress is not None:
+            progress(sample)
+    return time.monotonic() - wall0
