@@ -35,6 +35,9 @@ def version() -> None:
 from navfuse.commands import fly as _fly  # noqa: E402
 
 app.command("fly")(_fly.fly)
+from navfuse.commands import stream as _stream  # noqa: E402
+
+app.command("stream")(_stream.stream)
 
 
 def main() -> None:

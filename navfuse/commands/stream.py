@@ -1,0 +1,171 @@
+"""``navfuse stream``: run the estimator on a vehicle's MAVLink input and stream the
+estimate back over MAVLink (GPS_INPUT, ODOMETRY, GLOBAL_POSITION_SENSOR, …)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+_HELP = (
+    "Run the estimator on a vehicle's IMU/ATTITUDE/SCALED_PRESSURE and stream the result.\n\n"
+    "Input: a live vehicle (--input udpin:127.0.0.1:14550, tcp:..., /dev/ttyACM0,115200) or a recorded "
+    ".tlog (--tlog FILE). The estimate goes out with --profile (ardupilot-gps, ardupilot-extnav, "
+    "ardupilot-vision, px4-extnav, px4-aux-global, gcs, all) to --output (default: back over the input "
+    "link). The filter starts at --origin at the first ATTITUDE.\n\n"
+    "Camera frames (--frames: a folder with timestamps.csv or time-named images, or a video) are listed "
+    "and paired with the stream by time. Absolute fixes from frames come with the CVGL pipeline and are "
+    "NOT extracted by this command yet: without fixes the reported accuracy grows and the fix type "
+    "degrades, honestly.\n\n"
+    "Autopilot parameters for each profile: docs/autopilots.md."
+)
+
+
+def _parse_origin(text: str):
+    from navfuse.records import GeoOrigin
+
+    try:
+        parts = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise typer.BadParameter(f"--origin {text!r}: expected LAT,LON[,H] in degrees and metres") from None
+    if len(parts) not in (2, 3):
+        raise typer.BadParameter(f"--origin {text!r}: expected LAT,LON[,H]")
+    try:
+        return GeoOrigin(*parts)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+
+
+def _parse_rates(items: list[str]) -> dict[str, float]:
+    rates = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            rates[name.strip().upper()] = float(value)
+        except ValueError:
+            raise typer.BadParameter(f"--rate {item!r}: expected NAME=HZ, e.g. GPS_INPUT=5") from None
+        if not sep:
+            raise typer.BadParameter(f"--rate {item!r}: expected NAME=HZ")
+    return rates
+
+
+def _load_yaml(path: Optional[Path]) -> dict:
+    if path is None:
+        return {}
+    import yaml
+
+    if not path.is_file():
+        raise typer.BadParameter(f"--config {path} does not exist")
+    data = yaml.safe_load(path.read_text()) or {}
+    allowed = {"output", "link", "input", "pacing", "initial", "estimator"}
+    if not isinstance(data, dict) or set(data) - allowed:
+        raise typer.BadParameter(f"--config {path}: top-level keys must be among {sorted(allowed)}, got {sorted(data)}")
+    return data
+
+
+def stream(
+    input_url: Optional[str] = typer.Option(None, "--input", help="Live vehicle link (udpin:HOST:PORT, udpout:…, tcp:…, serial device)."),
+    tlog: Optional[Path] = typer.Option(None, "--tlog", help="Recorded .tlog to replay instead of a live link."),
+    output_url: Optional[str] = typer.Option(None, "--output", help="Where the estimate goes (default: back over --input)."),
+    origin: str = typer.Option(..., "--origin", help="Start position and local-frame origin LAT,LON[,H] (deg, deg, m)."),
+    profile: str = typer.Option("ardupilot-gps", "--profile", help="Output profile (see docs/autopilots.md)."),
+    rate: list[str] = typer.Option([], "--rate", help="Override a message rate, NAME=HZ (repeatable; 0 turns it off)."),
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML with sections output, link, input, pacing, initial, estimator."),
+    pacing: str = typer.Option("afap", "--pacing", help="For --tlog: realtime (recorded pace) or afap (as fast as possible)."),
+    duration_s: float = typer.Option(600.0, "--duration-s", help="Live input: stop after this wall time (s)."),
+    idle_timeout_s: float = typer.Option(10.0, "--idle-timeout-s", help="Live input: stop when nothing arrived for this long (s)."),
+    frames: Optional[Path] = typer.Option(None, "--frames", help="Camera frames: a folder or a video (listed and paired, no fixes yet)."),
+    frames_t0: float = typer.Option(0.0, "--frames-t0", help="Scenario time (s) of the frames' time zero."),
+    frames_fps: Optional[float] = typer.Option(None, "--frames-fps", help="Video frame rate if its metadata lacks it."),
+    signing_key_file: Optional[Path] = typer.Option(None, "--signing-key-file", help="MAVLink 2 signing key file (never the key itself)."),
+    allow_remote: bool = typer.Option(False, "--allow-remote", help="Allow non-loopback hosts."),
+    vehicle_sysid: int = typer.Option(1, "--vehicle-sysid", help="System id of the vehicle; other systems are skipped."),
+    backend: str = typer.Option("eskf", "--backend", help="Estimator backend: eskf or gtsam."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Write the run's counts as JSON here."),
+) -> None:
+    from pydantic import ValidationError
+
+    from navfuse.estimators import create
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.mavlink.config import InputConfig, LinkConfig, OutputConfig, PacingConfig
+    from navfuse.mavlink.frames import FramePairer, list_frames
+    from navfuse.mavlink.link import Link
+    from navfuse.mavlink.pacing import Pacer
+    from navfuse.mavlink.session import InitialUncertainty, VehicleSession, live_samples, run_session, tlog_samples
+    from navfuse.mavlink.inputs import VehicleDecoder
+    from navfuse.mavlink.streamer import Streamer
+
+    if (input_url is None) == (tlog is None):
+        raise typer.BadParameter("give exactly one of --input URL or --tlog FILE")
+    if tlog is not None and output_url is None:
+        raise typer.BadParameter("--tlog needs --output URL (there is no vehicle link to answer on)")
+    geo = _parse_origin(origin)
+    cfg = _load_yaml(config)
+    try:
+        output_cfg = OutputConfig(**{**cfg.get("output", {}), "profile": profile, "rates_hz": {**cfg.get("output", {}).get("rates_hz", {}), **_parse_rates(rate)}})
+        link_extra = {**cfg.get("link", {}), "allow_remote": allow_remote or cfg.get("link", {}).get("allow_remote", False)}
+        if signing_key_file is not None:
+            link_extra["signing_key_file"] = signing_key_file
+        out_link_cfg = LinkConfig(**{**link_extra, "url": output_url or input_url})
+        in_link_cfg = LinkConfig(**{**link_extra, "url": input_url}) if input_url else None
+        input_cfg = InputConfig(**{**cfg.get("input", {}), "vehicle_system_id": vehicle_sysid})
+        pacing_cfg = PacingConfig(**{**cfg.get("pacing", {}), "mode": pacing})
+        initial = InitialUncertainty(**cfg.get("initial", {}))
+        est_cfg = EstimatorConfig(**{**cfg.get("estimator", {}), "backend": backend})
+    except ValidationError as err:
+        typer.echo(f"error: invalid configuration:\n{err}", err=True)
+        raise typer.Exit(code=2) from err
+
+    pairer = FramePairer(list_frames(frames, frames_t0, frames_fps)) if frames is not None else None
+    streamer = Streamer.open(output_cfg, out_link_cfg)
+    decoder = VehicleDecoder(input_cfg)
+    session = VehicleSession(create(geo, est_cfg), streamer, input_cfg, initial, pairer)
+    if tlog is not None:
+        samples = tlog_samples(tlog, decoder)
+        pacer = Pacer(pacing_cfg)
+    else:
+        same_link = output_url is None or output_url == input_url
+        in_link = streamer.link if same_link else Link(in_link_cfg, output_cfg.system_id, streamer.encoder.component_id)
+        samples = live_samples(in_link, decoder, duration_s, idle_timeout_s)
+        pacer = None
+
+    from tqdm import tqdm
+
+    wall0 = time.monotonic()
+    with tqdm(desc="samples", unit=" samples", mininterval=0.5, disable=None) as bar:
+        run_session(samples, session, pacer, progress=lambda _s: bar.update(1))
+    rep = session.report(decoder, time.monotonic() - wall0)
+    streamer.link.close()
+    result = {"profile": profile, "output": out_link_cfg.url, "input": input_url or str(tlog), **rep.as_dict()}
+    if pairer is not None:
+        result["frames"] = [
+            {"source": p.frame.source, "t": p.frame.t, "t_estimate": p.t_estimate, "lat_deg": p.lat_deg, "lon_deg": p.lon_deg}
+            for p in pairer.paired
+        ]
+    if report is not None:
+        report.parent.mkdir(parents=True, exist_ok=True)
+        report.write_text(json.dumps(result, indent=2, default=str))
+    _print_summary(result)
+
+
+def _print_summary(result: dict) -> None:
+    link, last = result["link"], result["last_estimate"]
+    typer.echo(
+        f"Streamed {result['profile']} to {result['output']}: {result['estimates_published']} estimates published over "
+        f"{result['scenario_s']:.1f} s of vehicle time in {result['wall_s']:.1f} s wall; "
+        f"sent {link['sent_total']} messages, dropped {link['dropped_total']} (outages {link['outages']})."
+    )
+    typer.echo(f"Samples used: {result['samples']}. Input skipped/counted: {result['input_counters']}.")
+    if last is not None:
+        typer.echo(
+            f"Last estimate t={last['t']:.2f} s: {last['lat_deg']:.7f}, {last['lon_deg']:.7f}, {last['h_m']:.1f} m, "
+            f"horizontal 1σ {last['sigma_h_m']:.1f} m."
+        )
+    if result.get("frames_paired") or result.get("frames_unpaired"):
+        typer.echo(f"Frames paired with the stream: {result['frames_paired']} ({result['frames_unpaired']} after the last estimate).")
+
+
+stream.__doc__ = _HELP
