@@ -1,0 +1,141 @@
+"""``navfuse stream`` end to end with the real estimator: a recorded .tlog and a live
+vehicle over UDP loopback, camera frames paired by time."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from typer.testing import CliRunner
+
+from navfuse.cli import app
+
+from .conftest import ORIGIN, Receiver
+from .vehicle import pack, stationary_messages, tlog_bytes
+
+ORIGIN_ARG = f"{ORIGIN.lat_deg},{ORIGIN.lon_deg},{ORIGIN.h_m}"
+
+
+def write_tlog(path, duration_s: float):
+    path.write_bytes(b"".join(tlog_bytes(stationary_messages(duration_s, ORIGIN.lat_deg, ORIGIN.h_m))))
+    return path
+
+
+def run_cli(*args):
+    result = CliRunner().invoke(app, ["stream", *args])
+    assert result.exit_code == 0, result.output + repr(result.exception)
+    return result
+
+
+def test_tlog_of_a_vehicle_at_rest_streams_gps_input_at_5_hz_near_the_origin(tmp_path, receiver):
+    tlog = write_tlog(tmp_path / "rest.tlog", 6.0)
+    report = tmp_path / "report.json"
+    run_cli("--tlog", str(tlog), "--output", f"udpout:127.0.0.1:{receiver.port}", "--origin", ORIGIN_ARG, "--report", str(report))
+    gps = [m for m in receiver.poll(wait_s=0.3) if m.get_type() == "GPS_INPUT"]
+    assert len(gps) == pytest.approx(30, abs=1)
+    # At rest with exact IMU data the filter must stay at the origin (a sign or unit slip drifts by metres in seconds).
+    assert abs(gps[-1].lat - 601699000) <= 20 and abs(gps[-1].lon - 249384000) <= 40  # ≤ 0.25 m
+    sigma = [m.horiz_accuracy for m in gps]
+    assert sigma[-1] > sigma[0]  # no fixes: the reported accuracy only grows
+    data = json.loads(report.read_text())
+    assert data["input_counters"]["HIGHRES_IMU"] == 600 and data["link"]["dropped_total"] == 0
+
+
+def test_corrupt_tlog_is_replayed_with_the_bad_records_counted(tmp_path, receiver):
+    records = tlog_bytes(stationary_messages(2.0, ORIGIN.lat_deg, ORIGIN.h_m))
+    records[50] = records[50][:12] + b"\x00" * (len(records[50]) - 12)
+    (tmp_path / "bad.tlog").write_bytes(b"".join(records))
+    report = tmp_path / "report.json"
+    run_cli("--tlog", str(tmp_path / "bad.tlog"), "--output", f"udpout:127.0.0.1:{receiver.port}", "--origin", ORIGIN_ARG, "--report", str(report))
+    data = json.loads(report.read_text())
+    assert data["input_counters"]["tlog_corrupt_record"] == 1
+    assert data["input_counters"]["HIGHRES_IMU"] + data["input_counters"]["ATTITUDE"] + data["input_counters"]["SCALED_PRESSURE"] == len(records) - 1
+
+
+def test_frames_in_a_folder_are_listed_and_paired_with_the_stream(tmp_path, receiver):
+    tlog = write_tlog(tmp_path / "rest.tlog", 3.0)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for t in (0.5, 1.25, 2.0, 9.0):
+        (frames / f"{t}.png").write_bytes(b"\x89PNG")  # listed by time, not decoded
+    report = tmp_path / "report.json"
+    run_cli("--tlog", str(tlog), "--output", f"udpout:127.0.0.1:{receiver.port}", "--origin", ORIGIN_ARG,
+            "--frames", str(frames), "--report", str(report))
+    data = json.loads(report.read_text())
+    assert [f["t"] for f in data["frames"]] == [0.5, 1.25, 2.0]
+    assert all(0.0 <= f["t_estimate"] - f["t"] < 0.011 for f in data["frames"])  # next 100 Hz IMU step
+    assert data["frames_unpaired"] == 1  # the 9 s frame is after the 3 s recording
+
+
+def test_frames_timestamps_csv_and_video_times(tmp_path):
+    import cv2
+
+    from navfuse.mavlink.frames import list_frames
+
+    folder = tmp_path / "f"
+    folder.mkdir()
+    for name in ("a.jpg", "b.jpg"):
+        (folder / name).write_bytes(b"")
+    (folder / "timestamps.csv").write_text("filename,t_s\nb.jpg,2.5\na.jpg,1.5\n")
+    assert [(f.t, f.source.endswith("a.jpg")) for f in list_frames(folder, t0=10.0)] == [(11.5, True), (12.5, False)]
+    video = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (32, 24))
+    for k in range(5):
+        writer.write(np.full((24, 32, 3), k * 40, np.uint8))
+    writer.release()
+    assert [f.t for f in list_frames(video)] == pytest.approx([0.0, 0.05, 0.1, 0.15, 0.2])
+
+
+def test_frame_names_that_are_not_times_are_a_clear_error(tmp_path):
+    from navfuse.mavlink.frames import list_frames
+
+    (tmp_path / "img_001.png").write_bytes(b"")
+    with pytest.raises(ValueError, match="timestamps.csv"):
+        list_frames(tmp_path)
+
+
+def test_live_vehicle_over_udp_gets_gps_input_back_despite_garbage_and_a_foreign_system():
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    vehicle = Receiver()  # the vehicle's own socket: sends sensors, receives the estimate
+    messages = stationary_messages(2.5, ORIGIN.lat_deg, ORIGIN.h_m)
+
+    def fly():
+        time.sleep(0.3)
+        t0, start = messages[0][0], time.monotonic()
+        for k, (t, msg) in enumerate(messages):
+            delay = start + (t - t0) - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            vehicle.sock.sendto(pack(msg), ("127.0.0.1", port))
+            if k % 50 == 0:
+                vehicle.sock.sendto(b"\x13\x37garbage", ("127.0.0.1", port))
+                vehicle.sock.sendto(pack(msg, system_id=99), ("127.0.0.1", port))
+                vehicle.sock.sendto(pack(msg)[:9], ("127.0.0.1", port))
+            vehicle.poll()
+
+    thread = threading.Thread(target=fly)
+    thread.start()
+    result = CliRunner().invoke(
+        app,
+        ["stream", "--input", f"udpin:127.0.0.1:{port}", "--origin", ORIGIN_ARG, "--idle-timeout-s", "0.5", "--duration-s", "6"],
+    )
+    thread.join()
+    vehicle.poll(wait_s=0.2)
+    vehicle.close()
+    assert result.exit_code == 0, result.output
+    gps = [m for m in vehicle.messages if m.get_type() == "GPS_INPUT"]
+    assert len(gps) >= 10  # 5 Hz over ≈ 2.5 s
+    assert "unexpected_system" in result.output and "garbage_bytes" in result.output and "truncated_packet" in result.output
+
+
+def test_tlog_without_output_is_a_clear_error(tmp_path):
+    result = CliRunner().invoke(app, ["stream", "--tlog", str(tmp_path / "x.tlog"), "--origin", ORIGIN_ARG])
+    assert result.exit_code != 0 and "--output" in result.output
