@@ -94,7 +94,7 @@ class Terrain:
         padded[: dsm.shape[0], : dsm.shape[1]] = dsm
         coarse_max = padded.reshape(hc, f, wc, f).max(axis=(1, 3))
         base = float(dsm.min())
-        rel = [0.0, 0.25, 1.0, 2.0, 4.0, 6.0, 9.0, 13.0, 18.0, 25.0, 35.0, 50.0, 70.0, 100.0, 140.0, 200.0]
+        rel = [0.0, 0.5, 2.0, 5.0, 9.0, 14.0, 21.0, 32.0, 48.0, 72.0, 110.0, 170.0]
         levels = [base + x for x in rel if base + x <= self.h_max + 1.0] or [base]
         cell_m = f * self.gsd
         maps = []
@@ -106,19 +106,30 @@ class Terrain:
                 dist = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
             maps.append(np.clip((dist - np.sqrt(2.0)) * cell_m, 0.0, None).astype(np.float32))
         self.levels = torch.tensor(levels, dtype=torch.float32)
-        self.clearance = torch.from_numpy(np.stack(maps).reshape(-1))
+        # band l spans [levels[l], levels[l+1]); the top band is unbounded
+        self.level_tops = torch.tensor(levels[1:] + [float("inf")], dtype=torch.float32)
+        self.clearance = torch.from_numpy(np.ascontiguousarray(np.stack(maps, axis=-1).reshape(-1, len(levels))))
         self.coarse_shape = (hc, wc)
 
-    def clearance_at(self, level, north, east):
-        """Safe horizontal run (m) at level index ``level`` (−1: none) from (north, east)."""
+    def safe_run(self, h, north, east, run_per_drop):
+        """Horizontal run (m) a descending ray at height ``h`` (m, up) over (north, east)
+        can make without meeting the surface; ``run_per_drop``: horizontal m per m of descent.
+
+        Obstacles whose height lies in band l = [F_l, F_{l+1}) are at least ``C_l`` away,
+        and the ray is above F_{l+1} until it has run ``(h − F_{l+1})·run_per_drop``: it
+        cannot meet band l before the larger of the two. The run is the smallest over the
+        bands at or below the ray (the band holding the ray counts its clearance only).
+        """
         import torch
 
         hc, wc = self.coarse_shape
         f = self.coarse_factor * self.gsd
         col = torch.floor((east - self.east_min) / f).long().clamp_(0, wc - 1)
         row = torch.floor((self.north_max - north) / f).long().clamp_(0, hc - 1)
-        value = self.clearance[level.clamp(min=0) * (hc * wc) + row * wc + col]
-        return torch.where(level >= 0, value, torch.zeros_like(value))
+        clearance = self.clearance[row * wc + col]  # [n, L]
+        above_next = ((h[:, None] - self.level_tops[None, :]).clamp(min=0.0)) * run_per_drop[:, None]
+        run = torch.maximum(clearance, above_next)
+        return run.min(dim=1).values
 
 
 def _dsm_normals(dsm: np.ndarray, gsd: float) -> np.ndarray:
@@ -135,7 +146,7 @@ def _dsm_normals(dsm: np.ndarray, gsd: float) -> np.ndarray:
     return (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
 
 
-def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, bisection_steps: int = 14,
+def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, bisection_steps: int = 10,
            sky_rgb=(0.62, 0.72, 0.85)) -> RenderResult:
     """Render ``pose`` over ``terrain`` (see module doc). Pure computation, no I/O."""
     import torch
@@ -150,7 +161,7 @@ def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, 
     return _shade(terrain, c, rays, t_hit, facade, ta, k, sky_rgb)
 
 
-def cast(terrain: Terrain, c, rays, bisection_steps: int = 14, facade_tolerance_m: float = 0.3, max_iterations: int = 400):
+def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, max_iterations: int = 400):
     """March ``rays`` (``[N, 3]`` NED, unit optical-axis component) from ``c`` (NED).
 
     Returns (t_hit ``[N]`` with ``inf`` for no hit, facade ``[N]`` bool, t_above ``[N]``:
@@ -171,31 +182,37 @@ def cast(terrain: Terrain, c, rays, bisection_steps: int = 14, facade_tolerance_
     t_above = torch.full((n_rays,), float("inf"))
     idx = torch.nonzero(down).squeeze(1)
     t = t_top[idx]
+    # 1) safe-run marching while many rays are in flight
     for _ in range(max_iterations):
-        if idx.numel() == 0:
+        if idx.numel() < max(64, n_rays // 200):
             break
         r = rays[idx]
         hz = horiz[idx]
-        pn = c[0] + t * r[:, 0]
-        pe = c[1] + t * r[:, 1]
         h = -(c[2] + t * r[:, 2])
-        level = torch.bucketize(h, terrain.levels, right=True) - 1
-        safe_h = terrain.clearance_at(level, pn, pe)
-        floor_h = terrain.levels[level.clamp(min=0)]
-        drop_h = (h - floor_h).clamp(min=0.0) * hz / r[:, 2]  # horizontal run until the level floor
-        dt = torch.maximum(torch.minimum(safe_h, drop_h) / hz, fine_dt[idx])
-        t_new = torch.minimum(t + dt, t_bot[idx])
+        safe_h = terrain.safe_run(h, c[0] + t * r[:, 0], c[1] + t * r[:, 1], hz / r[:, 2])
+        t_new = torch.minimum(t + torch.maximum(safe_h / hz, fine_dt[idx]), t_bot[idx])
         below = -(c[2] + t_new * r[:, 2]) <= terrain.height_at(c[0] + t_new * r[:, 0], c[1] + t_new * r[:, 1])
         done = below | (t_new >= t_bot[idx])
-        if done.any():
-            d_idx = idx[done]
-            t_hit[d_idx] = t_new[done]
-            t_above[d_idx] = t[done]
-            keep = ~done
-            idx = idx[keep]
-            t = t_new[keep]
-        else:
-            t = t_new
+        t_hit[idx[done]] = t_new[done]
+        t_above[idx[done]] = t[done]
+        keep = ~done
+        idx = idx[keep]
+        t = t_new[keep]
+    # 2) the few rays left (grazing along walls): fine steps, a chunk at a time
+    chunk = torch.arange(1, 65, dtype=torch.float32)
+    while idx.numel():
+        r = rays[idx]
+        ts = torch.minimum(t[:, None] + fine_dt[idx, None] * chunk[None, :], t_bot[idx, None])
+        below = -(c[2] + ts * r[:, 2:3]) <= terrain.height_at(c[0] + ts * r[:, 0:1], c[1] + ts * r[:, 1:2])
+        below |= ts >= t_bot[idx, None]
+        found = below.any(dim=1)
+        fi = torch.argmax(below.to(torch.uint8), dim=1)
+        tb = ts.gather(1, fi[:, None]).squeeze(1)
+        ta = torch.where(fi > 0, ts.gather(1, (fi - 1).clamp(min=0)[:, None]).squeeze(1), t)
+        t_hit[idx[found]] = tb[found]
+        t_above[idx[found]] = ta[found]
+        idx = idx[~found]
+        t = ts[~found, -1]
     hit = torch.isfinite(t_hit)
     idx = torch.nonzero(hit).squeeze(1)
     ta, tb, r = t_above[idx], t_hit[idx], rays[idx]
@@ -205,8 +222,13 @@ def cast(terrain: Terrain, c, rays, bisection_steps: int = 14, facade_tolerance_
         tb = torch.where(below, tm, tb)
         ta = torch.where(below, ta, tm)
     # a roof/ground hit: the ray meets the surface height; a facade hit: it is well below it
-    gap = terrain.height_at(c[0] + tb * r[:, 0], c[1] + tb * r[:, 1]) + (c[2] + tb * r[:, 2])
+    h_cell = terrain.height_at(c[0] + tb * r[:, 0], c[1] + tb * r[:, 1])
+    gap = h_cell + (c[2] + tb * r[:, 2])
     is_facade = gap > facade_tolerance_m
+    # exact hit on the (flat) cell top where the ray crosses its height inside the bracket
+    t_cross = (-h_cell - c[2]) / r[:, 2]
+    in_bracket = (t_cross >= ta - 1e-4) & (t_cross <= tb + 1e-4) & ~is_facade
+    tb = torch.where(in_bracket, t_cross, tb)
     # a facade hit sits on the cell boundary: report the point where the ray enters the wall
     t_hit[idx] = torch.where(is_facade, ta, tb)
     t_above[idx] = ta

@@ -25,6 +25,7 @@ from sim.flight.guidance import WaypointGuidance, wrap_angle
 from sim.flight.jsbsim_fdm import FT_M
 
 GRAVITY_MPS2 = 9.80665
+MAX_HEADING_ERROR_DEG = 30.0  # the bundled heading hold clips its error at ±30° too
 
 
 class C172xController:
@@ -41,9 +42,10 @@ class C172xController:
         self.altitude_agl_m = altitude_agl_m
         self.speed_mps = speed_mps
         self.throttle_trim = 0.6
+        self.max_heading_error_rad = math.radians(MAX_HEADING_ERROR_DEG)
         self._speed_integral = 0.0
-        self.kp_throttle = 0.08  # per m/s
-        self.ki_throttle = 0.02  # per m
+        self.kp_throttle = 0.03  # per m/s
+        self.ki_throttle = 0.005  # per m
 
     def start(self, fdm) -> None:
         """Engine running, trimmed at the initial conditions already set, autopilot on."""
@@ -67,7 +69,7 @@ class C172xController:
         psi = fdm["attitude/psi-rad"]
         # Heading setpoint = own heading + course error: flies the commanded course with the crab it needs.
         course_now = math.atan2(v_ned[1], v_ned[0]) if speed_ground > 1.0 else psi
-        heading_cmd = psi + wrap_angle(course_cmd - course_now)
+        heading_cmd = psi + max(min(wrap_angle(course_cmd - course_now), self.max_heading_error_rad), -self.max_heading_error_rad)
         fdm["ap/heading_setpoint"] = math.degrees(heading_cmd) % 360.0
         speed_error = self.speed_mps - fdm["velocities/vt-fps"] * FT_M
         self._speed_integral = float(np.clip(self._speed_integral + speed_error * self.control_period_s, -20.0, 20.0))

@@ -1,5 +1,6 @@
 # Default navfuse scenario: a Cessna 172 loop over central Helsinki, 200 m AGL,
-# flown as slowly as the c172x flies safely (60 kt ≈ 30.9 m/s TAS), for 10 minutes.
+# flown as slowly as the c172x flies safely: 64 kt (33 m/s TAS) commanded, which keeps
+# the airspeed above 52 kt through the turns and climbs (stall ≈ 48 kt clean, 52 kt at 30° bank).
 # Units: SI (m, m/s, rad, Hz) unless the key says otherwise (lat_deg, lon_deg).
 name: helsinki-c172x-loop
 seed: 1
@@ -19,7 +20,7 @@ route:
     - [-800.0, -600.0]
   start_ne_m: [0.0, 0.0]
   altitude_agl_m: 200.0
-  speed_mps: 30.9
+  speed_mps: 33.0
   loop: true
 wind:
   north_mps: 1.5

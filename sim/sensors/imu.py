@@ -19,7 +19,7 @@ Grade presets (continuous densities; see also ``/work/shared/REFERENCE.md``):
 
 * ``consumer`` — InvenSense MPU-6000 class (PX4/ArduPilot flight controllers).
   White noise from the MPU-6000 datasheet (PS-MPU-6000A-00 rev 3.4): gyro rate noise
-  0.005 °/s/√Hz = 8.7e-5 rad/s/√Hz, accelerometer 400 µg/√Hz = 3.9e-3 m/s²/√Hz. The
+  0.005 °/s/√Hz = 8.73e-5 rad/s/√Hz, accelerometer 400 µg/√Hz = 3.92e-3 m/s²/√Hz. The
   datasheet gives no bias random walk; we use the rotors_simulator defaults
   (3.88e-5 rad/s²/√Hz, 6e-3 m/s³/√Hz), which are the usual MEMS figures in simulation.
   Turn-on bias and scale/misalignment are *residuals after the usual start-up gyro
@@ -75,7 +75,7 @@ IMU_GRADES: dict[str, ImuSpec] = {
     "consumer": ImuSpec(
         "consumer",
         gyro=ImuTriadSpec(
-            noise_density=8.7e-5,
+            noise_density=math.radians(0.005),  # 0.005 °/s/√Hz
             bias_random_walk=3.88e-5,
             turn_on_bias_sigma=math.radians(0.1),
             scale_factor_sigma=5e-3,
@@ -84,7 +84,7 @@ IMU_GRADES: dict[str, ImuSpec] = {
             full_scale=math.radians(2000.0),
         ),
         accel=ImuTriadSpec(
-            noise_density=3.9e-3,
+            noise_density=400e-6 * G0_MPS2,  # 400 µg/√Hz
             bias_random_walk=6.0e-3,
             turn_on_bias_sigma=10e-3 * G0_MPS2,
             scale_factor_sigma=5e-3,
