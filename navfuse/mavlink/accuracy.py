@@ -6,6 +6,7 @@ Covariance order (see :class:`navfuse.records.NavEstimate`): δp_ned (0:3, m),
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,19 +32,40 @@ class Accuracy:
         return bool(np.isfinite([self.horizontal_m, self.vertical_m, self.speed_mps]).all())
 
 
-def _largest_sigma(cov: np.ndarray) -> float:
-    cov = np.asarray(cov, dtype=float)
-    if not np.isfinite(cov).all():
-        return float("nan")
-    return float(np.sqrt(max(np.linalg.eigvalsh(0.5 * (cov + cov.T)).max(), 0.0)))
+def _largest_sigma_2x2(a: float, b: float, d: float) -> float:
+    """√λmax of [[a, b], [b, d]] (closed form)."""
+    half_tr, half_diff = 0.5 * (a + d), 0.5 * (a - d)
+    return math.sqrt(max(half_tr + math.sqrt(half_diff * half_diff + b * b), 0.0))
+
+
+def _largest_sigma_3x3(c: np.ndarray) -> float:
+    """√λmax of a symmetric 3×3 matrix (closed form, Smith 1961)."""
+    a, d, f = float(c[0, 0]), float(c[1, 1]), float(c[2, 2])
+    b, e, g = 0.5 * float(c[0, 1] + c[1, 0]), 0.5 * float(c[1, 2] + c[2, 1]), 0.5 * float(c[0, 2] + c[2, 0])
+    off = b * b + e * e + g * g
+    if off == 0.0:
+        return math.sqrt(max(a, d, f, 0.0))
+    q = (a + d + f) / 3.0
+    p = math.sqrt(((a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * off) / 6.0)
+    if p == 0.0:
+        return math.sqrt(max(q, 0.0))
+    ba, bd, bf = (a - q) / p, (d - q) / p, (f - q) / p
+    bb, be, bg = b / p, e / p, g / p
+    det = ba * (bd * bf - be * be) - bb * (bb * bf - be * bg) + bg * (bb * be - bd * bg)
+    phi = math.acos(min(max(0.5 * det, -1.0), 1.0)) / 3.0
+    return math.sqrt(max(q + 2.0 * p * math.cos(phi), 0.0))
 
 
 def accuracy_from_covariance(cov: np.ndarray) -> Accuracy:
     """Horizontal 1σ = √λmax(P_NE), vertical 1σ = √P_DD, speed 1σ = √λmax(P_v)."""
     cov = np.asarray(cov, dtype=float)
-    p_dd = cov[2, 2]
-    vertical = float(np.sqrt(p_dd)) if np.isfinite(p_dd) and p_dd >= 0 else float("nan")
-    return Accuracy(_largest_sigma(cov[0:2, 0:2]), vertical, _largest_sigma(cov[3:6, 3:6]))
+    block = cov[0:6, 0:6]
+    if not np.isfinite(block).all():
+        nan = float("nan")
+        return Accuracy(nan, nan, nan)
+    horizontal = _largest_sigma_2x2(block[0, 0], 0.5 * (block[0, 1] + block[1, 0]), block[1, 1])
+    vertical = math.sqrt(max(block[2, 2], 0.0))
+    return Accuracy(horizontal, vertical, _largest_sigma_3x3(block[3:6, 3:6]))
 
 
 def fix_type(accuracy: Accuracy, bounds: FixTypeBounds) -> int:
@@ -57,18 +79,22 @@ def fix_type(accuracy: Accuracy, bounds: FixTypeBounds) -> int:
     return GPS_FIX_TYPE_NO_FIX
 
 
-def euler_from_quaternion(q_nb: np.ndarray) -> tuple[float, float, float]:
+def euler_from_quaternion(q_nb) -> tuple[float, float, float]:
     """ZYX Euler angles (roll, pitch, yaw; rad) of the body→NED quaternion (w, x, y, z)."""
-    w, x, y, z = np.asarray(q_nb, dtype=float) / np.linalg.norm(q_nb)
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return float(roll), float(pitch), float(yaw)
+    w, x, y, z = (float(c) for c in q_nb)
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(min(max(2.0 * (w * y - z * x), -1.0), 1.0))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
 
 
-def rotation_matrix(q_nb: np.ndarray) -> np.ndarray:
+def rotation_matrix(q_nb) -> np.ndarray:
     """R_nb (3×3) of the quaternion (w, x, y, z)."""
-    w, x, y, z = np.asarray(q_nb, dtype=float) / np.linalg.norm(q_nb)
+    w, x, y, z = (float(c) for c in q_nb)
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -82,28 +108,31 @@ def euler_jacobian(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """J = ∂(roll, pitch, yaw)/∂δθ_ned, the inverse of δθ_n = M·δ(roll, pitch, yaw).
 
     M's columns are the axes each Euler angle turns about, in NED:
-    Rz(ψ)Ry(θ)·x̂, Rz(ψ)·ŷ, ẑ. Singular at pitch = ±90°.
+    Rz(ψ)Ry(θ)·x̂, Rz(ψ)·ŷ, ẑ, so M = [[cθcψ, −sψ, 0], [cθsψ, cψ, 0], [−sθ, 0, 1]] and
+    J = [[cψ/cθ, sψ/cθ, 0], [−sψ, cψ, 0], [tθ·cψ, tθ·sψ, 1]]. Singular at pitch = ±90°.
     """
     del roll  # roll does not enter M
-    cp, sp, cy, sy = np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    m = np.array([[cp * cy, -sy, 0.0], [cp * sy, cy, 0.0], [-sp, 0.0, 1.0]])
-    return np.linalg.inv(m)
+    cp, tp, cy, sy = math.cos(pitch), math.tan(pitch), math.cos(yaw), math.sin(yaw)
+    return np.array([[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [tp * cy, tp * sy, 1.0]])
 
 
-def pose_covariance_6x6(cov: np.ndarray, q_nb: np.ndarray, r_fn: np.ndarray | None = None) -> np.ndarray:
+def pose_covariance_6x6(cov: np.ndarray, q_local: np.ndarray, r_fn: np.ndarray | None = None) -> np.ndarray:
     """6×6 covariance of (x, y, z, roll, pitch, yaw) in the local frame.
 
-    ``r_fn`` rotates NED into the reported local frame (identity for LOCAL_NED); the
-    Euler angles are then those of the attitude in that frame.
+    ``r_fn`` rotates NED into the reported local frame (identity for LOCAL_NED) and
+    ``q_local`` is the attitude in that frame, whose Euler angles are reported.
     """
     r_fn = np.eye(3) if r_fn is None else r_fn
-    q_local = quaternion_from_matrix(r_fn @ rotation_matrix(q_nb))
-    jac = euler_jacobian(*euler_from_quaternion(q_local)) @ r_fn
     t = np.zeros((6, 6))
     t[0:3, 0:3] = r_fn
-    t[3:6, 3:6] = jac
-    idx = np.r_[0:3, 6:9]
-    return t @ np.asarray(cov, dtype=float)[np.ix_(idx, idx)] @ t.T
+    t[3:6, 3:6] = euler_jacobian(*euler_from_quaternion(q_local)) @ r_fn
+    cov = np.asarray(cov, dtype=float)
+    pose = np.empty((6, 6))
+    pose[0:3, 0:3] = cov[0:3, 0:3]
+    pose[0:3, 3:6] = cov[0:3, 6:9]
+    pose[3:6, 0:3] = cov[6:9, 0:3]
+    pose[3:6, 3:6] = cov[6:9, 6:9]
+    return t @ pose @ t.T
 
 
 def velocity_covariance_6x6(cov: np.ndarray, r_bn: np.ndarray) -> np.ndarray:
@@ -115,10 +144,12 @@ def velocity_covariance_6x6(cov: np.ndarray, r_bn: np.ndarray) -> np.ndarray:
     return out
 
 
+_UPPER_6 = np.triu_indices(6)
+
+
 def upper_triangle(matrix: np.ndarray) -> list[float]:
     """Row-major upper-right triangle of a 6×6 matrix: 21 floats, as MAVLink's covariances."""
-    m = np.asarray(matrix, dtype=float)
-    return [float(m[i, j]) for i in range(6) for j in range(i, 6)]
+    return np.asarray(matrix, dtype=float)[_UPPER_6].tolist()
 
 
 def from_upper_triangle(values) -> np.ndarray:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -109,19 +110,56 @@ def _rz(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-@dataclass(frozen=True)
 class Derived:
-    """What several encoders need from one estimate, computed once."""
+    """What several encoders need from one estimate, each computed once and only if asked."""
 
-    lat_deg: float
-    lon_deg: float
-    h_m: float
-    accuracy: acc.Accuracy
-    fix_type: int
-    roll: float
-    pitch: float
-    yaw: float
-    r_nb: np.ndarray
+    def __init__(self, est: NavEstimate, bounds) -> None:
+        self.est = est
+        self.bounds = bounds
+
+    @cached_property
+    def _geodetic(self) -> tuple[float, float, float]:
+        return self.est.geodetic()
+
+    @property
+    def lat_deg(self) -> float:
+        return self._geodetic[0]
+
+    @property
+    def lon_deg(self) -> float:
+        return self._geodetic[1]
+
+    @property
+    def h_m(self) -> float:
+        return self._geodetic[2]
+
+    @cached_property
+    def accuracy(self) -> acc.Accuracy:
+        return acc.accuracy_from_covariance(self.est.cov)
+
+    @cached_property
+    def fix_type(self) -> int:
+        return acc.fix_type(self.accuracy, self.bounds)
+
+    @cached_property
+    def _euler(self) -> tuple[float, float, float]:
+        return acc.euler_from_quaternion(self.est.q_nb)
+
+    @property
+    def roll(self) -> float:
+        return self._euler[0]
+
+    @property
+    def pitch(self) -> float:
+        return self._euler[1]
+
+    @property
+    def yaw(self) -> float:
+        return self._euler[2]
+
+    @cached_property
+    def r_nb(self) -> np.ndarray:
+        return acc.rotation_matrix(self.est.q_nb)
 
 
 class ProfileEncoder:
@@ -155,12 +193,7 @@ class ProfileEncoder:
 
     # ---------------------------------------------------------------- helpers
     def derive(self, est: NavEstimate) -> Derived:
-        lat, lon, h = est.geodetic()
-        accuracy = acc.accuracy_from_covariance(est.cov)
-        roll, pitch, yaw = acc.euler_from_quaternion(est.q_nb)
-        return Derived(
-            lat, lon, h, accuracy, acc.fix_type(accuracy, self.config.fix_type), roll, pitch, yaw, acc.rotation_matrix(est.q_nb)
-        )
+        return Derived(est, self.config.fix_type)
 
     def encode(self, name: str, est: NavEstimate, derived: Derived | None = None):
         """One message ``name`` (a key of :data:`~navfuse.mavlink.config.OUTPUT_MESSAGES`) for ``est``."""
@@ -184,7 +217,7 @@ class ProfileEncoder:
         if d.fix_type == acc.GPS_FIX_TYPE_NO_FIX:
             return -1
         q = 100.0 * (1.0 - d.accuracy.horizontal_m / self.config.quality_zero_sigma_m)
-        return int(np.clip(round(q), 1, 100))
+        return min(max(int(round(q)), 1), 100)
 
     # --------------------------------------------------------------- encoders
     def heartbeat(self, est: NavEstimate, d: Derived):
@@ -235,9 +268,14 @@ class ProfileEncoder:
 
     def _local_pose(self, est: NavEstimate, d: Derived):
         r_fn = self.local_frame(d)
-        p_local = r_fn @ np.asarray(est.p_ned, dtype=float)
-        q_local = acc.quaternion_from_matrix(r_fn @ d.r_nb)
-        pose_cov = acc.pose_covariance_6x6(est.cov, est.q_nb, r_fn)
+        if self.odometry_frame == "LOCAL_NED":
+            p_local = np.asarray(est.p_ned, dtype=float)
+            q_local = np.asarray(est.q_nb, dtype=float) / np.linalg.norm(est.q_nb)
+            q_local = q_local if q_local[0] >= 0 else -q_local
+        else:
+            p_local = r_fn @ np.asarray(est.p_ned, dtype=float)
+            q_local = acc.quaternion_from_matrix(r_fn @ d.r_nb)
+        pose_cov = acc.pose_covariance_6x6(est.cov, q_local, r_fn)
         return p_local, q_local, pose_cov
 
     def odometry(self, est: NavEstimate, d: Derived):

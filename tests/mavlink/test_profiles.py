@@ -219,3 +219,16 @@ def test_rotation_matrix_of_yaw_90_maps_body_forward_to_east():
 def test_unknown_message_in_rates_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown message 'GPS_RAW'"):
         OutputConfig(rates_hz={"GPS_RAW": 5.0})
+
+
+def test_closed_form_accuracies_match_numpy_eigenvalues():
+    from navfuse.mavlink.accuracy import accuracy_from_covariance
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        a = rng.normal(size=(6, 6))
+        cov = np.eye(15)
+        cov[0:6, 0:6] = a @ a.T
+        got = accuracy_from_covariance(cov)
+        assert got.horizontal_m == pytest.approx(np.sqrt(np.linalg.eigvalsh(cov[0:2, 0:2]).max()), rel=1e-9)
+        assert got.speed_mps == pytest.approx(np.sqrt(np.linalg.eigvalsh(cov[3:6, 3:6]).max()), rel=1e-9)

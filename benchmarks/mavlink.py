@@ -1,0 +1,183 @@
+"""MAVLink output benchmark: throughput of the ODOMETRY profile and end-to-end latency.
+
+* ``messages_per_s``: ODOMETRY messages encoded from NavEstimates (covariances,
+  frames, quality) and sent through :class:`navfuse.mavlink.link.Link` over UDP
+  loopback, against a baseline in the same run: pymavlink's own ``odometry_send``
+  with pre-computed fields over a ``mavutil`` udpout connection (the ratio says what
+  the profile's encoding costs on top of pymavlink). Target ≥ 5,000 /s.
+* ``end_to_end_latency_ms_p99``: from the estimator update (``feed_imu`` of the real
+  ESKF on an IMU stream at 100 Hz, paced in real time) to the parse of that
+  estimate's ODOMETRY by a receiver in another process. Target ≤ 20 ms.
+
+Prints JSON; ``--out FILE`` writes it too. The IMU noise is drawn from a
+``numpy.random.Generator`` seeded with ``--seed``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+RECEIVER = r"""
+import socket, sys, time, json
+from pymavlink.dialects.v20 import ardupilotmega as m
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+s.bind(("127.0.0.1", 0)); s.settimeout(float(sys.argv[1]))
+print(s.getsockname()[1], flush=True)
+mav = m.MAVLink(None); arrivals = {}; count = 0
+try:
+    while True:
+        data = s.recv(65536)
+        for msg in mav.parse_buffer(data) or []:
+            if msg.get_type() == "ODOMETRY":
+                count += 1
+                arrivals[msg.time_usec] = time.monotonic()
+except socket.timeout:
+    pass
+print(json.dumps({"count": count, "arrivals": arrivals}), flush=True)
+"""
+
+
+def start_receiver(idle_timeout_s: float):
+    proc = subprocess.Popen([sys.executable, "-c", RECEIVER, str(idle_timeout_s)], stdout=subprocess.PIPE, text=True)
+    port = int(proc.stdout.readline())
+    return proc, port
+
+
+def finish_receiver(proc) -> dict:
+    out, _ = proc.communicate(timeout=60)
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def estimates(n: int, rng: np.random.Generator):
+    from navfuse.mavlink.accuracy import quaternion_from_euler
+    from navfuse.records import GeoOrigin, NavEstimate
+
+    origin = GeoOrigin(60.1699, 24.9384, 25.0)
+    base = np.diag([4.0, 4.0, 9.0, 0.04, 0.04, 0.09, 1e-4, 1e-4, 4e-4] + [1e-6] * 6)
+    for k in range(n):
+        t = k * 0.01
+        yield NavEstimate(
+            t=t, origin=origin, p_ned=np.array([20.0 * t, 5.0, -100.0]) + rng.normal(0, 0.1, 3),
+            v_ned=np.array([20.0, 0.0, 0.0]), q_nb=quaternion_from_euler(0.1, 0.02, 0.3 + 0.001 * k),
+            b_a=np.zeros(3), b_g=np.zeros(3), cov=base * (1.0 + 0.001 * k), reset_counter=0,
+        )
+
+
+def throughput(n: int, seed: int) -> dict:
+    import os
+
+    os.environ["MAVLINK20"] = "1"  # mavutil picks MAVLink 2 (ODOMETRY is MAVLink-2 only)
+    from pymavlink import mavutil
+
+    mavutil.set_dialect("ardupilotmega")
+
+    from navfuse.mavlink.config import LinkConfig, OutputConfig
+    from navfuse.mavlink.profiles import ProfileEncoder
+    from navfuse.mavlink.link import Link
+
+    ests = list(estimates(n, np.random.default_rng(seed)))
+    proc, port = start_receiver(2.0)
+    encoder = ProfileEncoder(OutputConfig(profile="px4-extnav"))
+    link = Link(LinkConfig(url=f"udpout:127.0.0.1:{port}"), 1, encoder.component_id)
+    t0 = time.perf_counter()
+    for est in ests:
+        link.send(encoder.encode("ODOMETRY", est))
+    ours_s = time.perf_counter() - t0
+    link.close()
+    ours = finish_receiver(proc)
+
+    proc, port = start_receiver(2.0)
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=197, dialect="ardupilotmega")
+    cov = [0.1] * 21
+    t0 = time.perf_counter()
+    for k in range(n):
+        conn.mav.odometry_send(k, 1, 12, 1.0, 2.0, 3.0, [1.0, 0, 0, 0], 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, cov, cov, 0, 3, 80)
+    base_s = time.perf_counter() - t0
+    conn.close()
+    base = finish_receiver(proc)
+    return {
+        "messages": n,
+        "messages_per_s": n / ours_s,
+        "received_fraction": ours["count"] / n,
+        "baseline_pymavlink_messages_per_s": n / base_s,
+        "baseline_received_fraction": base["count"] / n,
+        "ratio_to_baseline": (n / ours_s) / (n / base_s),
+        "dropped_by_link": link.stats.as_dict()["dropped_total"],
+    }
+
+
+def latency(duration_s: float, seed: int) -> dict:
+    from navfuse.estimators import create
+    from navfuse.mavlink.accuracy import quaternion_from_euler
+    from navfuse.mavlink.config import LinkConfig, OutputConfig, PacingConfig
+    from navfuse.mavlink.pacing import Pacer
+    from navfuse.mavlink.streamer import Streamer
+    from navfuse.estimators.eskf import normal_gravity
+    from navfuse.records import GeoOrigin, ImuSample
+
+    rng = np.random.default_rng(seed)
+    origin = GeoOrigin(60.1699, 24.9384, 25.0)
+    g = normal_gravity(np.radians(origin.lat_deg), origin.h_m)
+    est = create(origin)
+    est.initialize(0.0, np.zeros(3), np.zeros(3), quaternion_from_euler(0, 0, 0), np.diag([1.0] * 9 + [1e-2] * 3 + [1e-4] * 3))
+    proc, port = start_receiver(1.5)
+    streamer = Streamer.open(OutputConfig(profile="px4-extnav", rates_hz={"ODOMETRY": 30.0}), LinkConfig(url=f"udpout:127.0.0.1:{port}"))
+    pacer = Pacer(PacingConfig(mode="realtime"))
+    update_wall: dict[int, float] = {}
+    n = int(duration_s * 100)
+    for k in range(n):
+        t = (k + 1) * 0.01
+        pacer.wait_until(t)
+        sample = ImuSample(t, np.array([0.0, 0.0, -g]) + rng.normal(0, 0.02, 3), rng.normal(0, 1e-3, 3))
+        t_update = time.monotonic()
+        est.feed_imu(sample)
+        if "ODOMETRY" in streamer.schedule.periods_s and streamer.schedule.next_due.get("ODOMETRY", t) <= t + 1e-9:
+            update_wall[streamer.encoder.time_usec(t)] = t_update
+        streamer.publish(est.estimate())
+    streamer.link.close()
+    arrivals = finish_receiver(proc)["arrivals"]
+    lat_ms = np.array([1e3 * (arrivals[str(k)] - w) for k, w in update_wall.items() if str(k) in arrivals])
+    return {
+        "duration_s": duration_s,
+        "odometry_sent": len(update_wall),
+        "odometry_parsed": int(lat_ms.size),
+        "end_to_end_latency_ms_p50": float(np.percentile(lat_ms, 50)),
+        "end_to_end_latency_ms_p99": float(np.percentile(lat_ms, 99)),
+        "end_to_end_latency_ms_max": float(lat_ms.max()),
+        "max_pacing_lateness_ms": 1e3 * pacer.max_lateness_s,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--messages", type=int, default=20000)
+    parser.add_argument("--latency-duration-s", type=float, default=10.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=str, default=None)
+    args = parser.parse_args()
+    result = {
+        "seed": args.seed,
+        "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} CPUs",
+        "throughput": throughput(args.messages, args.seed),
+        "latency": latency(args.latency_duration_s, args.seed),
+    }
+    result["messages_per_s"] = result["throughput"]["messages_per_s"]
+    result["end_to_end_latency_ms_p99"] = result["latency"]["end_to_end_latency_ms_p99"]
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as handle:
+            handle.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
