@@ -30,7 +30,8 @@ class BaroModel:
         """Baro rows for the truth block ``truth`` (``TRUTH_DTYPE``)."""
         idx = self.schedule.indices(truth["t"])
         n = len(idx)
-        walk = self._walk_m + np.cumsum(self._walk_step_m * self._walk_rng.standard_normal(n))
+        steps = self._walk_step_m * self._walk_rng.standard_normal(n)
+        walk = np.cumsum(np.concatenate([[self._walk_m], steps]))[1:]  # bit-identical however chunked
         if n:
             self._walk_m = float(walk[-1])
         out = np.zeros(n, dtype=BARO_DTYPE)

@@ -148,7 +148,8 @@ class TriadErrorModel:
         if spec == _NO_ERROR:
             return truth.copy(), np.zeros((n, 3))
         steps = self._walk_step_sigma * self._walk_rng.standard_normal((n, 3))
-        walk = self.bias_walk + np.cumsum(steps, axis=0)
+        # carry the state as the first summand: sequential sums, bit-identical however the stream is chunked
+        walk = np.cumsum(np.vstack([self.bias_walk, steps]), axis=0)[1:]
         if n:
             self.bias_walk = walk[-1].copy()
         bias = self.turn_on_bias + walk
