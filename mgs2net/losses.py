@@ -17,6 +17,7 @@ structural contrast and is left out; L_SGC is the mean over the remaining images
 from __future__ import annotations
 
 import torch
+from torch.nn import functional as F
 
 
 def multi_similarity_mine(
@@ -52,7 +53,10 @@ def multi_similarity_loss(
     epsilon: float = 0.1,
 ) -> torch.Tensor:
     """Mean over anchors of ``1/α·log(1+Σ_P e^{−α(S−base)}) + 1/β·log(1+Σ_N e^{β(S−base)})``
-    on the mined pairs; ``descriptors`` ``[N, D]`` unit norm (dot product = cosine)."""
+    on the mined pairs. Like the library's ``DotProductSimilarity`` (normalize_embeddings
+    defaults to True) the descriptors are L2-normalised first — a no-op on values for unit
+    descriptors, and it gives the library's gradient exactly."""
+    descriptors = F.normalize(descriptors, dim=1)
     sim = descriptors @ descriptors.T
     hard_pos, hard_neg = multi_similarity_mine(sim.detach(), labels, epsilon)
     pos_loss = _log1p_sum_exp(-alpha * (sim - base), hard_pos) / alpha

@@ -86,8 +86,13 @@ def train(
     resume: bool = False,
     progress: bool = True,
     on_epoch_end: Callable[[MGS2Net, int], dict] | None = None,
+    stop_after_epochs: int | None = None,
 ) -> TrainResult:
-    """Train on a :class:`PairSplit`; ``on_epoch_end(model, epoch)`` may return metrics to log."""
+    """Train on a :class:`PairSplit`; ``on_epoch_end(model, epoch)`` may return metrics to log.
+
+    ``stop_after_epochs`` ends this call after that many epochs (a time-boxed run); a later
+    call with ``resume=True`` continues the same schedule and gives the same weights as an
+    uninterrupted run."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if len(split.drone) < cfg.batch_size:
@@ -107,7 +112,8 @@ def train(
             start_epoch, step = _resume(ckpt_path, model, optimizer, scheduler, cfg)
         last_loss = float("nan")
         with open(out_dir / "metrics.jsonl", "a") as log_file:
-            for epoch in range(start_epoch, cfg.epochs):
+            end_epoch = cfg.epochs if stop_after_epochs is None else min(cfg.epochs, start_epoch + stop_after_epochs)
+            for epoch in range(start_epoch, end_epoch):
                 torch.manual_seed(cfg.seed * 1000 + epoch)  # dropout stream of this epoch
                 model.train()
                 loader = epoch_loader(split, model_cfg, cfg, epoch, depth_source)
@@ -132,14 +138,14 @@ def train(
                     train_config=cfg.model_dump(mode="json"), epoch=epoch + 1, step=step,
                     optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
                 ))
-    return TrainResult(model, step, cfg.epochs, last_loss, ckpt_path)
+    return TrainResult(model, step, end_epoch, last_loss, ckpt_path)
 
 
 def _resume(path: Path, model: MGS2Net, optimizer, scheduler, cfg: TrainConfig) -> tuple[int, int]:
     payload = read_checkpoint(path)
     load_weights(model, payload, str(path))
     saved = TrainConfig.model_validate(payload["train_config"])
-    if saved.model_dump(exclude={"epochs"}) != cfg.model_dump(exclude={"epochs"}):
+    if saved.model_dump(exclude={"threads"}) != cfg.model_dump(exclude={"threads"}):
         raise CheckpointError(f"{path} was trained with another TrainConfig: {saved} vs {cfg}")
     optimizer.load_state_dict(payload["optimizer"])
     scheduler.load_state_dict(payload["scheduler"])

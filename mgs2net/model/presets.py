@@ -88,6 +88,8 @@ class TrainConfig(BaseModel):
     miner_epsilon: float = 0.1
     seed: int = 0
     threads: int = Field(2, gt=0)
+    """torch intra-op threads. On a shared 2-core machine 1 can be ~10x faster than 2
+    (OpenMP threads spinning against other processes)."""
 
 
 def _paper() -> tuple[ModelConfig, TrainConfig]:
@@ -117,7 +119,7 @@ def _tiny() -> tuple[ModelConfig, TrainConfig]:
         salad_cluster_dim=8, salad_token_dim=16, salad_hidden=32, salad_dropout=0.0,
         depth_widths=(8, 8, 16),
     )
-    return model, TrainConfig(batch_size=32, epochs=1, lr_backbone=1e-3, lr_depth=1e-3, lr_aggregator=2e-3)
+    return model, TrainConfig(batch_size=32, epochs=1, lr_backbone=1e-3, lr_depth=1e-3, lr_aggregator=2e-3, threads=1)
 
 
 PRESETS = {"paper": _paper, "cpu": _cpu, "tiny": _tiny}

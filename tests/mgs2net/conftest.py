@@ -7,7 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from PIL import Image
+
+# One intra-op thread: the suite shares 2 cores with other work, and 2 spinning OpenMP
+# threads per process make small models ~10x slower there.
+torch.set_num_threads(1)
 
 
 def _scene(rng: np.random.Generator, size: int) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,6 @@ from mgs2net.model.backbone import ImageSizeError
 from mgs2net.model.net import MGS2Net, count_parameters
 from mgs2net.model.presets import VARIANTS, get_preset
 
-torch.set_num_threads(2)
 
 
 def _batch(size: int, b: int = 2, seed: int = 0):

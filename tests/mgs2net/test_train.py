@@ -1,0 +1,111 @@
+"""Training end to end: overfitting, checkpoints, resume, index."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mgs2net.data.university1652 import University1652
+from mgs2net.data.views import ViewDataset
+from mgs2net.evaluate import compute_descriptors, evaluate_split, retrieval_metrics
+from mgs2net.index import GalleryIndex
+from mgs2net.model.net import CheckpointError, MGS2Net, load_model, save_checkpoint
+from mgs2net.model.presets import get_preset
+from mgs2net.train import train
+
+from conftest import make_u1652
+
+
+def _train_recall(model, split) -> dict:
+    drones = [v for vs in split.drone.values() for v in vs]
+    sats = [vs[0] for vs in split.satellite.values()]
+    q = compute_descriptors(model, ViewDataset(drones, model.config.img_size_test))
+    g = compute_descriptors(model, ViewDataset(sats, model.config.img_size_test))
+    return retrieval_metrics(*q, *g)
+
+
+def test_tiny_model_overfits_32_pairs_to_recall_at_1_of_100_percent(tmp_path):
+    root = make_u1652(tmp_path / "d", n_classes=32, drones=1, distractors=0)
+    split = University1652(root).train_split()
+    model_cfg, cfg = get_preset("tiny")
+    before = _train_recall(MGS2Net(model_cfg), split)
+    result = train(model_cfg, cfg.model_copy(update=dict(epochs=30)), split, tmp_path / "run", progress=False)
+    after = _train_recall(result.model, split)
+    assert before["R@1"] < 0.75
+    assert after["R@1"] == 1.0
+    lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 30 and '"sgc"' in lines[0]
+
+
+def test_checkpoint_roundtrip_gives_identical_descriptors(tmp_path):
+    model = MGS2Net(get_preset("tiny")[0])
+    save_checkpoint(tmp_path / "m.pt", model)
+    loaded = load_model(tmp_path / "m.pt", expected_preset="tiny")
+    x, d = torch.randn(2, 3, 64, 64), torch.rand(2, 1, 64, 64) + 1
+    assert torch.equal(model.describe(x, d), loaded.describe(x, d))
+
+
+def test_checkpoint_of_another_preset_is_rejected(tmp_path):
+    save_checkpoint(tmp_path / "m.pt", MGS2Net(get_preset("tiny")[0]))
+    with pytest.raises(CheckpointError, match="of preset 'tiny', expected 'cpu'"):
+        load_model(tmp_path / "m.pt", expected_preset="cpu")
+
+
+def test_non_checkpoint_file_is_rejected(tmp_path):
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "x.pt")
+    with pytest.raises(CheckpointError, match="is not an mgs2net checkpoint"):
+        load_model(tmp_path / "x.pt")
+
+
+def test_interrupted_and_resumed_run_equals_uninterrupted_run(tmp_path):
+    root = make_u1652(tmp_path / "d", n_classes=4, drones=1, distractors=0)
+    split = University1652(root).train_split()
+    model_cfg, cfg = get_preset("tiny")
+    cfg = cfg.model_copy(update=dict(batch_size=4, epochs=3))
+    first = train(model_cfg, cfg, split, tmp_path / "run", progress=False, stop_after_epochs=1)
+    assert (first.epochs_done, first.steps) == (1, 1)
+    resumed = train(model_cfg, cfg, split, tmp_path / "run", resume=True, progress=False)
+    straight = train(model_cfg, cfg, split, tmp_path / "run2", progress=False)
+    assert (resumed.epochs_done, resumed.steps) == (3, 3)
+    for p, q in zip(resumed.model.state_dict().values(), straight.model.state_dict().values()):
+        assert torch.equal(p, q)
+
+
+def test_resume_with_another_train_config_is_rejected(tmp_path):
+    root = make_u1652(tmp_path / "d", n_classes=4, drones=1, distractors=0)
+    split = University1652(root).train_split()
+    model_cfg, cfg = get_preset("tiny")
+    cfg = cfg.model_copy(update=dict(batch_size=4, epochs=2))
+    train(model_cfg, cfg, split, tmp_path / "run", progress=False, stop_after_epochs=1)
+    with pytest.raises(CheckpointError, match="another TrainConfig"):
+        train(model_cfg, cfg.model_copy(update=dict(lr_backbone=0.5)), split, tmp_path / "run", resume=True, progress=False)
+
+
+def test_same_seed_same_weights(tmp_path):
+    root = make_u1652(tmp_path / "d", n_classes=4, drones=1, distractors=0)
+    split = University1652(root).train_split()
+    model_cfg, cfg = get_preset("tiny")
+    cfg = cfg.model_copy(update=dict(batch_size=4, epochs=2))
+    a = train(model_cfg, cfg, split, tmp_path / "a", progress=False).model
+    b = train(model_cfg, cfg, split, tmp_path / "b", progress=False).model
+    assert all(torch.equal(p, q) for p, q in zip(a.state_dict().values(), b.state_dict().values()))
+
+
+def test_evaluate_split_reports_both_directions(u1652_root):
+    model = MGS2Net(get_preset("tiny")[0])
+    from mgs2net.data.depth_sources import StoredDepth
+
+    result = evaluate_split(model, University1652(u1652_root).test_split(), 64, StoredDepth())
+    assert result["counts"]["gallery_satellite"] == 10
+    for direction in ("drone_to_satellite", "satellite_to_drone"):
+        assert 0.0 <= result[direction]["R@1"] <= result[direction]["R@5"] <= 1.0
+
+
+def test_gallery_index_returns_the_matching_tile():
+    rng = np.random.default_rng(0)
+    desc = rng.normal(size=(20, 16)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    index = GalleryIndex(desc, [f"tile-{i}" for i in range(20)])
+    sims, keys = index.search(desc[7] + 0.01 * rng.normal(size=16), k=3)
+    assert keys[0][0] == "tile-7" and sims[0, 0] > sims[0, 1]
