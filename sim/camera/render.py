@@ -111,6 +111,23 @@ class Terrain:
         self.clearance = torch.from_numpy(np.ascontiguousarray(np.stack(maps, axis=-1).reshape(-1, len(levels))))
         self.coarse_shape = (hc, wc)
 
+    def cell_exit_dt(self, north, east, rays):
+        """Ray parameter step from (north, east) to just past the DSM cell's boundary."""
+        import torch
+
+        g = self.gsd
+        x = (east - self.east_min) / g
+        y = (self.north_max - north) / g
+        rx = rays[:, 1] / g  # cells per unit t, columns (east)
+        ry = -rays[:, 0] / g  # rows run south
+        big = torch.full_like(x, 1e9)
+        fx = x - torch.floor(x)
+        fy = y - torch.floor(y)
+        tx = torch.where(rx > 1e-12, (1.0 - fx) / rx.clamp(min=1e-12), torch.where(rx < -1e-12, fx / (-rx).clamp(min=1e-12), big))
+        ty = torch.where(ry > 1e-12, (1.0 - fy) / ry.clamp(min=1e-12), torch.where(ry < -1e-12, fy / (-ry).clamp(min=1e-12), big))
+        step = torch.minimum(tx, ty)
+        return step + 1e-3 / torch.sqrt(rx * rx + ry * ry).clamp(min=1e-9)
+
     def safe_run(self, h, north, east, run_per_drop):
         """Horizontal run (m) a descending ray at height ``h`` (m, up) over (north, east)
         can make without meeting the surface; ``run_per_drop``: horizontal m per m of descent.
@@ -176,7 +193,7 @@ def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_
     t_top = ((-terrain.h_max - 0.01 - c[2]) / safe_dd).clamp_(min=0.0)
     t_bot = (-terrain.h_min + 0.01 - c[2]) / safe_dd
     horiz = torch.sqrt(dn * dn + de * de).clamp_(min=1e-9)
-    fine_dt = 0.7 * terrain.gsd / horiz
+    fine_dt = 0.25 * terrain.gsd / horiz
 
     t_hit = torch.full((n_rays,), float("inf"))
     t_above = torch.full((n_rays,), float("inf"))
@@ -189,8 +206,11 @@ def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_
         r = rays[idx]
         hz = horiz[idx]
         h = -(c[2] + t * r[:, 2])
-        safe_h = terrain.safe_run(h, c[0] + t * r[:, 0], c[1] + t * r[:, 1], hz / r[:, 2])
-        t_new = torch.minimum(t + torch.maximum(safe_h / hz, fine_dt[idx]), t_bot[idx])
+        pn = c[0] + t * r[:, 0]
+        pe = c[1] + t * r[:, 1]
+        safe_h = terrain.safe_run(h, pn, pe, hz / r[:, 2])
+        # never less than to the next DSM cell: every cell along the ray gets visited
+        t_new = torch.minimum(t + torch.maximum(safe_h / hz, terrain.cell_exit_dt(pn, pe, r)), t_bot[idx])
         below = -(c[2] + t_new * r[:, 2]) <= terrain.height_at(c[0] + t_new * r[:, 0], c[1] + t_new * r[:, 1])
         done = below | (t_new >= t_bot[idx])
         t_hit[idx[done]] = t_new[done]

@@ -57,11 +57,11 @@ def plot_flight(log, *, max_points: int = 5000):
 
     ax_alt.plot(t, tr["h_agl_m"], lw=1.0, label="AGL (truth)")
     if len(log.baro):
-        ax_alt.plot(log.baro["t"], log.baro["alt_m"] - origin.h_m, lw=0.5, alpha=0.6, label="baro − ground")
+        ax_alt.plot(log.baro["t"], log.baro["alt_m"] - origin.h_m, ".", ms=1.0, alpha=0.5, label="baro − ground")
     if route.get("altitude_agl_m"):
         ax_alt.axhline(route["altitude_agl_m"], color="k", ls="--", lw=0.8, label="commanded")
     ax_alt.set_ylabel("height [m]")
-    ax_alt.legend(loc="best", fontsize=8)
+    ax_alt.legend(loc="best", fontsize=8, markerscale=8)
 
     ground_speed = np.hypot(tr["v_ned"][:, 0], tr["v_ned"][:, 1])
     ax_speed.plot(t, tr["airspeed_mps"], lw=1.0, label="true airspeed")
@@ -76,12 +76,12 @@ def plot_flight(log, *, max_points: int = 5000):
         ax_att.plot(t, euler_deg[:, k], lw=0.9, label=name)
     ax_att.set_ylabel("roll, pitch [deg]")
     ax_yaw = ax_att.twinx()
-    ax_yaw.plot(t, euler_deg[:, 2], lw=0.7, color="0.5", label="yaw")
+    ax_yaw.plot(t, euler_deg[:, 2], ".", ms=1.0, color="0.45", label="yaw")  # dots: no lines across ±180° wraps
     ax_yaw.set_ylabel("yaw [deg]")
     ax_yaw.set_ylim(-185, 185)
     ax_att.set_xlabel("time [s]")
     ax_att.legend(loc="upper left", fontsize=8)
-    ax_yaw.legend(loc="upper right", fontsize=8)
+    ax_yaw.legend(loc="upper right", fontsize=8, markerscale=8)
     for ax in (ax_alt, ax_speed, ax_att):
         ax.grid(True, alpha=0.3)
     return fig

@@ -59,25 +59,28 @@ def test_c172x_flies_the_default_loop():
 
 
 class _OffsetNavigation:
-    """A navigation source that reports the truth shifted 50 m east (a biased estimate)."""
+    """A navigation source reporting the latest truth shifted 50 m east (a biased estimate)."""
 
-    def __init__(self, sim_ref):
-        self.sim_ref = sim_ref
+    def __init__(self):
+        self.p_ned, self.v_ned = np.zeros(3), np.zeros(3)
+
+    def feed(self, truth):
+        self.p_ned = truth["p_ned"][-1] + np.array([0.0, 50.0, 0.0])
+        self.v_ned = truth["v_ned"][-1]
 
     def position_velocity(self, t):
-        from sim.flight.jsbsim_fdm import OriginFrame
-
-        p, v = OriginFrame(self.sim_ref[0].origin).position_velocity(self.sim_ref[0]._raw_now)
-        return p + np.array([0.0, 50.0, 0.0]), v
+        return self.p_ned, self.v_ned
 
 
 def test_guidance_follows_the_navigation_source_not_the_truth():
     sc = edited_scenario(F450_SQUARE, duration_s=40.0, wind__turbulence__severity=0)
-    holder = []
-    nav = _OffsetNavigation(holder)
+    nav = _OffsetNavigation()
     sim = FlightSimulator(sc, navigation_source=nav)
-    holder.append(sim)
-    truth = sim.run_until(40.0).truth
+    chunks = []
+    while not sim.done:  # the closed-loop pattern: step, update the estimate, step again
+        chunks.append(sim.run_until(sim.t + 0.02).truth)
+        nav.feed(chunks[-1])
+    truth = np.concatenate(chunks)
     # The first leg runs north along east = 0; believing it is 50 m east, the vehicle flies east = −50.
     east_on_leg = truth["p_ned"][truth["t"] > 25.0, 1]
     np.testing.assert_allclose(east_on_leg, -50.0, atol=2.0)
