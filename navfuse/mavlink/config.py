@@ -98,6 +98,8 @@ class OutputConfig(_Frozen):
     odometry_frame: Literal["LOCAL_NED", "LOCAL_FRD"] = "LOCAL_NED"
     #: ODOMETRY quality is 100 at 0 m horizontal 1σ, falling linearly to 1 at this 1σ (m).
     quality_zero_sigma_m: float = Field(10.0, gt=0)
+    #: GLOBAL_POSITION_SENSOR ``id`` (PX4 matches it against its aux-position source id).
+    aux_sensor_id: int = Field(0, ge=0, le=255)
     #: Geoid undulation N (m): altitude AMSL = ellipsoidal height − N.
     geoid_undulation_m: float = 0.0
 

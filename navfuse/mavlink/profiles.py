@@ -326,7 +326,7 @@ class ProfileEncoder:
         return mavlink.MAVLink_global_position_sensor_message(
             0,
             0,
-            0,
+            self.config.aux_sensor_id,
             self.time_usec(est.t),
             0,
             mavlink.GLOBAL_POSITION_SRC_ESTIMATOR,
