@@ -1,0 +1,194 @@
+"""``navfuse cvgl``: train, evaluate and size the (MGS)²-Net cross-view geo-localization model.
+
+Heavy imports (torch, timm) happen inside the commands so ``navfuse --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(help="(MGS)²-Net cross-view geo-localization: train, eval, params.", no_args_is_help=True)
+
+
+class DatasetKind(str, Enum):
+    university1652 = "university1652"
+    sues200 = "sues200"
+    simulator = "simulator"
+
+
+class Variant(str, Enum):
+    baseline_i = "baseline_i"
+    baseline_ii = "baseline_ii"
+    mgs_a = "mgs_a"
+    mgs_f = "mgs_f"
+    full = "full"
+
+
+def _depth_source(relative: bool, seed: int):
+    from mgs2net.data.depth_sources import RelativeDepth, StoredDepth
+
+    return RelativeDepth(seed=seed) if relative else StoredDepth()
+
+
+def _train_split(kind: DatasetKind, root: Path, altitude: int):
+    from mgs2net.data.simulator import SimulatorPairs
+    from mgs2net.data.sues200 import Sues200
+    from mgs2net.data.university1652 import University1652
+
+    if kind is DatasetKind.sues200:
+        return Sues200(root).train_split(altitude)
+    return (SimulatorPairs if kind is DatasetKind.simulator else University1652)(root).train_split()
+
+
+def _test_splits(kind: DatasetKind, root: Path, split: str, altitudes: list[int]) -> dict:
+    from mgs2net.data.simulator import SimulatorPairs
+    from mgs2net.data.sues200 import Sues200
+    from mgs2net.data.university1652 import University1652
+
+    if kind is DatasetKind.sues200:
+        ds = Sues200(root)
+        return {f"{alt}m": ds.test_split(alt) for alt in altitudes}
+    ds = (SimulatorPairs if kind is DatasetKind.simulator else University1652)(root)
+    return {split: ds.test_split(split)}
+
+
+def _plot_losses(metrics_file: Path, out_png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in metrics_file.read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if "loss" in r]
+    if not rows:
+        return
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    steps = [r["step"] for r in rows]
+    for key in ("loss", "ms", "sgc"):
+        if key in rows[0]:
+            ax.plot(steps, [r[key] for r in rows], label=key)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=120)
+    plt.close(fig)
+
+
+@app.command()
+def train(
+    data: Path = typer.Option(..., help="dataset root"),
+    out: Path = typer.Option(..., help="run folder: last.pt, metrics.jsonl, loss.png"),
+    dataset: DatasetKind = typer.Option(DatasetKind.simulator, help="folder layout of DATA"),
+    preset: str = typer.Option("cpu", help="paper | cpu | tiny"),
+    variant: Variant = typer.Option(Variant.full, help="ablation row of the paper's Table 4"),
+    altitude: int = typer.Option(150, help="SUES-200 altitude (m)"),
+    epochs: Optional[int] = typer.Option(None, help="override the preset's epochs"),
+    batch_size: Optional[int] = typer.Option(None, help="classes per batch (override)"),
+    weights: Optional[Path] = typer.Option(None, help="local backbone weights file (DINOv2 .pth / timm file)"),
+    relative_depth: bool = typer.Option(False, help="degrade stored depth to affine-ambiguous noisy depth"),
+    seed: int = typer.Option(0),
+    threads: Optional[int] = typer.Option(None, help="torch threads (1 is often fastest on a shared CPU)"),
+    resume: bool = typer.Option(False, help="continue from OUT/last.pt"),
+    stop_after_epochs: Optional[int] = typer.Option(None, help="end this call after N epochs (resume later)"),
+) -> None:
+    """Train (MGS)²-Net on a dataset's training split."""
+    import logging
+
+    from mgs2net.model.presets import get_preset
+    from mgs2net.train import train as run_training
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    model_cfg, train_cfg = get_preset(preset, variant.value)
+    updates = {k: v for k, v in dict(epochs=epochs, batch_size=batch_size, threads=threads).items() if v is not None}
+    train_cfg = train_cfg.model_copy(update=dict(seed=seed, **updates))
+    train_cfg = type(train_cfg).model_validate(train_cfg.model_dump())
+    split = _train_split(dataset, data, altitude)
+    typer.echo(f"training {preset}/{variant.value} on {len(split.drone)} classes of {data} (seed {seed})")
+    result = run_training(
+        model_cfg, train_cfg, split, out, _depth_source(relative_depth, seed),
+        str(weights) if weights else None, resume=resume, stop_after_epochs=stop_after_epochs,
+    )
+    _plot_losses(out / "metrics.jsonl", out / "loss.png")
+    typer.echo(f"{result.epochs_done} epochs, {result.steps} steps, last loss {result.last_loss:.4f} → {result.checkpoint}")
+
+
+@app.command("eval")
+def evaluate(
+    checkpoint: Path = typer.Option(..., help="checkpoint written by `cvgl train`"),
+    data: Path = typer.Option(..., help="dataset root"),
+    dataset: DatasetKind = typer.Option(DatasetKind.simulator),
+    split: str = typer.Option("test", help="test | val (simulator)"),
+    altitudes: str = typer.Option("150,200,250,300", help="SUES-200 altitudes, comma-separated"),
+    preset: Optional[str] = typer.Option(None, help="require the checkpoint to be of this preset"),
+    relative_depth: bool = typer.Option(False),
+    seed: int = typer.Option(0),
+    batch_size: int = typer.Option(32),
+    threads: int = typer.Option(2),
+    out: Optional[Path] = typer.Option(None, help="write the metrics as JSON"),
+) -> None:
+    """Recall@1/5/10, Recall@1% and AP in both directions (University-1652 reference protocol)."""
+    import torch
+
+    from mgs2net.evaluate import evaluate_split
+    from mgs2net.model.net import load_model
+
+    torch.set_num_threads(threads)
+    model = load_model(checkpoint, expected_preset=preset)
+    size = model.config.img_size_test
+    results = {}
+    for name, test in _test_splits(dataset, data, split, [int(a) for a in altitudes.split(",")]).items():
+        results[name] = evaluate_split(model, test, size, _depth_source(relative_depth, seed), batch_size, progress=True)
+        for direction in ("drone_to_satellite", "satellite_to_drone"):
+            m = results[name][direction]
+            typer.echo(
+                f"{name:>6} {direction:<19} R@1 {100 * m['R@1']:6.2f}  R@5 {100 * m.get('R@5', float('nan')):6.2f}  "
+                f"R@10 {100 * m.get('R@10', float('nan')):6.2f}  R@1% {100 * m['R@1%']:6.2f}  AP {100 * m['AP']:6.2f}"
+            )
+    payload = {"checkpoint": str(checkpoint), "preset": model.config.preset, "variant": model.config.variant,
+               "image_size": size, "results": results}
+    if out:
+        out.write_text(json.dumps(payload, indent=2))
+
+
+def parameter_report(preset: str, variant: str = "full") -> dict:
+    """Total / trainable parameter counts of a preset, by module (no pretrained weights)."""
+    import logging
+
+    from mgs2net.model.net import MGS2Net, count_parameters
+    from mgs2net.model.presets import get_preset
+
+    logging.getLogger("mgs2net.model.backbone").setLevel(logging.ERROR)
+    model = MGS2Net(get_preset(preset, variant)[0])
+    total, trainable = count_parameters(model)
+    modules = {}
+    for name, child in model.named_children():
+        t, tr = count_parameters(child)
+        modules[name] = {"total": t, "trainable": tr}
+    return {"preset": preset, "variant": variant, "total": total, "trainable": trainable, "modules": modules,
+            "descriptor_dim": model.config.descriptor_dim}
+
+
+@app.command()
+def params(
+    presets: str = typer.Option("paper,cpu", help="comma-separated presets"),
+    variant: Variant = typer.Option(Variant.full),
+    as_json: bool = typer.Option(False, "--json", help="print JSON"),
+) -> None:
+    """Parameter counts (total, trainable) per preset and module. The paper reports
+    115.56M / 32.91M; see the mgs2net README section for why ours differ."""
+    reports = [parameter_report(p.strip(), variant.value) for p in presets.split(",")]
+    if as_json:
+        typer.echo(json.dumps(reports, indent=2))
+        return
+    for r in reports:
+        typer.echo(f"{r['preset']}/{r['variant']}: total {r['total'] / 1e6:.2f}M, trainable {r['trainable'] / 1e6:.2f}M, "
+                   f"descriptor {r['descriptor_dim']}")
+        for name, m in r["modules"].items():
+            typer.echo(f"    {name:<15} {m['total'] / 1e6:8.3f}M total  {m['trainable'] / 1e6:8.3f}M trainable")

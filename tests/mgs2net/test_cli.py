@@ -1,0 +1,47 @@
+"""``navfuse cvgl`` end to end on a tiny dataset."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from navfuse.cli import app
+
+from conftest import make_u1652
+
+
+def test_cvgl_train_then_eval_writes_checkpoint_plot_and_metrics(tmp_path):
+    root = make_u1652(tmp_path / "d", n_classes=4, drones=1, distractors=1)
+    runner = CliRunner()
+    run = tmp_path / "run"
+    res = runner.invoke(app, ["cvgl", "train", "--data", str(root), "--out", str(run), "--dataset", "university1652",
+                              "--preset", "tiny", "--epochs", "2", "--batch-size", "4", "--threads", "1"])
+    assert res.exit_code == 0, res.output
+    assert (run / "last.pt").is_file() and (run / "loss.png").is_file()
+    res = runner.invoke(app, ["cvgl", "eval", "--checkpoint", str(run / "last.pt"), "--data", str(root),
+                              "--dataset", "university1652", "--preset", "tiny", "--threads", "1",
+                              "--out", str(tmp_path / "m.json")])
+    assert res.exit_code == 0, res.output
+    metrics = json.loads((tmp_path / "m.json").read_text())["results"]["test"]
+    assert metrics["counts"]["gallery_satellite"] == 5
+    assert 0.0 <= metrics["drone_to_satellite"]["AP"] <= 1.0
+
+
+def test_cvgl_eval_rejects_checkpoint_of_another_preset(tmp_path):
+    root = make_u1652(tmp_path / "d", n_classes=4, drones=1)
+    runner = CliRunner()
+    runner.invoke(app, ["cvgl", "train", "--data", str(root), "--out", str(tmp_path / "run"), "--dataset",
+                        "university1652", "--preset", "tiny", "--epochs", "1", "--batch-size", "4", "--threads", "1"])
+    res = runner.invoke(app, ["cvgl", "eval", "--checkpoint", str(tmp_path / "run" / "last.pt"), "--data", str(root),
+                              "--dataset", "university1652", "--preset", "cpu"])
+    assert res.exit_code != 0
+    assert "of preset 'tiny', expected 'cpu'" in str(res.exception)
+
+
+def test_cvgl_params_reports_counts_as_json():
+    res = CliRunner().invoke(app, ["cvgl", "params", "--presets", "tiny", "--json"])
+    assert res.exit_code == 0, res.output
+    report = json.loads(res.output)[0]
+    assert report["total"] == sum(m["total"] for m in report["modules"].values())
+    assert report["descriptor_dim"] == 16 + 8 * 8
