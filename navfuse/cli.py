@@ -38,6 +38,9 @@ app.command("fly")(_fly.fly)
 from navfuse.commands import stream as _stream  # noqa: E402
 
 app.command("stream")(_stream.stream)
+from navfuse.commands import cvgl as _cvgl  # noqa: E402
+
+app.add_typer(_cvgl.app, name="cvgl")
 
 
 def main() -> None:
