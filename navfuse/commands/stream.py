@@ -94,7 +94,14 @@ def stream(
     from navfuse.mavlink.frames import FramePairer, list_frames
     from navfuse.mavlink.link import Link
     from navfuse.mavlink.pacing import Pacer
-    from navfuse.mavlink.session import InitialUncertainty, VehicleSession, live_samples, run_session, tlog_samples
+    from navfuse.mavlink.session import (
+        InitialUncertainty,
+        VehicleSession,
+        live_samples,
+        request_message_rates,
+        run_session,
+        tlog_samples,
+    )
     from navfuse.mavlink.inputs import VehicleDecoder
     from navfuse.mavlink.streamer import Streamer
 
@@ -129,7 +136,9 @@ def stream(
     else:
         same_link = output_url is None or output_url == input_url
         in_link = streamer.link if same_link else Link(in_link_cfg, output_cfg.system_id, streamer.encoder.component_id)
-        samples = live_samples(in_link, decoder, duration_s, idle_timeout_s)
+        samples = live_samples(
+            in_link, decoder, duration_s, idle_timeout_s, on_first_data=lambda: request_message_rates(in_link, input_cfg)
+        )
         pacer = None
 
     from tqdm import tqdm

@@ -184,3 +184,20 @@ class InputConfig(_Frozen):
     qnh_hpa: float = Field(1013.25, gt=800, lt=1100)
     baro_sigma_m: float = Field(0.5, gt=0)
     heading_sigma_rad: float = Field(0.05, gt=0)
+    #: Live input: ask the vehicle for its sensor messages at these rates (Hz) with
+    #: MAV_CMD_SET_MESSAGE_INTERVAL at start (empty: ask for nothing). In ``auto`` IMU
+    #: mode both HIGHRES_IMU (PX4) and RAW_IMU (ArduPilot) are asked for; the first to
+    #: arrive is used.
+    request_rates_hz: dict[str, float] = Field(
+        default_factory=lambda: {"HIGHRES_IMU": 100.0, "RAW_IMU": 100.0, "ATTITUDE": 10.0, "SCALED_PRESSURE": 10.0}
+    )
+
+    @field_validator("request_rates_hz")
+    @classmethod
+    def _known_inputs(cls, value: dict[str, float]) -> dict[str, float]:
+        for name, rate in value.items():
+            if name not in ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "ATTITUDE", "SCALED_PRESSURE"):
+                raise ValueError(f"request_rates_hz: {name!r} is not an input message")
+            if not 0.0 < rate <= 1000.0:
+                raise ValueError(f"request_rates_hz[{name}]={rate} Hz is outside (0, 1000]")
+        return value

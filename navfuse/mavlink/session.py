@@ -160,6 +160,24 @@ class VehicleSession:
         return rep
 
 
+def request_message_rates(link: Link, config: InputConfig, target_component: int = 1) -> int:
+    """Ask the vehicle (MAV_CMD_SET_MESSAGE_INTERVAL) for its sensor messages; returns how many requests were sent."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    rates = dict(config.request_rates_hz)
+    if config.imu_source != "auto":
+        rates = {k: v for k, v in rates.items() if k not in VehicleDecoder.IMU_MESSAGES or k == config.imu_source}
+    sent = 0
+    for name, rate in rates.items():
+        msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+        command = mavlink.MAVLink_command_long_message(
+            config.vehicle_system_id, target_component, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            float(msg_id), 1e6 / rate, 0, 0, 0, 0, 0,
+        )
+        sent += link.send(command)
+    return sent
+
+
 def tlog_samples(path: str | Path, decoder: VehicleDecoder) -> Iterator[InputSample]:
     """Samples of a recorded ``.tlog``."""
     return decoder.samples(read_tlog(path, decoder.counters))
@@ -172,10 +190,16 @@ def live_samples(
     idle_timeout_s: float,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
+    on_first_data: Callable[[], object] | None = None,
 ) -> Iterator[InputSample]:
-    """Samples from a live link until ``duration_s`` (wall) has passed or nothing arrived for ``idle_timeout_s``."""
+    """Samples from a live link until ``duration_s`` (wall) has passed or nothing arrived for ``idle_timeout_s``.
+
+    ``on_first_data`` runs once when the vehicle is first heard (a ``udpin`` link can
+    answer only then), e.g. to ask it for its sensor messages.
+    """
     start = last_data = clock()
     datagrams = link.transport.datagrams
+    heard = False
     while True:
         now = clock()
         if now - start >= duration_s or now - last_data >= idle_timeout_s:
@@ -185,6 +209,9 @@ def live_samples(
             sleep(0.001)
             continue
         last_data = now
+        if not heard and on_first_data is not None:
+            on_first_data()
+        heard = True
         for chunk in chunks:
             yield from decoder.feed_bytes(chunk, datagram=datagrams)
 

@@ -134,6 +134,17 @@ def test_live_vehicle_over_udp_gets_gps_input_back_despite_garbage_and_a_foreign
     gps = [m for m in vehicle.messages if m.get_type() == "GPS_INPUT"]
     assert len(gps) >= 10  # 5 Hz over ≈ 2.5 s
     assert "unexpected_system" in result.output and "garbage_bytes" in result.output and "truncated_packet" in result.output
+    requests = {
+        int(m.param1): 1e6 / m.param2
+        for m in vehicle.messages
+        if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    }
+    assert requests == {
+        mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 100.0,
+        mavlink.MAVLINK_MSG_ID_RAW_IMU: 100.0,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+        mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: 10.0,
+    }
 
 
 def test_tlog_without_output_is_a_clear_error(tmp_path):
