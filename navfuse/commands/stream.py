@@ -128,7 +128,10 @@ def stream(
 
     pairer = FramePairer(list_frames(frames, frames_t0, frames_fps)) if frames is not None else None
     streamer = Streamer.open(output_cfg, out_link_cfg)
-    decoder = VehicleDecoder(input_cfg)
+    from navfuse.mavlink.signing import load_key
+
+    # A signed link is signed both ways: the vehicle's messages must carry the same key.
+    decoder = VehicleDecoder(input_cfg, load_key(signing_key_file) if signing_key_file and input_url else None)
     session = VehicleSession(create(geo, est_cfg), streamer, input_cfg, initial, pairer)
     if tlog is not None:
         samples = tlog_samples(tlog, decoder)

@@ -74,16 +74,20 @@ def packet_length(buf: bytes | bytearray, i: int) -> int | None:
 class Framer:
     """Splits a byte stream into decoded MAVLink messages, resynchronising after errors."""
 
-    def __init__(self, counters: Counter) -> None:
+    def __init__(self, counters: Counter, signing_key: bytes | None = None) -> None:
         self.counters = counters
         self.mav = mavlink.MAVLink(None)
+        if signing_key is not None:  # unsigned or wrongly signed packets are then rejected
+            self.mav.signing.secret_key = signing_key
         self.buf = bytearray()
 
     def _try_decode(self, packet: bytes | bytearray):
         """(message, None) or (None, reason) for exactly one packet."""
         try:
             msg = self.mav.decode(bytearray(packet))
-        except Exception:  # noqa: BLE001 — MAVError or worse: undecodable bytes are bad input, never a crash
+        except mavlink.MAVError as exc:
+            return None, "bad_signature" if "signature" in str(exc) else "bad_packet"
+        except Exception:  # noqa: BLE001 — undecodable bytes are bad input, never a crash
             return None, "bad_packet"
         if isinstance(msg, mavlink.MAVLink_unknown):  # an id this dialect lacks: its CRC cannot be checked
             return None, "unknown_message"
@@ -109,6 +113,10 @@ class Framer:
             if length is None or len(buf) - i < length:
                 break
             msg, reason = self._try_decode(buf[i : i + length])
+            if reason == "bad_signature":  # a whole, well-formed packet that fails authentication
+                self.counters[reason] += 1
+                i += length
+                continue
             if msg is None:  # not a packet here (bad CRC, truncated, unknown id): resync one byte on
                 self.counters[reason] += 1
                 i += 1
@@ -169,10 +177,10 @@ class VehicleDecoder:
 
     IMU_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
 
-    def __init__(self, config: InputConfig) -> None:
+    def __init__(self, config: InputConfig, signing_key: bytes | None = None) -> None:
         self.config = config
         self.counters: Counter = Counter()
-        self.framer = Framer(self.counters)
+        self.framer = Framer(self.counters, signing_key)
         self.imu_source = None if config.imu_source == "auto" else config.imu_source
         self.boot_offset_s: float | None = None
         self._last_t: dict[str, float] = {}

@@ -132,3 +132,19 @@ def test_tlog_of_pure_garbage_yields_nothing_and_does_not_raise(tmp_path):
 def test_tlog_record_timestamp_is_big_endian_microseconds(tmp_path):
     (record,) = tlog_bytes([(1.0, highres(1.0))], unix_start_s=1.7e9)
     assert struct.unpack(">Q", record[:8])[0] == int(1.7e15 + 1e6)
+
+
+def test_signed_input_accepts_the_right_key_and_counts_unsigned_and_wrong_key_packets():
+    from navfuse.mavlink.signing import enable_signing
+
+    key, wrong = bytes(range(32)), bytes(32)
+
+    def signed(msg, with_key: bytes, t_link: int = 0):
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        enable_signing(mav, with_key, link_id=t_link)
+        return msg.pack(mav)
+
+    decoder = VehicleDecoder(InputConfig(), signing_key=key)
+    data = signed(highres(1.0), key) + pack(highres(1.01)) + signed(highres(1.02), wrong, 1) + signed(highres(1.03), key, 2)
+    samples = decoder.feed_bytes(data)
+    assert len(samples) == 2 and decoder.counters["bad_signature"] == 2
