@@ -85,6 +85,7 @@ def stream(
     vehicle_sysid: int = typer.Option(1, "--vehicle-sysid", help="System id of the vehicle; other systems are skipped."),
     backend: str = typer.Option("eskf", "--backend", help="Estimator backend: eskf or gtsam."),
     report: Optional[Path] = typer.Option(None, "--report", help="Write the run's counts as JSON here."),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="Write a PNG of the reported accuracy and fix type over time."),
 ) -> None:
     from pydantic import ValidationError
 
@@ -160,7 +161,15 @@ def stream(
     if report is not None:
         report.parent.mkdir(parents=True, exist_ok=True)
         report.write_text(json.dumps(result, indent=2, default=str))
+    if plot is not None and session.accuracy_log:
+        from navfuse.mavlink.plot import plot_reported_accuracy
+
+        plot.parent.mkdir(parents=True, exist_ok=True)
+        fig = plot_reported_accuracy(session.accuracy_log, output_cfg.fix_type, f"navfuse stream ({profile})")
+        fig.savefig(plot, dpi=110)
     _print_summary(result)
+    if plot is not None and session.accuracy_log:
+        typer.echo(f"Wrote {plot}.")
 
 
 def _print_summary(result: dict) -> None:

@@ -94,6 +94,8 @@ class VehicleSession:
         self.counters: Counter = Counter()
         self._baro_ref: float | None = None
         self.last_estimate = None
+        #: Per published estimate: (t, horizontal 1σ, vertical 1σ, speed 1σ, GPS fix type).
+        self.accuracy_log: list[tuple[float, float, float, float, int]] = []
         self.t_first: float | None = None
         self.t_last: float | None = None
 
@@ -138,6 +140,8 @@ class VehicleSession:
             for name in names:
                 self.streamer.link.send(self.streamer.encoder.encode(name, est, derived))
             self.counters["estimates_published"] += 1
+            a = derived.accuracy
+            self.accuracy_log.append((est.t, a.horizontal_m, a.vertical_m, a.speed_mps, derived.fix_type))
         if frame_due:
             self.pairer.pair(est)
 

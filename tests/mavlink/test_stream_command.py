@@ -35,7 +35,9 @@ def run_cli(*args):
 def test_tlog_of_a_vehicle_at_rest_streams_gps_input_at_5_hz_near_the_origin(tmp_path, receiver):
     tlog = write_tlog(tmp_path / "rest.tlog", 6.0)
     report = tmp_path / "report.json"
-    run_cli("--tlog", str(tlog), "--output", f"udpout:127.0.0.1:{receiver.port}", "--origin", ORIGIN_ARG, "--report", str(report))
+    run_cli("--tlog", str(tlog), "--output", f"udpout:127.0.0.1:{receiver.port}", "--origin", ORIGIN_ARG,
+            "--report", str(report), "--plot", str(tmp_path / "accuracy.png"))
+    assert (tmp_path / "accuracy.png").stat().st_size > 10_000
     gps = [m for m in receiver.poll(wait_s=0.3) if m.get_type() == "GPS_INPUT"]
     assert len(gps) == pytest.approx(30, abs=1)
     # At rest with exact IMU data the filter must stay at the origin (a sign or unit slip drifts by metres in seconds).
