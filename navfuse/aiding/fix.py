@@ -42,6 +42,10 @@ def check_fix(fix: Fix, origin: GeoOrigin, max_distance_m: float) -> str | None:
         return "fix_bad_covariance"
     if not (math.isfinite(fix.confidence) and 0.0 <= fix.confidence <= 1.0):
         return "fix_bad_confidence"
+    if fix.alt_m is not None and not (
+        math.isfinite(fix.alt_m) and fix.alt_var_m2 is not None and math.isfinite(fix.alt_var_m2) and fix.alt_var_m2 > 0
+    ):
+        return "fix_bad_altitude"
     if not (-90.0 <= fix.lat_deg <= 90.0 and -180.0 <= fix.lon_deg <= 180.0):
         return "fix_outside_map"
     if float(np.hypot(*fix_position_ne(fix, origin))) > max_distance_m:
@@ -66,10 +70,26 @@ def is_valid_covariance(cov, dim: int) -> bool:
 def fix_measurement(
     t: float, z_ne: np.ndarray, R_fused: np.ndarray, R_reported: np.ndarray,
     p_ned: np.ndarray, v_ned: np.ndarray, dt: float,
+    alt: tuple[float, float, float] | None = None,
 ) -> Measurement:
-    """Linearised fix measurement at the state ``(p_ned, v_ned)`` taken ``dt`` s before the fix."""
-    H = np.zeros((2, N_ERR))
+    """Linearised fix measurement at the state ``(p_ned, v_ned)`` taken ``dt`` s before the fix.
+
+    ``alt = (alt_m, alt_var_m2, h0_m)`` adds a third row, ``alt = h0 − p_d`` (GNSS-like fixes).
+    """
+    k = 2 if alt is None else 3
+    H = np.zeros((k, N_ERR))
     H[0, P_IDX] = H[1, P_IDX + 1] = 1.0
     H[0, V_IDX] = H[1, V_IDX + 1] = dt
     h = p_ned[:2] + v_ned[:2] * dt
-    return Measurement(SOURCE, t, z_ne, R_fused, h, H, R_gate=R_reported)
+    if alt is None:
+        return Measurement(SOURCE, t, z_ne, R_fused, h, H, R_gate=R_reported)
+    alt_m, alt_var, h0 = alt
+    H[2, P_IDX + 2], H[2, V_IDX + 2] = -1.0, -dt
+    h = np.append(h, h0 - (p_ned[2] + v_ned[2] * dt))
+
+    def widen(R2):
+        R3 = np.zeros((3, 3))
+        R3[:2, :2], R3[2, 2] = R2, alt_var
+        return R3
+
+    return Measurement(SOURCE, t, np.append(z_ne, alt_m), widen(R_fused), h, H, R_gate=widen(R_reported))

@@ -173,6 +173,7 @@ class _Epoch:
     P: np.ndarray
     diverged: bool
     events: list[tuple] = field(default_factory=list)
+    n_imu: int = 0
 
 
 class EskfEstimator(Estimator):
@@ -264,7 +265,8 @@ class EskfEstimator(Estimator):
         if fix.t < self._t - self.config.delay_window_s or (self._epochs and fix.t < self._epochs[0].t):
             self.counters["fix_stale"] += 1
             return self._log(rejected_input(fix.t, fix_aid.SOURCE, z_ne, "stale"))
-        payload = (z_ne, np.asarray(fix.cov_ne, dtype=float), float(fix.confidence))
+        alt = None if fix.alt_m is None else (float(fix.alt_m), float(fix.alt_var_m2), self.origin.h_m)
+        payload = (z_ne, np.asarray(fix.cov_ne, dtype=float), float(fix.confidence), alt)
         if fix.t >= self._t:
             return self._apply_aid(("fix", fix.t, payload, None))
         return self._replay_with(("fix", fix.t, payload, None))
@@ -343,10 +345,14 @@ class EskfEstimator(Estimator):
         self._t = t
         self._T_pending += dt
         self._n_pending += 1
-        self._epochs[-1].events.append(("imu", t, f_m, w_m))
-        if self._n_pending >= self._decimation:
+        epoch = self._epochs[-1]
+        epoch.events.append(("imu", t, f_m, w_m))
+        epoch.n_imu += 1
+        if epoch.n_imu >= self._decimation:
             self._flush_covariance()
             self._new_epoch()
+        elif self._n_pending >= self._decimation:
+            self._flush_covariance()
 
     def _constant_dynamics(self) -> np.ndarray:
         F = np.zeros((N_ERR, N_ERR))
@@ -478,9 +484,9 @@ class EskfEstimator(Estimator):
         p, v = np.array(x[0:3]), np.array(x[3:6])
         dt = t - self._t
         if kind == "fix":
-            z_ne, cov_ne, confidence = payload
+            z_ne, cov_ne, confidence, alt = payload
             R_fused = fix_covariance_from_confidence(cov_ne, confidence, self.config.fix_low_confidence_inflation)
-            return _pad(fix_aid.fix_measurement(t, z_ne, R_fused, cov_ne, p, v, dt))
+            return _pad(fix_aid.fix_measurement(t, z_ne, R_fused, cov_ne, p, v, dt, alt))
         if kind == "baro":
             m = baro_aid.baro_measurement(t, payload[0], payload[1], self.origin.h_m, p, v, dt)
             return _pad(m, BARO_IDX, x[16])
@@ -583,7 +589,7 @@ class EskfEstimator(Estimator):
         dt = t - self._t
         self._x[0] = float(m.z[0] - self._x[3] * dt)
         self._x[1] = float(m.z[1] - self._x[4] * dt)
-        self._P = self._recovery_prior(m.R)
+        self._P = self._recovery_prior(m.R[:2, :2])
         self._diverged = False
         self.reset_counter += 1
         self.events.append(EstimatorEvent(float(t), "recovery", "position reset to fix after divergence"))
@@ -626,7 +632,7 @@ class EskfEstimator(Estimator):
         if status.reason != "gate":
             return
         rc = self.config.reset
-        self._recent_rejections.append((m.t, np.array(m.y), m.R))
+        self._recent_rejections.append((m.t, np.array(m.y[:2]), m.R[:2, :2]))
         self._recent_rejections = self._recent_rejections[-rc.after_rejections:]
         if len(self._recent_rejections) < rc.after_rejections:
             return

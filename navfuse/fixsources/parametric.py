@@ -45,6 +45,8 @@ class ParametricFixConfig(BaseModel):
     latency_s: float = Field(0.0, ge=0, le=10)
     latency_jitter_s: float = Field(0.0, ge=0, le=10)
     confidence_overlap: float = Field(0.2, ge=0, le=1)
+    #: A fixed confidence for every fix (GNSS-like sources); None → drawn as above.
+    fixed_confidence: float | None = Field(None, ge=0, le=1)
     #: Optional altitude in each fix (GNSS-like): 1σ, m; None → no altitude.
     altitude_sigma_m: float | None = None
     seed: int = Field(0, ge=0)
@@ -106,6 +108,8 @@ class ParametricFixSource:
         alt_noise = rng.standard_normal(n)
         half = 0.5 * cfg.confidence_overlap
         confidence = np.where(is_outlier, u * (0.5 + half), (0.5 - half) + u * (0.5 + half))
+        if cfg.fixed_confidence is not None:
+            confidence[:] = cfg.fixed_confidence
         truth_ne = np.stack([np.interp(times, truth["t"], truth["p_ned"][:, i]) for i in range(2)], axis=1)
         truth_d = np.interp(times, truth["t"], truth["p_ned"][:, 2])
         bias = np.asarray(cfg.bias_ne_m) + np.outer(times - t_start, cfg.bias_rate_ne_mps)
