@@ -178,7 +178,7 @@ def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, 
     return _shade(terrain, c, rays, t_hit, facade, ta, k, sky_rgb)
 
 
-def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, max_iterations: int = 400):
+def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, max_iterations: int = 4000):
     """March ``rays`` (``[N, 3]`` NED, unit optical-axis component) from ``c`` (NED).
 
     Returns (t_hit ``[N]`` with ``inf`` for no hit, facade ``[N]`` bool, t_above ``[N]``:
@@ -193,46 +193,35 @@ def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_
     t_top = ((-terrain.h_max - 0.01 - c[2]) / safe_dd).clamp_(min=0.0)
     t_bot = (-terrain.h_min + 0.01 - c[2]) / safe_dd
     horiz = torch.sqrt(dn * dn + de * de).clamp_(min=1e-9)
-    fine_dt = 0.25 * terrain.gsd / horiz
 
     t_hit = torch.full((n_rays,), float("inf"))
     t_above = torch.full((n_rays,), float("inf"))
     idx = torch.nonzero(down).squeeze(1)
     t = t_top[idx]
-    # 1) safe-run marching while many rays are in flight
+    # Safe-run marching, never less than to the exit of the current DSM cell, so that
+    # every cell along the ray is visited. A cell is hit when the ray is below its top at
+    # the cell's exit (the ray's lowest point in the cell); a safe run is hit-free.
     for _ in range(max_iterations):
-        if idx.numel() < max(64, n_rays // 200):
+        if idx.numel() == 0:
             break
         r = rays[idx]
         hz = horiz[idx]
         h = -(c[2] + t * r[:, 2])
         pn = c[0] + t * r[:, 0]
         pe = c[1] + t * r[:, 1]
-        safe_h = terrain.safe_run(h, pn, pe, hz / r[:, 2])
-        # never less than to the next DSM cell: every cell along the ray gets visited
-        t_new = torch.minimum(t + torch.maximum(safe_h / hz, terrain.cell_exit_dt(pn, pe, r)), t_bot[idx])
-        below = -(c[2] + t_new * r[:, 2]) <= terrain.height_at(c[0] + t_new * r[:, 0], c[1] + t_new * r[:, 1])
+        run_dt = terrain.safe_run(h, pn, pe, hz / r[:, 2]) / hz
+        exit_dt = terrain.cell_exit_dt(pn, pe, r)
+        cell_step = exit_dt >= run_dt
+        t_new = torch.minimum(t + torch.where(cell_step, exit_dt, run_dt), t_bot[idx])
+        h_new = -(c[2] + t_new * r[:, 2])
+        below = h_new <= terrain.height_at(c[0] + t_new * r[:, 0], c[1] + t_new * r[:, 1])
+        below |= cell_step & (h_new <= terrain.height_at(pn, pe))
         done = below | (t_new >= t_bot[idx])
         t_hit[idx[done]] = t_new[done]
         t_above[idx[done]] = t[done]
         keep = ~done
         idx = idx[keep]
         t = t_new[keep]
-    # 2) the few rays left (grazing along walls): fine steps, a chunk at a time
-    chunk = torch.arange(1, 65, dtype=torch.float32)
-    while idx.numel():
-        r = rays[idx]
-        ts = torch.minimum(t[:, None] + fine_dt[idx, None] * chunk[None, :], t_bot[idx, None])
-        below = -(c[2] + ts * r[:, 2:3]) <= terrain.height_at(c[0] + ts * r[:, 0:1], c[1] + ts * r[:, 1:2])
-        below |= ts >= t_bot[idx, None]
-        found = below.any(dim=1)
-        fi = torch.argmax(below.to(torch.uint8), dim=1)
-        tb = ts.gather(1, fi[:, None]).squeeze(1)
-        ta = torch.where(fi > 0, ts.gather(1, (fi - 1).clamp(min=0)[:, None]).squeeze(1), t)
-        t_hit[idx[found]] = tb[found]
-        t_above[idx[found]] = ta[found]
-        idx = idx[~found]
-        t = ts[~found, -1]
     hit = torch.isfinite(t_hit)
     idx = torch.nonzero(hit).squeeze(1)
     ta, tb, r = t_above[idx], t_hit[idx], rays[idx]

@@ -1,0 +1,128 @@
+"""Camera model and renderer: projection, depth, occlusion and facades."""
+
+import numpy as np
+import pytest
+
+from sim.camera.model import CameraConfig, camera_pose, intrinsics_from_fov, look_at_pose, pixel_rays_ned, project
+from sim.camera.render import Terrain, cast, render, view_window
+from sim.world.array_source import ArraySource
+from sim.world.georef import GroundWindow
+
+
+
+def _marker_world(origin, marker_ne, size_m=600.0, gsd=0.25):
+    win = GroundWindow.centred(origin, 0.0, 0.0, size_m, gsd)
+    north, east = win.pixel_grid_ne()
+    rgb = np.full((win.height, win.width, 3), 40, np.uint8)
+    spot = np.hypot(north - marker_ne[0], east - marker_ne[1]) < 3.0
+    rgb[spot] = 255
+    return ArraySource(win, rgb, None, name="marker")
+
+
+@pytest.mark.parametrize("pitch_deg,heading_deg", [(0.0, 0.0), (30.0, 70.0), (45.0, 200.0)])
+def test_ground_marker_renders_at_projected_pixel_within_half_pixel(origin, pitch_deg, heading_deg):
+    marker = (25.0, -30.0)
+    source = _marker_world(origin, marker)
+    k = intrinsics_from_fov(256, 256, np.radians(60))
+    pose = look_at_pose((0.0, 0.0), 200.0, np.radians(pitch_deg), np.radians(heading_deg), k)
+    uv, _ = project(pose, np.array([marker[0], marker[1], 0.0]))
+    terrain = Terrain(source.read(view_window(pose, origin, 0.25, max_range_m=700)))
+    frame = render(terrain, pose)
+    bright = frame.rgb[..., 0].astype(float) - 40.0
+    bright[bright < 0] = 0
+    v, u = np.mgrid[0 : k.height, 0 : k.width]
+    centroid = np.array([(u * bright).sum(), (v * bright).sum()]) / bright.sum()
+    assert np.linalg.norm(centroid - uv) < 0.5
+
+
+def test_optical_axis_target_projects_to_principal_point(origin):
+    k = intrinsics_from_fov(320, 240, np.radians(70))
+    pose = look_at_pose((12.0, -7.0), 180.0, np.radians(40), np.radians(123), k)
+    uv, depth = project(pose, np.array([12.0, -7.0, 0.0]))
+    assert abs(uv[0] - k.cx) < 1e-6 and abs(uv[1] - k.cy) < 1e-6
+    assert depth == pytest.approx(180.0 / np.cos(np.radians(40)), rel=1e-9)
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, 45.0])
+def test_rendered_depth_equals_true_distance_within_one_percent(origin, pitch_deg):
+    source = _marker_world(origin, (0.0, 0.0), size_m=1600.0, gsd=1.0)
+    k = intrinsics_from_fov(128, 128, np.radians(60))
+    pose = look_at_pose((0.0, 0.0), 200.0, np.radians(pitch_deg), np.radians(15), k)
+    frame = render(Terrain(source.read(view_window(pose, origin, 1.0, max_range_m=800))), pose)
+    rays = pixel_rays_ned(pose)
+    true_depth = -pose.p_ned[2] / rays[..., 2]  # plane d = 0
+    rel = np.abs(frame.depth_m - true_depth) / true_depth
+    assert np.isfinite(frame.depth_m).all()
+    assert rel.max() < 0.01
+
+
+def test_oblique_view_of_tower_block_shows_facades_nadir_almost_none(origin, make_tower_world):
+    source = make_tower_world(origin)
+    k = intrinsics_from_fov(128, 128, np.radians(50))
+    oblique = look_at_pose((0.0, 0.0), 200.0, np.radians(45), 0.0, k)
+    nadir = look_at_pose((0.0, 0.0), 200.0, 0.0, 0.0, k)
+    shares = {}
+    for name, pose in (("oblique", oblique), ("nadir", nadir)):
+        frame = render(Terrain(source.read(view_window(pose, origin, 0.5, max_range_m=190))), pose)
+        horizontal_normal = np.abs(frame.normal_ned[..., 2]) < 0.2
+        shares[name] = float(np.mean(horizontal_normal & frame.facade))
+    # the tower's south wall, 60 m tall, seen at 45°, covers several percent of the frame
+    assert shares["oblique"] > 0.04
+    # at nadir, the walls of a 40 m tower under a 50° FOV are nearly edge-on
+    assert shares["nadir"] < 0.01
+
+
+def test_tower_hides_the_ground_behind_it(origin, make_tower_world):
+    source = make_tower_world(origin)
+    k = intrinsics_from_fov(64, 64, np.radians(40))
+    pose = look_at_pose((0.0, 0.0), 200.0, np.radians(45), 0.0, k)  # looking north at the tower
+    frame = render(Terrain(source.read(view_window(pose, origin, 0.5, max_range_m=190))), pose)
+    # the centre ray aims at the tower's foot (0, 0): the tower's south wall at north=-20 m blocks it
+    centre_depth = frame.depth_m[32, 32]
+    ground_depth = 200.0 / np.cos(np.radians(45))
+    assert centre_depth < ground_depth - 10.0
+    assert frame.facade[32, 32]
+
+
+def test_accelerated_march_matches_brute_force_march(origin):
+    """The clearance-accelerated caster finds the same first hit as dense fine stepping."""
+    import torch
+
+    rng = np.random.default_rng(5)
+    win = GroundWindow.centred(origin, 0.0, 0.0, 300.0, 1.0)
+    dsm = np.zeros((win.height, win.width), np.float32)
+    for _ in range(60):  # random boxes
+        r, c = rng.integers(0, 280, 2)
+        dsm[r : r + rng.integers(4, 20), c : c + rng.integers(4, 20)] = rng.uniform(3, 70)
+    source = ArraySource(win, np.zeros((win.height, win.width, 3), np.uint8), dsm)
+    terrain = Terrain(source.read(win))
+    k = intrinsics_from_fov(48, 48, np.radians(60))
+    pose = look_at_pose((0.0, 0.0), 150.0, np.radians(40), np.radians(30), k)
+    rays = torch.from_numpy(pixel_rays_ned(pose).reshape(-1, 3).astype(np.float32))
+    c = torch.from_numpy(pose.p_ned.astype(np.float32))
+    t_fast, _, _ = cast(terrain, c, rays)
+    # brute force: 0.05 m steps in t from the camera
+    ts = torch.arange(0.0, 400.0, 0.05)
+    p = c + ts[None, :, None] * rays[:, None, :]
+    below = -p[..., 2] <= terrain.height_at(p[..., 0], p[..., 1])
+    first = torch.argmax(below.to(torch.uint8), dim=1)
+    t_brute = ts[first]
+    ok = below.any(dim=1)
+    err = (t_fast[ok] - t_brute[ok]).abs()
+    assert float(torch.quantile(err, 0.99)) < 0.1
+    assert float(err.max()) < 0.5
+
+
+def test_stabilised_mount_ignores_roll_and_pitch_rigid_mount_follows_them():
+    from sim.camera.model import euler_to_rot, yaw_of
+    from scipy.spatial.transform import Rotation
+
+    R_nb = euler_to_rot(np.radians(10), np.radians(-5), np.radians(60))
+    q_xyzw = Rotation.from_matrix(R_nb).as_quat()
+    q_nb = np.array([q_xyzw[3], q_xyzw[0], q_xyzw[1], q_xyzw[2]])
+    level = camera_pose(np.zeros(3), q_nb, CameraConfig(gimbal_pitch_deg=0.0, stabilized=True))
+    rigid = camera_pose(np.zeros(3), q_nb, CameraConfig(gimbal_pitch_deg=0.0, stabilized=False))
+    assert np.allclose(level.R_nc[:, 2], [0, 0, 1], atol=1e-12)  # optical axis straight down
+    tilt = np.degrees(np.arccos(rigid.R_nc[2, 2]))
+    assert tilt == pytest.approx(np.degrees(np.arccos(np.cos(np.radians(10)) * np.cos(np.radians(5)))), abs=1e-6)
+    assert np.degrees(yaw_of(R_nb)) == pytest.approx(60.0)
