@@ -243,3 +243,66 @@ def test_udpin_answers_the_peer_that_spoke_first():
     finally:
         peer.close()
         streamer.link.close()
+
+
+def test_tcpin_serves_the_stream_to_a_client_that_connects():
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    streamer = Streamer.open(OutputConfig(profile="gcs"), LinkConfig(url=f"tcpin:127.0.0.1:{port}"))
+    estimates = list(circling_estimates(1.0, 50.0))
+    streamer.publish(estimates[0])  # listening, no client yet: dropped as no_peer
+    client = socket.create_connection(("127.0.0.1", port), timeout=1.0)
+    try:
+        for est in estimates[1:]:
+            streamer.publish(est)
+        time.sleep(0.05)
+        client.settimeout(0.2)
+        data = b""
+        while True:
+            try:
+                chunk = client.recv(65536)
+            except TimeoutError:
+                break
+            if not chunk:
+                break
+            data += chunk
+        msgs = mavlink.MAVLink(None).parse_buffer(data) or []
+        assert counts(msgs)["GLOBAL_POSITION_INT"] == 9
+        assert streamer.link.stats.drop_reasons["no_peer"] == 3
+    finally:
+        client.close()
+        streamer.link.close()
+
+
+def test_serial_stream_through_a_pseudo_terminal_and_its_unplugging():
+    import os
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    master, slave = os.openpty()
+    device = os.ttyname(slave)
+    streamer = Streamer.open(OutputConfig(profile="gcs"), LinkConfig(url=f"{device},115200", backoff_max_s=0.2))
+    estimates = list(circling_estimates(2.0, 50.0))
+    for est in estimates[:50]:
+        streamer.publish(est)
+    os.set_blocking(master, False)
+    data = b""
+    try:
+        while chunk := os.read(master, 65536):
+            data += chunk
+    except BlockingIOError:
+        pass
+    got = counts(mavlink.MAVLink(None).parse_buffer(data) or [])
+    assert got["GLOBAL_POSITION_INT"] == 10 and got["HEARTBEAT"] == 1
+    os.close(master)  # the other end goes away: writes fail, counted, never raised
+    os.close(slave)
+    for est in estimates[50:]:
+        streamer.publish(est)
+    streamer.link.close()
+    stats = streamer.link.stats.as_dict()
+    assert stats["outages"] >= 1 and stats["dropped_total"] > 0
+    assert stats["sent_total"] + stats["dropped_total"] == 2 * (10 + 10 + 1)
