@@ -84,7 +84,9 @@ class F450Controller:
     default_lookahead_m = 20.0
     default_acceptance_radius_m = 2.0
     switch_on_pass = False
-    control_period_s = 0.01  # velocity + attitude loops at 100 Hz (JSBSim's rate loop runs every step)
+    # Whole cascade at 50 Hz (PX4 runs position/velocity at ~50 Hz); the rate loop is JSBSim's, every step.
+    # Measured: at 100 Hz the attitude loop gave the same altitude (±0.34 m) and waypoint (1.96 m) errors.
+    control_period_s = 0.02
     navigation_period_s = 0.02  # position/velocity from the navigation source at 50 Hz
 
     hover_throttle = 0.42
@@ -104,9 +106,10 @@ class F450Controller:
         self._vel_integral = [0.0, 0.0, 0.0]
         self._yaw_cmd = 0.0
         self._v_cmd: tuple[float, float, float] | None = None
+        self._acc_cmd: list[float] | None = None
         self._cycles = 0
         self._acc_h_max = GRAVITY_MPS2 * math.tan(self.max_tilt_rad)
-        self.guidance_every = 2  # velocity setpoint from guidance at 50 Hz, the navigation rate
+        self.guidance_every = 1  # guidance + velocity loop every control cycle (50 Hz, the navigation rate)
 
     def start(self, fdm) -> None:
         fdm.run_ic()
@@ -142,28 +145,34 @@ class F450Controller:
         return vn, ve, vz
 
     def control(self, fdm, p_ned, v_ned, guidance: WaypointGuidance, h_agl_m: float) -> None:
-        """One cycle of the cascade. Scalar Python on purpose: it runs at 100 Hz inside the stepping loop."""
-        dt = self.control_period_s
+        """One 100 Hz cycle: attitude loop every cycle; guidance and velocity loop every ``guidance_every``.
+
+        Scalar Python on purpose: it runs inside the stepping loop.
+        """
         self._cycles += 1
-        if self._v_cmd is None or self._cycles % self.guidance_every == 0:
+        if self._acc_cmd is None or self._cycles % self.guidance_every == 0:
             self._v_cmd = self.velocity_command(p_ned, guidance, h_agl_m)
-        v_cmd, vi = self._v_cmd, self._vel_integral
-        v_now = (float(v_ned[0]), float(v_ned[1]), float(v_ned[2]))
-        acc = [0.0, 0.0, 0.0]
-        for k in range(3):
-            err = v_cmd[k] - v_now[k]
-            kp, ki = (self.kp_vel_z, self.ki_vel_z) if k == 2 else (self.kp_vel_xy, self.ki_vel_xy)
-            vi[k] = min(max(vi[k] + err * dt, -5.0), 5.0)
-            acc[k] = kp * err + ki * vi[k]
+            self._acc_cmd = self._velocity_loop(self._v_cmd, v_ned, self.control_period_s * self.guidance_every)
+        rates, lift_mps2 = self._attitude_loop(fdm, self._acc_cmd)
+        throttle = self.hover_throttle * math.sqrt(lift_mps2 / GRAVITY_MPS2)  # thrust ∝ throttle² (propeller)
+        self._apply(fdm, rates, throttle)
+
+    def _velocity_loop(self, v_cmd, v_ned, dt: float) -> list[float]:
+        """Velocity PI → NED acceleration setpoint (m/s²), horizontal part limited by the tilt limit."""
+        vi = self._vel_integral
+        err_n, err_e, err_d = v_cmd[0] - float(v_ned[0]), v_cmd[1] - float(v_ned[1]), v_cmd[2] - float(v_ned[2])
+        vi[0] = min(max(vi[0] + err_n * dt, -5.0), 5.0)
+        vi[1] = min(max(vi[1] + err_e * dt, -5.0), 5.0)
+        vi[2] = min(max(vi[2] + err_d * dt, -5.0), 5.0)
+        kp, ki = self.kp_vel_xy, self.ki_vel_xy
+        acc = [kp * err_n + ki * vi[0], kp * err_e + ki * vi[1], self.kp_vel_z * err_d + self.ki_vel_z * vi[2]]
         acc_h = math.hypot(acc[0], acc[1])
         if acc_h > self._acc_h_max:
             acc[0] *= self._acc_h_max / acc_h
             acc[1] *= self._acc_h_max / acc_h
         if math.hypot(v_cmd[0], v_cmd[1]) > 2.0:  # face the direction of travel, as a camera-carrying multirotor would
             self._yaw_cmd = math.atan2(v_cmd[1], v_cmd[0])
-        rates, lift_mps2 = self._attitude_loop(fdm, acc)
-        throttle = self.hover_throttle * math.sqrt(lift_mps2 / GRAVITY_MPS2)  # thrust ∝ throttle² (propeller)
-        self._apply(fdm, rates, throttle)
+        return acc
 
     def _attitude_loop(self, fdm, acc) -> tuple[tuple[float, float, float], float]:
         """Thrust vector for the NED acceleration ``acc`` → attitude setpoint → body-rate setpoint (rad/s).

@@ -83,7 +83,9 @@ class WaypointGuidance:
         self.lookahead_m = float(lookahead_m)
         self.acceptance_radius_m = float(acceptance_radius_m)
         self.switch_on_pass = switch_on_pass
+        self._wp = [(float(n), float(e)) for n, e in self.waypoints_ne]  # scalar copies for the hot path
         self.progress = RouteProgress(leg_start_ne=np.asarray(start_ne, dtype=float).copy())
+        self._leg_start = (float(start_ne[0]), float(start_ne[1]))
         self.progress.closest_approach_m = [math.inf] * len(self.waypoints_ne)
 
     @property
@@ -97,11 +99,11 @@ class WaypointGuidance:
             return
         i = prog.target_index
         pn, pe = float(p_ne[0]), float(p_ne[1])
-        tn, te = float(self.waypoints_ne[i, 0]), float(self.waypoints_ne[i, 1])
+        tn, te = self._wp[i]
         dist = math.hypot(tn - pn, te - pe)
         if dist < prog.closest_approach_m[i]:
             prog.closest_approach_m[i] = dist
-        leg_n, leg_e = tn - float(prog.leg_start_ne[0]), te - float(prog.leg_start_ne[1])
+        leg_n, leg_e = tn - self._leg_start[0], te - self._leg_start[1]
         passed = self.switch_on_pass and (pn - tn) * leg_n + (pe - te) * leg_e > 0.0
         if dist <= self.acceptance_radius_m or passed:
             self._advance()
@@ -111,6 +113,7 @@ class WaypointGuidance:
         prog.reached_count += 1
         prog.reached_closest_m.append(prog.closest_approach_m[prog.target_index])
         prog.leg_start_ne = self.target_ne.copy()
+        self._leg_start = self._wp[prog.target_index]
         nxt = prog.target_index + 1
         if nxt >= len(self.waypoints_ne):
             if not self.loop:
@@ -122,8 +125,8 @@ class WaypointGuidance:
 
     def l1_point(self, p_ne) -> tuple[float, float]:
         """The point (north, east m) on the current leg at distance ``L1`` ahead of ``p_ne`` (or the target)."""
-        an, ae = float(self.progress.leg_start_ne[0]), float(self.progress.leg_start_ne[1])
-        bn, be = float(self.target_ne[0]), float(self.target_ne[1])
+        an, ae = self._leg_start
+        bn, be = self._wp[self.progress.target_index]
         pn, pe = float(p_ne[0]), float(p_ne[1])
         length = math.hypot(bn - an, be - ae)
         if length < 1e-6 or math.hypot(bn - pn, be - pe) < self.lookahead_m:
@@ -141,8 +144,8 @@ class WaypointGuidance:
         return math.atan2(le - float(p_ne[1]), ln - float(p_ne[0]))
 
     def distance_to_target(self, p_ne) -> float:
-        t = self.target_ne
-        return math.hypot(float(t[0]) - float(p_ne[0]), float(t[1]) - float(p_ne[1]))
+        tn, te = self._wp[self.progress.target_index]
+        return math.hypot(tn - float(p_ne[0]), te - float(p_ne[1]))
 
 
 def wrap_angle(angle_rad: float) -> float:
