@@ -55,7 +55,9 @@ class Origin(_Strict):
 class Route(_Strict):
     """Waypoints (north, east metres from the origin) flown at ``altitude_agl_m`` and ``speed_mps``.
 
-    The vehicle starts at ``start_ne_m`` heading for the first waypoint. ``loop``: after
+    The vehicle starts at ``start_ne_m``, ``altitude_agl_m`` above ground, heading
+    ``start_heading_deg`` (true; default: toward the first waypoint); the c172x starts
+    trimmed at ``speed_mps``, the F450 in hover. ``loop``: after
     the last waypoint go back to the first. ``acceptance_radius_m``: a waypoint counts
     as reached within this horizontal distance (fixed-wings also switch when they pass
     the waypoint's perpendicular).
@@ -65,6 +67,7 @@ class Route(_Strict):
     altitude_agl_m: float = Field(gt=0.0, le=5000.0)
     speed_mps: float = Field(ge=0.0, le=80.0)
     start_ne_m: tuple[float, float] = (0.0, 0.0)
+    start_heading_deg: float | None = Field(None, ge=0.0, lt=360.0, description="None → toward the first waypoint")
     loop: bool = True
     acceptance_radius_m: float = Field(0.0, ge=0.0, description="0 → the airframe's default")
     lookahead_m: float = Field(0.0, ge=0.0, description="L1 distance; 0 → the airframe's default")
@@ -181,6 +184,18 @@ class Scenario(_Strict):
             raise ValueError(
                 f"route.speed_mps={self.route.speed_mps} is outside the {self.airframe} envelope [{lo}, {hi}] m/s"
             )
+        return self
+
+    @model_validator(mode="after")
+    def _sensor_rates_within_imu_rate(self) -> "Scenario":
+        imu_hz = self.sensors.imu.rate_hz
+        for name in ("baro", "heading", "airspeed", "odometry"):
+            rate = getattr(self.sensors, name).rate_hz
+            if rate > imu_hz:
+                raise ValueError(
+                    f"sensors.{name}.rate_hz={rate} exceeds sensors.imu.rate_hz={imu_hz} (sensors sample the truth, "
+                    "which runs at the IMU rate)"
+                )
         return self
 
     def with_seed(self, seed: int) -> "Scenario":

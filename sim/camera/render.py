@@ -3,12 +3,19 @@
 Every pixel's ray ``p(t) = c + t·r`` (``r`` with unit optical-axis component, so ``t``
 *is* the depth along the optical axis) is marched over the DSM:
 
-1. **Coarse**: steps of one coarse cell (``coarse_factor`` DSM cells) horizontally,
-   tested against a max-pooled DSM over the ≤ 2×2 coarse cells the step spans. A step
-   whose lowest point (its end: rays descend) lies below that maximum *may* hit.
-2. **Fine**: inside each candidate coarse step, steps of ⅔ DSM cell against the DSM
-   itself (nearest cell: buildings are steps), until the first sample below the surface.
-3. **Bisection** between the last sample above and the first below.
+1. **Safe runs** (coarse): for a few height bands, a distance transform over a
+   max-pooled DSM (``coarse_factor`` cells) gives, per coarse cell, how far away the
+   nearest surface of that band is. A descending ray at height h cannot meet band l
+   before max(clearance_l, run until it drops below the band's top): it jumps the
+   smallest of these over all bands.
+2. **Cell steps** (fine): where no safe run is longer, the ray steps exactly to the exit
+   of its DSM cell (nearest cell: buildings are steps), so no cell is skipped; a cell is
+   hit when the ray is below its top at the cell's exit, its lowest point in the cell.
+3. **Bisection** between the last point above and the first below, then the exact
+   crossing of a flat cell top where it lies inside the bracket.
+
+Two backends give the same hits: a compiled per-ray loop (numba; the fast CPU path)
+and a vectorised lock-step march in torch (any torch device).
 
 A hit whose height lies below the DSM of its cell by more than ``facade_tolerance_m``
 came in through the side of a height step: a **facade**. Its normal is horizontal, across
@@ -56,6 +63,7 @@ class Terrain:
         self.east_min = float(win.east_min_m)
         self.height_px, self.width_px = win.height, win.width
         dsm = np.ascontiguousarray(raster.dsm_m, dtype=np.float32)
+        self.dsm_np = dsm
         self.dsm = torch.from_numpy(dsm)
         self.dsm_flat = self.dsm.reshape(-1)
         self.h_max = float(dsm.max())
@@ -108,7 +116,9 @@ class Terrain:
         self.levels = torch.tensor(levels, dtype=torch.float32)
         # band l spans [levels[l], levels[l+1]); the top band is unbounded
         self.level_tops = torch.tensor(levels[1:] + [float("inf")], dtype=torch.float32)
-        self.clearance = torch.from_numpy(np.ascontiguousarray(np.stack(maps, axis=-1).reshape(-1, len(levels))))
+        self.clearance_np = np.ascontiguousarray(np.stack(maps, axis=-1).reshape(-1, len(levels)))
+        self.clearance = torch.from_numpy(self.clearance_np)
+        self.level_tops_np = np.asarray(levels[1:] + [np.inf], dtype=np.float64)
         self.coarse_shape = (hc, wc)
 
     def cell_exit_dt(self, north, east, rays):
@@ -164,8 +174,10 @@ def _dsm_normals(dsm: np.ndarray, gsd: float) -> np.ndarray:
 
 
 def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, bisection_steps: int = 10,
-           sky_rgb=(0.62, 0.72, 0.85)) -> RenderResult:
-    """Render ``pose`` over ``terrain`` (see module doc). Pure computation, no I/O."""
+           sky_rgb=(0.62, 0.72, 0.85), backend: str = "auto") -> RenderResult:
+    """Render ``pose`` over ``terrain`` (see module doc). Pure computation, no I/O.
+
+    ``backend`` picks the march (see :func:`cast`)."""
     import torch
 
     k = pose.intrinsics
@@ -174,12 +186,57 @@ def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, 
     R_nc = torch.from_numpy(np.asarray(pose.R_nc, dtype=np.float32))
     rays = rays_c @ R_nc.T
     c = torch.from_numpy(np.asarray(pose.p_ned, dtype=np.float32))
-    t_hit, facade, ta = cast(terrain, c, rays, bisection_steps, facade_tolerance_m)
+    t_hit, facade, ta = cast(terrain, c, rays, bisection_steps, facade_tolerance_m, backend)
     return _shade(terrain, c, rays, t_hit, facade, ta, k, sky_rgb)
 
 
-def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, max_iterations: int = 4000):
-    """March ``rays`` (``[N, 3]`` NED, unit optical-axis component) from ``c`` (NED).
+def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, backend: str = "auto"):
+    """March ``rays`` (``[N, 3]`` NED torch, unit optical-axis component) from ``c`` (NED).
+
+    ``backend``: ``"numba"`` (compiled per-ray loop, the fast CPU path), ``"torch"``
+    (vectorised lock-step march; runs on any torch device) or ``"auto"`` (numba where it
+    is installed and the tensors are on the CPU). Both give the same hits.
+    Returns (t_hit ``[N]`` with ``inf`` for no hit, facade ``[N]`` bool, t_above ``[N]``:
+    the last parameter known above the surface).
+    """
+    if backend == "auto":
+        backend = "numba" if _numba_available() and rays.device.type == "cpu" else "torch"
+    if backend == "numba":
+        return cast_numba(terrain, c, rays, bisection_steps, facade_tolerance_m)
+    if backend != "torch":
+        raise ValueError(f"ray-caster backend {backend!r} is not one of 'auto', 'numba', 'torch'")
+    return cast_torch(terrain, c, rays, bisection_steps, facade_tolerance_m)
+
+
+def _numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def cast_numba(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3):
+    """:func:`cast` through the compiled kernel of :mod:`sim.camera._cast_numba`."""
+    import torch
+
+    from sim.camera._cast_numba import cast_kernel
+
+    rays_np = rays.detach().cpu().numpy().astype(np.float64)
+    n = rays_np.shape[0]
+    t_hit = np.empty(n, np.float64)
+    t_above = np.empty(n, np.float64)
+    facade = np.empty(n, np.bool_)
+    cast_kernel(
+        c.detach().cpu().numpy().astype(np.float64), rays_np, terrain.dsm_np, terrain.gsd, terrain.north_max,
+        terrain.east_min, terrain.clearance_np, terrain.level_tops_np, terrain.coarse_factor, terrain.h_max,
+        terrain.h_min, float(facade_tolerance_m), int(bisection_steps), t_hit, t_above, facade,
+    )
+    return torch.from_numpy(t_hit.astype(np.float32)), torch.from_numpy(facade), torch.from_numpy(t_above.astype(np.float32))
+
+
+def cast_torch(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, max_iterations: int = 4000):
+    """:func:`cast` as a vectorised lock-step march in torch.
 
     Returns (t_hit ``[N]`` with ``inf`` for no hit, facade ``[N]`` bool, t_above ``[N]``:
     the last parameter known above the surface).

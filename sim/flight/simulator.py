@@ -91,7 +91,12 @@ class FlightSimulator:
         fdm = load_fdm(sc.airframe, self.dt_s)
         start = np.array(sc.route.start_ne_m, dtype=float)
         first = np.array(sc.route.waypoints_ne_m[0], dtype=float)
-        heading = math.atan2(*(first - start)[::-1]) if np.hypot(*(first - start)) > 1e-6 else 0.0
+        if sc.route.start_heading_deg is not None:
+            heading = math.radians(sc.route.start_heading_deg)
+        elif np.hypot(*(first - start)) > 1e-6:
+            heading = math.atan2(first[1] - start[1], first[0] - start[0])
+        else:
+            heading = 0.0
         speed = sc.route.speed_mps if sc.airframe == "c172x" else 0.0
         set_initial_conditions(fdm, self.origin, tuple(start), sc.route.altitude_agl_m, speed, heading)
         jsbsim_seed, turbulence_seed = (int(s) % 2**31 for s in seed_sequence(sc.seed, "jsbsim").generate_state(2))

@@ -67,3 +67,17 @@ def test_unknown_yaml_key_is_refused_by_name(tmp_path):
 def test_missing_file_is_named(tmp_path):
     with pytest.raises(ScenarioError, match="nope.yaml"):
         load_scenario(tmp_path / "nope.yaml")
+
+
+def test_sensor_faster_than_the_imu_is_refused_by_name(tmp_path):
+    with pytest.raises(ScenarioError, match=r"sensors\.baro\.rate_hz=150.0 exceeds sensors\.imu\.rate_hz=100.0"):
+        load_scenario(_write(tmp_path, _edited(sensors__baro__rate_hz=150.0, sensors__imu__rate_hz=100.0)))
+
+
+def test_start_heading_sets_the_initial_yaw():
+    from sim.flight import FlightSimulator
+    from sim.scenario import scenario_from_dict
+
+    sc = scenario_from_dict(_edited(duration_s=1.0, route__start_heading_deg=135.0))
+    sim = FlightSimulator(sc)
+    assert sim.fdm["attitude/psi-deg"] == pytest.approx(135.0, abs=0.5)
