@@ -109,3 +109,34 @@ def test_gallery_index_returns_the_matching_tile():
     index = GalleryIndex(desc, [f"tile-{i}" for i in range(20)])
     sims, keys = index.search(desc[7] + 0.01 * rng.normal(size=16), k=3)
     assert keys[0][0] == "tile-7" and sims[0, 0] > sims[0, 1]
+
+
+def test_localizer_reports_best_tile_centre_with_footprint_covariance():
+    from mgs2net.localize import CvglLocalizer, TileGeoref
+
+    model = MGS2Net(get_preset("tiny")[0])
+    g = torch.Generator().manual_seed(0)
+    images, depths = torch.randn(3, 3, 64, 64, generator=g), 50 + torch.rand(3, 1, 64, 64, generator=g)
+    desc = model.describe(images, depths).numpy()
+    index = GalleryIndex(desc, ["a", "b", "c"])
+    geo = {"centre": {"lat_deg": 60.17, "lon_deg": 24.94}, "gsd_m": 0.5, "width": 400, "height": 200}
+    tiles = {k: TileGeoref.from_json(geo) for k in "abc"}
+    tiles["b"] = TileGeoref(60.2, 24.9, 200.0, 100.0)
+    fix = CvglLocalizer(model, index, tiles).localize(images[1], depths[1], t=3.0)
+    assert fix.provenance.tile_id == "b" and (fix.lat_deg, fix.lon_deg) == (60.2, 24.9)
+    assert fix.provenance.top1_similarity == pytest.approx(1.0, abs=1e-5)
+    assert 0.0 <= fix.confidence <= 1.0
+    inflate = 1 / max(fix.confidence, 0.05)
+    assert fix.cov_ne[0, 0] == pytest.approx(100.0**2 / 12 * inflate) and fix.cov_ne[1, 1] == pytest.approx(200.0**2 / 12 * inflate)
+
+
+def test_backbone_loads_weights_from_a_local_file_only(tmp_path):
+    import timm
+
+    cfg = get_preset("tiny")[0]
+    reference = timm.create_model(cfg.backbone, pretrained=False, num_classes=0, img_size=64, **cfg.arch_overrides)
+    torch.save(reference.state_dict(), tmp_path / "vit.pth")
+    model = MGS2Net(cfg, pretrained_file=str(tmp_path / "vit.pth"))
+    assert model.backbone.weights_source == str(tmp_path / "vit.pth")
+    loaded = model.backbone.vit.state_dict()
+    assert all(torch.equal(loaded[k], v) for k, v in reference.state_dict().items())

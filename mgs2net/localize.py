@@ -1,0 +1,74 @@
+"""Frame → :class:`~navfuse.records.Fix`: describe the query frame, search the gallery of
+georeferenced satellite tiles, report the best tile's centre.
+
+Covariance: the true position lies somewhere in the retrieved tile's footprint; with a
+uniform prior over a W×H m tile, σ²_N = H²/12, σ²_E = W²/12 (m²), divided by the
+confidence (floored) so that ambiguous retrievals carry a wider covariance.
+Confidence: ``clip((s₁ − s₂) / margin_ref, 0, 1)`` from the top-1/top-2 cosine
+similarities — a monotone score, *not* a calibrated probability; ``margin_ref`` should
+be set from a validation split (default 0.1).
+
+Tile georeference (the simulator's satellite ``X.json``): ``centre.lat_deg``,
+``centre.lon_deg``, ``gsd_m``, ``width``, ``height`` (pixels).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mgs2net.index import GalleryIndex
+from navfuse.records import Fix, FixProvenance
+
+
+@dataclass(frozen=True)
+class TileGeoref:
+    """Centre (deg, WGS-84) and footprint (m) of a gallery tile."""
+
+    lat_deg: float
+    lon_deg: float
+    width_m: float
+    height_m: float
+
+    @classmethod
+    def from_json(cls, data: dict, source: str = "tile json") -> "TileGeoref":
+        try:
+            centre = data["centre"]
+            gsd = float(data["gsd_m"])
+            return cls(float(centre["lat_deg"]), float(centre["lon_deg"]), gsd * float(data["width"]), gsd * float(data["height"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(
+                f"{source}: expected centre.lat_deg, centre.lon_deg, gsd_m, width, height ({err!r})"
+            ) from err
+
+
+class CvglLocalizer:
+    """Model + gallery index + tile georeferences → fixes."""
+
+    def __init__(self, model, index: GalleryIndex, tiles: dict[str, TileGeoref], margin_ref: float = 0.1,
+                 min_confidence: float = 0.05) -> None:
+        missing = [k for k in index.keys if k not in tiles]
+        if missing:
+            raise ValueError(f"{len(missing)} gallery keys have no georeference, e.g. {missing[:3]}")
+        self.model = model
+        self.index = index
+        self.tiles = tiles
+        self.margin_ref = margin_ref
+        self.min_confidence = min_confidence
+
+    def localize(self, image, depth, t: float, t_arrival: float | None = None) -> Fix:
+        """One frame (``image`` [3,S,S] normalised, ``depth`` [1,S,S] or None) → :class:`Fix`."""
+        desc = self.model.describe(image.unsqueeze(0), None if depth is None else depth.unsqueeze(0))
+        sims, keys = self.index.search(desc.numpy(), k=2)
+        s1 = float(sims[0, 0])
+        s2 = float(sims[0, 1]) if sims.shape[1] > 1 else -1.0
+        tile = self.tiles[keys[0][0]]
+        confidence = float(np.clip((s1 - s2) / self.margin_ref, 0.0, 1.0))
+        inflate = 1.0 / max(confidence, self.min_confidence)
+        cov_ne = np.diag([tile.height_m**2 / 12.0, tile.width_m**2 / 12.0]) * inflate
+        return Fix(
+            t=t, t_arrival=t if t_arrival is None else t_arrival, lat_deg=tile.lat_deg, lon_deg=tile.lon_deg,
+            cov_ne=cov_ne, confidence=confidence,
+            provenance=FixProvenance(source="cvgl", tile_id=keys[0][0], top1_similarity=s1, top2_similarity=s2),
+        )
