@@ -123,13 +123,13 @@ class Link:
             return False
         try:
             self.mav.send(msg)
-        except NoPeer:
+        except NoPeer as exc:
             self.stats.dropped[name] += 1
-            self.stats.drop_reasons["no_peer"] += 1
+            self.stats.drop_reasons["buffer_full" if "buffer full" in str(exc) else "no_peer"] += 1
             return False
         except ConnectionRefusedError as exc:
             # UDP: the ICMP "port unreachable" answers the previous datagram, lost too.
-            if self._last_sent is not None and self.stats.sent[self._last_sent] > 0:
+            if self.transport.datagrams and self._last_sent is not None and self.stats.sent[self._last_sent] > 0:
                 self.stats.sent[self._last_sent] -= 1
                 self.stats.dropped[self._last_sent] += 1
             self.stats.dropped[name] += 1

@@ -9,8 +9,12 @@ All reads are non-blocking.
 
 from __future__ import annotations
 
+import errno
 import ipaddress
+import os
+import select
 import socket
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Literal
@@ -173,24 +177,59 @@ class UdpIn(Transport):
 
 
 class TcpClient(Transport):
-    def __init__(self, endpoint: Endpoint, connect_timeout_s: float = 0.5) -> None:
+    """TCP client that never blocks: the connect completes in the background, and
+    packets wait in a bounded buffer while the socket cannot take them."""
+
+    def __init__(self, endpoint: Endpoint, max_pending_bytes: int = 65536, connect_timeout_s: float = 3.0) -> None:
         super().__init__(endpoint)
+        self.max_pending_bytes = max_pending_bytes
         self.connect_timeout_s = connect_timeout_s
+        self.pending = bytearray()
+        self.connected = False
 
     def open(self) -> None:
-        self.sock = socket.create_connection((self.endpoint.host, self.endpoint.port), timeout=self.connect_timeout_s)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setblocking(False)
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.sock.settimeout(self.connect_timeout_s)
+        self.pending.clear()
+        self.connected = False
+        err = self.sock.connect_ex((self.endpoint.host, self.endpoint.port))
+        if err not in (0, errno.EINPROGRESS, errno.EWOULDBLOCK):
+            self.sock.close()
+            raise OSError(err, os.strerror(err))
+        self.connected = err == 0
+        self._connect_started = time.monotonic()
+
+    def _check_connected(self) -> bool:
+        if not self.connected:
+            _, writable, _ = select.select([], [self.sock], [], 0)
+            if not writable:
+                if time.monotonic() - self._connect_started > self.connect_timeout_s:
+                    raise TimeoutError(f"tcp:{self.endpoint.host}:{self.endpoint.port}: connect timed out")
+                return False
+            err = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+            if err:
+                raise OSError(err, os.strerror(err))
+            self.connected = True
+        return True
 
     def write(self, data: bytes) -> None:
-        self.sock.sendall(data)
+        if len(self.pending) + len(data) > self.max_pending_bytes:
+            raise NoPeer(f"tcp:{self.endpoint.host}:{self.endpoint.port} is not taking data (buffer full)")
+        self.pending.extend(data)
+        if not self._check_connected():
+            return
+        while self.pending:
+            try:
+                sent = self.sock.send(self.pending)
+            except (BlockingIOError, InterruptedError):
+                return
+            del self.pending[:sent]
 
     def read(self) -> bytes:
-        self.sock.setblocking(False)
-        try:
-            return _drain(self.sock)
-        finally:
-            self.sock.settimeout(self.connect_timeout_s)
+        if not self._check_connected():
+            return b""
+        return _drain(self.sock)
 
     def close(self) -> None:
         self.sock.close()

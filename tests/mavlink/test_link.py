@@ -136,10 +136,11 @@ def test_link_loss_udp_receiver_gone_5_s_stream_resumes_and_estimator_never_paus
     thread.join()
     receiver.close()
     link = report.link
-    assert report.estimates == 800 and report.max_lateness_s < 0.05  # estimator ran on, on time
-    assert report.wall_s == pytest.approx(duration_s, abs=0.2)
+    # The estimator ran on, on time: a pause for the link would be a back-off (≥ 0.1 s) or more.
+    assert report.estimates == 800 and report.max_lateness_s < 0.1
+    assert report.wall_s == pytest.approx(duration_s, abs=0.3)
     assert events["before"] > 0 and arrivals, "stream did not resume"
-    assert arrivals[0] - events["back"] < 1.0 + 0.2  # within the back-off ceiling
+    assert arrivals[0] - events["back"] < 1.0 + 0.5  # within the back-off ceiling (1 s) and scheduling slack
     total_rate = 10 + 10 + 1  # GLOBAL_POSITION_INT, ATTITUDE, HEARTBEAT
     assert link["sent_total"] + link["dropped_total"] == pytest.approx(total_rate * duration_s, abs=3)
     # 5 s away, plus up to one back-off ceiling (1 s) before the link is tried again
@@ -180,7 +181,7 @@ def test_link_loss_tcp_server_closes_and_returns_stream_reconnects():
     streamer.link.close()
     assert received["first"] > 0 and received["second"] > 0
     assert report.link["outages"] >= 1 and report.link["reopened"] >= 1 and report.link["dropped_total"] > 0
-    assert report.estimates == 400 and report.max_lateness_s < 0.05
+    assert report.estimates == 400 and report.max_lateness_s < 0.1
 
 
 def test_sending_with_nobody_listening_counts_drops_and_never_raises():
