@@ -179,6 +179,8 @@ class FlightSimulator:
                 "accel_turn_on_bias_mps2": imu.accel.turn_on_bias,
                 "gyro_transfer": imu.gyro.transfer,
                 "accel_transfer": imu.accel.transfer,
+                "bias_history_columns": ["t_s", "b_gx", "b_gy", "b_gz", "b_ax", "b_ay", "b_az"],
+                "bias_history": imu.bias_history,
             }
         for name, attr in (("baro", "turn_on_bias_m"), ("heading", "bias_rad"), ("airspeed", "scale_error")):
             model = self.sensors.models.get(name)

@@ -169,6 +169,9 @@ class ImuModel:
         gyro_ss, accel_ss = seed_seq.spawn(2)
         self.gyro = TriadErrorModel(spec.gyro, 1.0 / rate_hz, gyro_ss)
         self.accel = TriadErrorModel(spec.accel, 1.0 / rate_hz, accel_ss)
+        #: (t s, gyro bias x y z rad/s, accel bias x y z m/s²) once per second
+        self.bias_history: list[tuple[float, ...]] = []
+        self._samples = 0
 
     @classmethod
     def from_grade(cls, grade: str, rate_hz: float, seed_seq: np.random.SeedSequence) -> "ImuModel":
@@ -177,9 +180,17 @@ class ImuModel:
         return cls(IMU_GRADES[grade], rate_hz, seed_seq)
 
     def measure(self, t: np.ndarray, f_b: np.ndarray, omega_ib_b: np.ndarray) -> np.ndarray:
-        """IMU output at times ``t`` (s) for truth ``f_b`` (m/s²) and ``omega_ib_b`` (rad/s), ``[n, 3]``."""
+        """IMU output at times ``t`` (s) for truth ``f_b`` (m/s²) and ``omega_ib_b`` (rad/s), ``[n, 3]``.
+
+        The total biases are also kept once per second in :attr:`bias_history` (evaluation truth).
+        """
         out = np.zeros(len(t), dtype=IMU_DTYPE)
         out["t"] = t
-        out["f_b"], _ = self.accel.apply(np.asarray(f_b, dtype=float))
-        out["omega_b"], _ = self.gyro.apply(np.asarray(omega_ib_b, dtype=float))
+        out["f_b"], accel_bias = self.accel.apply(np.asarray(f_b, dtype=float))
+        out["omega_b"], gyro_bias = self.gyro.apply(np.asarray(omega_ib_b, dtype=float))
+        every = max(1, round(self.rate_hz))
+        keep = (np.arange(self._samples, self._samples + len(t)) % every) == 0
+        for k in np.flatnonzero(keep):
+            self.bias_history.append((float(t[k]), *gyro_bias[k].tolist(), *accel_bias[k].tolist()))
+        self._samples += len(t)
         return out

@@ -92,3 +92,16 @@ def test_grade_presets_carry_the_datasheet_white_noise_densities():
     assert IMU_GRADES["consumer"].accel.noise_density == pytest.approx(400e-6 * G0, rel=0.01)
     assert dataclasses.astuple(IMU_GRADES["tactical"].gyro)[:2] == (1.6968e-4, 1.9393e-5)  # EuRoC
     assert dataclasses.astuple(IMU_GRADES["tactical"].accel)[:2] == (2.0e-3, 3.0e-3)
+
+
+def test_bias_history_records_the_total_bias_once_per_second():
+    spec = IMU_GRADES["consumer"]
+    model = ImuModel(spec, 200.0, np.random.SeedSequence(4))
+    n = 200 * 10
+    t = np.arange(n) / 200.0
+    out = model.measure(t, np.zeros((n, 3)), np.zeros((n, 3)))
+    history = np.array(model.bias_history)
+    assert history.shape == (10, 7) and np.allclose(history[:, 0], np.arange(10.0))
+    # with zero input the output is the bias plus white noise (and rounding): compare 1-s means
+    mean_gyro = out["omega_b"].reshape(10, 200, 3).mean(axis=1)
+    np.testing.assert_allclose(mean_gyro, history[:, 1:4], atol=5 * spec.gyro.noise_density)
