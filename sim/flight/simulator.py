@@ -75,6 +75,8 @@ class FlightSimulator:
         self._control_every = max(1, round(controller_cls.control_period_s / self.dt_s))
         self._navigation_every = max(1, round(controller_cls.navigation_period_s / self.dt_s))
         self._origin_frame = OriginFrame(self.origin)
+        #: navigation-source answers refused (non-finite or wrong shape); guidance kept the last good one
+        self.navigation_bad_samples = 0
         self._p_nav = np.zeros(3)
         self._v_nav = np.zeros(3)
         self.fdm = self._start_fdm()
@@ -145,9 +147,12 @@ class FlightSimulator:
             if self._truth_nav is not None:
                 self._truth_nav.update(*self._origin_frame.position_velocity(raw))
             p_ned, v_ned = self.navigation_source.position_velocity(self.t)
-            self._p_nav = np.asarray(p_ned, dtype=float)
-            self._v_nav = np.asarray(v_ned, dtype=float)
-            self.guidance.update(self._p_nav[:2])
+            p_ned, v_ned = np.asarray(p_ned, dtype=float), np.asarray(v_ned, dtype=float)
+            if p_ned.shape == (3,) and v_ned.shape == (3,) and np.all(np.isfinite(p_ned)) and np.all(np.isfinite(v_ned)):
+                self._p_nav, self._v_nav = p_ned, v_ned
+                self.guidance.update(self._p_nav[:2])
+            else:  # a diverged or not-yet-initialised estimate: keep flying on the last good one, count it
+                self.navigation_bad_samples += 1
         self.controller.control(self.fdm, self._p_nav, self._v_nav, self.guidance, h_agl_m)
 
     def _check_state(self, raw: np.ndarray) -> None:
@@ -199,6 +204,7 @@ class FlightSimulator:
                 "reached_closest_approach_m": prog.reached_closest_m,
             },
             "sensor_constants_truth": constants,
+            "navigation_bad_samples": self.navigation_bad_samples,
         }
 
 

@@ -84,3 +84,30 @@ def test_guidance_follows_the_navigation_source_not_the_truth():
     # The first leg runs north along east = 0; believing it is 50 m east, the vehicle flies east = −50.
     east_on_leg = truth["p_ned"][truth["t"] > 25.0, 1]
     np.testing.assert_allclose(east_on_leg, -50.0, atol=2.0)
+
+
+class _SometimesNanNavigation(_OffsetNavigation):
+    """Every third answer is NaN (a filter that has not converged)."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls = 0
+
+    def position_velocity(self, t):
+        self.calls += 1
+        if self.calls % 3 == 0:
+            return np.full(3, np.nan), np.full(3, np.nan)
+        return self.p_ned - np.array([0.0, 50.0, 0.0]), self.v_ned
+
+
+def test_non_finite_navigation_answers_are_counted_and_skipped():
+    sc = edited_scenario(F450_SQUARE, duration_s=10.0, wind__turbulence__severity=0)
+    nav = _SometimesNanNavigation()
+    sim = FlightSimulator(sc, navigation_source=nav)
+    chunks = []
+    while not sim.done:
+        chunks.append(sim.run_until(sim.t + 0.02).truth)
+        nav.feed(chunks[-1])
+    truth = np.concatenate(chunks)
+    assert sim.navigation_bad_samples == nav.calls // 3 and sim.navigation_bad_samples > 100
+    assert np.max(np.abs(truth["h_agl_m"] - 100.0)) < 2.0 and truth["p_ned"][-1, 0] > 80.0  # still flying the leg
