@@ -41,6 +41,11 @@ app.command("stream")(_stream.stream)
 from navfuse.commands import cvgl as _cvgl  # noqa: E402
 
 app.add_typer(_cvgl.app, name="cvgl")
+from navfuse.commands import fuse as _fuse  # noqa: E402
+from navfuse.commands import demo as _demo  # noqa: E402
+
+app.command("fuse")(_fuse.fuse)
+app.command("demo")(_demo.demo)
 
 
 def main() -> None:
