@@ -66,10 +66,11 @@ def test_oblique_view_of_tower_block_shows_facades_nadir_almost_none(origin, mak
         frame = render(Terrain(source.read(view_window(pose, origin, 0.5, max_range_m=190))), pose)
         horizontal_normal = np.abs(frame.normal_ned[..., 2]) < 0.2
         shares[name] = float(np.mean(horizontal_normal & frame.facade))
-    # the tower's south wall, 60 m tall, seen at 45°, covers several percent of the frame
-    assert shares["oblique"] > 0.04
-    # at nadir, the walls of a 40 m tower under a 50° FOV are nearly edge-on
-    assert shares["nadir"] < 0.01
+    # the south wall (40 m × 60 m, ~283 m away, seen at 45°; f = 137 px) spans about
+    # 19 px × 21 px ≈ 2.4 % of the frame; perspective adds a little
+    assert shares["oblique"] > 0.02
+    # at nadir the walls of a tower under the image centre are seen edge-on
+    assert shares["nadir"] < 0.002
 
 
 def test_tower_hides_the_ground_behind_it(origin, make_tower_world):
@@ -84,7 +85,8 @@ def test_tower_hides_the_ground_behind_it(origin, make_tower_world):
     assert frame.facade[32, 32]
 
 
-def test_accelerated_march_matches_brute_force_march(origin):
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_accelerated_march_matches_brute_force_march(origin, backend):
     """The clearance-accelerated caster finds the same first hit as dense fine stepping."""
     import torch
 
@@ -100,7 +102,7 @@ def test_accelerated_march_matches_brute_force_march(origin):
     pose = look_at_pose((0.0, 0.0), 150.0, np.radians(40), np.radians(30), k)
     rays = torch.from_numpy(pixel_rays_ned(pose).reshape(-1, 3).astype(np.float32))
     c = torch.from_numpy(pose.p_ned.astype(np.float32))
-    t_fast, _, _ = cast(terrain, c, rays)
+    t_fast, _, _ = cast(terrain, c, rays, backend=backend)
     # brute force: 0.05 m steps in t from the camera
     ts = torch.arange(0.0, 400.0, 0.05)
     p = c + ts[None, :, None] * rays[:, None, :]
