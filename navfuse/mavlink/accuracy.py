@@ -81,7 +81,7 @@ def fix_type(accuracy: Accuracy, bounds: FixTypeBounds) -> int:
 
 def euler_from_quaternion(q_nb) -> tuple[float, float, float]:
     """ZYX Euler angles (roll, pitch, yaw; rad) of the body→NED quaternion (w, x, y, z)."""
-    w, x, y, z = (float(c) for c in q_nb)
+    w, x, y, z = np.asarray(q_nb, dtype=float).tolist()
     norm = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / norm, x / norm, y / norm, z / norm
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
@@ -92,7 +92,7 @@ def euler_from_quaternion(q_nb) -> tuple[float, float, float]:
 
 def rotation_matrix(q_nb) -> np.ndarray:
     """R_nb (3×3) of the quaternion (w, x, y, z)."""
-    w, x, y, z = (float(c) for c in q_nb)
+    w, x, y, z = np.asarray(q_nb, dtype=float).tolist()
     norm = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / norm, x / norm, y / norm, z / norm
     return np.array(
@@ -116,22 +116,25 @@ def euler_jacobian(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return np.array([[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [tp * cy, tp * sy, 1.0]])
 
 
+_POSE_INDEX = np.ix_(np.r_[0:3, 6:9], np.r_[0:3, 6:9])
+
+
 def pose_covariance_6x6(cov: np.ndarray, q_local: np.ndarray, r_fn: np.ndarray | None = None) -> np.ndarray:
     """6×6 covariance of (x, y, z, roll, pitch, yaw) in the local frame.
 
-    ``r_fn`` rotates NED into the reported local frame (identity for LOCAL_NED) and
-    ``q_local`` is the attitude in that frame, whose Euler angles are reported.
+    The (δp_ned, δθ_ned) block of ``cov`` mapped by T = diag(R_fn, J·R_fn): ``r_fn``
+    rotates NED into the reported local frame (None: LOCAL_NED itself) and ``q_local``
+    is the attitude in that frame, whose Euler angles (and J) are reported.
     """
-    r_fn = np.eye(3) if r_fn is None else r_fn
+    pose = np.asarray(cov, dtype=float)[_POSE_INDEX]
+    jac = euler_jacobian(*euler_from_quaternion(q_local))
     t = np.zeros((6, 6))
-    t[0:3, 0:3] = r_fn
-    t[3:6, 3:6] = euler_jacobian(*euler_from_quaternion(q_local)) @ r_fn
-    cov = np.asarray(cov, dtype=float)
-    pose = np.empty((6, 6))
-    pose[0:3, 0:3] = cov[0:3, 0:3]
-    pose[0:3, 3:6] = cov[0:3, 6:9]
-    pose[3:6, 0:3] = cov[6:9, 0:3]
-    pose[3:6, 3:6] = cov[6:9, 6:9]
+    if r_fn is None:
+        t[0, 0] = t[1, 1] = t[2, 2] = 1.0
+    else:
+        t[0:3, 0:3] = r_fn
+        jac = jac @ r_fn
+    t[3:6, 3:6] = jac
     return t @ pose @ t.T
 
 
@@ -140,7 +143,7 @@ def velocity_covariance_6x6(cov: np.ndarray, r_bn: np.ndarray) -> np.ndarray:
     (``R_bn P_v R_bnᵀ``); the angular-rate block is unknown (NaN diagonal)."""
     out = np.zeros((6, 6))
     out[0:3, 0:3] = r_bn @ np.asarray(cov, dtype=float)[3:6, 3:6] @ r_bn.T
-    out[3:6, 3:6] = np.diag([np.nan] * 3)
+    out[3, 3] = out[4, 4] = out[5, 5] = np.nan
     return out
 
 

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from navfuse.mavlink import accuracy as acc
 from navfuse.mavlink.config import HeartbeatConfig, OutputConfig
-from navfuse.mavlink.gpstime import gps_week_ms, unix_time_s
+from navfuse.mavlink.gpstime import gps_week_ms
 from navfuse.records import NavEstimate
 
 _COMPANION = HeartbeatConfig(mav_type="MAV_TYPE_ONBOARD_CONTROLLER", autopilot="MAV_AUTOPILOT_INVALID")
@@ -179,7 +179,8 @@ class ProfileEncoder:
         self.component_id = config.component_id or preset.component_id
         self.heartbeat_identity = config.heartbeat or preset.heartbeat
         self.odometry_frame = config.odometry_frame if "odometry_frame" in config.model_fields_set else preset.odometry_frame
-        self._r_fn: np.ndarray | None = None if self.odometry_frame == "LOCAL_FRD" else np.eye(3)
+        self._r_fn: np.ndarray | None = None  # LOCAL_FRD: set from the first heading
+        self._unix_start_s = config.utc_start.timestamp()
         self._encoders = {
             "HEARTBEAT": self.heartbeat,
             "GPS_INPUT": self.gps_input,
@@ -200,14 +201,16 @@ class ProfileEncoder:
         return self._encoders[name](est, derived or self.derive(est))
 
     def time_usec(self, t: float) -> int:
-        """UNIX time in µs of scenario time ``t`` (s)."""
-        return int(round(unix_time_s(self.config.utc_start, t) * 1e6))
+        """UNIX time in µs of scenario time ``t`` (s) (= ``unix_time_s(utc_start, t)``)."""
+        return int(round((self._unix_start_s + t) * 1e6))
 
     def alt_amsl(self, h_m: float) -> float:
         return h_m - self.config.geoid_undulation_m
 
-    def local_frame(self, d: Derived) -> np.ndarray:
-        """R_fn: NED → the ODOMETRY/VISION local frame."""
+    def local_frame(self, d: Derived) -> np.ndarray | None:
+        """R_fn: NED → the ODOMETRY/VISION local frame (None for LOCAL_NED, the identity)."""
+        if self.odometry_frame == "LOCAL_NED":
+            return None
         if self._r_fn is None:
             self._r_fn = _rz(d.yaw).T
         return self._r_fn
@@ -268,7 +271,7 @@ class ProfileEncoder:
 
     def _local_pose(self, est: NavEstimate, d: Derived):
         r_fn = self.local_frame(d)
-        if self.odometry_frame == "LOCAL_NED":
+        if r_fn is None:
             p_local = np.asarray(est.p_ned, dtype=float)
             q_local = np.asarray(est.q_nb, dtype=float) / np.linalg.norm(est.q_nb)
             q_local = q_local if q_local[0] >= 0 else -q_local
@@ -289,10 +292,10 @@ class ProfileEncoder:
             self.time_usec(est.t),
             _FRAME_IDS[self.odometry_frame],
             mavlink.MAV_FRAME_BODY_FRD,
-            *map(float, p_local),
-            [float(x) for x in q_local],
-            *map(float, v_b),
-            *map(float, omega),
+            *p_local.tolist(),
+            q_local.tolist(),
+            *v_b.tolist(),
+            *omega.tolist(),
             acc.upper_triangle(pose_cov),
             acc.upper_triangle(vel_cov),
             est.reset_counter % 256,
@@ -305,7 +308,7 @@ class ProfileEncoder:
         p_local, q_local, pose_cov = self._local_pose(est, d)
         roll, pitch, yaw = acc.euler_from_quaternion(q_local)
         return mavlink.MAVLink_vision_position_estimate_message(
-            self.time_usec(est.t), *map(float, p_local), roll, pitch, yaw, acc.upper_triangle(pose_cov), est.reset_counter % 256
+            self.time_usec(est.t), *p_local.tolist(), roll, pitch, yaw, acc.upper_triangle(pose_cov), est.reset_counter % 256
         )
 
     def set_gps_global_origin(self, est: NavEstimate, d: Derived):
@@ -356,5 +359,5 @@ class ProfileEncoder:
         """ATTITUDE: roll, pitch, yaw (rad) and body rates (rad/s)."""
         omega = np.asarray(est.omega_b, dtype=float)
         return mavlink.MAVLink_attitude_message(
-            int(round(est.t * 1000.0)) & 0xFFFFFFFF, d.roll, d.pitch, d.yaw, *map(float, omega)
+            int(round(est.t * 1000.0)) & 0xFFFFFFFF, d.roll, d.pitch, d.yaw, *omega.tolist()
         )
