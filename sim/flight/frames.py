@@ -64,3 +64,42 @@ def quaternion_from_rotation(r: np.ndarray) -> np.ndarray:
         q[mask] = form[mask]
     q *= np.where(q[..., :1] < 0, -1.0, 1.0)
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a ⊗ b`` of quaternions ``[..., 4]`` (w, x, y, z)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quaternion_from_euler(phi: np.ndarray, theta: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """Body→NED quaternion ``[..., 4]`` of ZYX Euler angles (rad): ``q_z(ψ) ⊗ q_y(θ) ⊗ q_x(φ)``."""
+    cf, sf = np.cos(0.5 * phi), np.sin(0.5 * phi)
+    ct, st = np.cos(0.5 * theta), np.sin(0.5 * theta)
+    cp, sp = np.cos(0.5 * psi), np.sin(0.5 * psi)
+    return np.stack(
+        [
+            cp * ct * cf + sp * st * sf,
+            cp * ct * sf - sp * st * cf,
+            cp * st * cf + sp * ct * sf,
+            sp * ct * cf - cp * st * sf,
+        ],
+        axis=-1,
+    )
+
+
+def quaternion_ned_to_ecef(lat_rad: np.ndarray, lon_rad: np.ndarray) -> np.ndarray:
+    """Quaternion ``[..., 4]`` of ``R_en`` = R_z(λ) R_y(−φ − π/2) (NED → ECEF)."""
+    half_lon = 0.5 * np.asarray(lon_rad, dtype=float)
+    half_a = 0.5 * (-np.asarray(lat_rad, dtype=float) - 0.5 * np.pi)
+    cz, sz, cy, sy = np.cos(half_lon), np.sin(half_lon), np.cos(half_a), np.sin(half_a)
+    return np.stack([cz * cy, -sz * sy, cz * sy, sz * cy], axis=-1)  # q_z ⊗ q_y

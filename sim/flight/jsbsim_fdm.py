@@ -14,7 +14,12 @@ from collections.abc import Iterator
 import numpy as np
 
 from navfuse.records import TRUTH_DTYPE, GeoOrigin
-from sim.flight.frames import quaternion_from_rotation, rotation_from_euler, rotation_ned_to_ecef
+from sim.flight.frames import (
+    quaternion_from_euler,
+    quaternion_multiply,
+    quaternion_ned_to_ecef,
+    rotation_ned_to_ecef,
+)
 
 FT_M = 0.3048
 G0_MPS2 = 9.80665  # JSBSim's StandardGravity (32.174049 ft/s²) in m/s²
@@ -134,8 +139,10 @@ def raw_to_truth(raw: np.ndarray, origin: GeoOrigin, *, t_offset_s: float = 0.0)
     r_n0n = np.einsum("ji,njk->nik", r_en0, rotation_ned_to_ecef(lat_rad, lon_rad))
     v_local = raw[:, 4:7] * FT_M
     truth["v_ned"] = np.einsum("nij,nj->ni", r_n0n, v_local)
-    r_nb_local = rotation_from_euler(raw[:, 7], raw[:, 8], raw[:, 9])
-    truth["q_nb"] = quaternion_from_rotation(np.einsum("nij,njk->nik", r_n0n, r_nb_local))
+    q_n0e = quaternion_ned_to_ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg)) * [1.0, -1.0, -1.0, -1.0]
+    q_n0n = quaternion_multiply(q_n0e, quaternion_ned_to_ecef(lat_rad, lon_rad))
+    q_nb = quaternion_multiply(q_n0n, quaternion_from_euler(raw[:, 7], raw[:, 8], raw[:, 9]))
+    truth["q_nb"] = q_nb / np.linalg.norm(q_nb, axis=1, keepdims=True)
     truth["omega_ib_b"] = raw[:, 10:13]
     truth["f_b"] = G0_MPS2 * np.stack([raw[:, 13], raw[:, 14], -raw[:, 15]], axis=-1)
     truth["h_agl_m"] = raw[:, 16] * FT_M

@@ -128,14 +128,14 @@ class FlightSimulator:
         if self._initial_pending:
             rows.append(list(self._raw_now))
             self._initial_pending = False
-        run, getters, every = self.fdm.run, self._getters, self._control_every
+        run, getters, every, append = self.fdm.run, self._getters, self._control_every, rows.append
         for _ in range(n_steps):  # the hot loop: keep it lean (see benchmarks/flight.py)
             if self.step_index % every == 0:
                 self._control()
             run()
             self.step_index += 1
-            self._raw_now = [g() for g in getters]
-            rows.append(self._raw_now)
+            self._raw_now = row = [g() for g in getters]
+            append(row)
         raw = np.array(rows, dtype=float).reshape(-1, RAW_WIDTH)
         self._check_state(raw)
         return self._chunk_from_raw(raw)

@@ -49,10 +49,10 @@ class ProceduralCityConfig(BaseModel):
     mixed_radius_m: float = Field(1400.0, ge=0.0)
     suburb_radius_m: float = Field(2600.0, ge=0.0)
     river_width_m: float = Field(45.0, ge=0.0)
-    tile_size_m: float = Field(128.0, gt=8.0)
+    tile_size_m: float = Field(256.0, gt=8.0)
     native_gsd_m: float = Field(0.5, gt=0.0)
-    cache_tiles: int = Field(512, ge=1)
-    shadow_margin_m: float = Field(60.0, ge=0.0)
+    cache_tiles: int = Field(96, ge=1)
+    shadow_margin_m: float = Field(48.0, ge=0.0)
 
 
 @dataclass(frozen=True)
@@ -92,6 +92,7 @@ class ProceduralCity(TileSource):
         self._origin = origin
         self.config = config or ProceduralCityConfig()
         self._tiles: OrderedDict[tuple[int, int], GeometryLayers] = OrderedDict()
+        self._colours: OrderedDict[tuple[int, int, str], tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._block_cache = lru_cache(maxsize=4096)(self._block_features)
 
     @property
@@ -351,8 +352,8 @@ class ProceduralCity(TileSource):
         layers = GeometryLayers(
             material=np.full((n, n), Material.ROAD, dtype=np.uint8),
             height_m=np.zeros((n, n), dtype=np.float32),
-            building_id=np.zeros((n, n), dtype=np.int64),
-            object_id=np.zeros((n, n), dtype=np.int64),
+            building_id=np.zeros((n, n), dtype=np.int32),
+            object_id=np.zeros((n, n), dtype=np.int32),
         )
         s = c.block_spacing_m
         i0 = int(np.floor((win.north_min_m - s) / s))
@@ -383,55 +384,74 @@ class ProceduralCity(TileSource):
         layers.building_id[water] = 0
 
     # ---------------------------------------------------------------- windows
-    def read_layers(self, window: GroundWindow) -> tuple[GeometryLayers, GroundWindow]:
-        """Geometry layers on the native-grid window that covers ``window`` (and that window)."""
-        c = self.config
-        g = c.native_gsd_m
-        e0 = np.floor(window.east_min_m / g) * g
-        n1 = np.ceil(window.north_max_m / g) * g
-        e1 = np.ceil(window.east_max_m / g) * g
-        n0 = np.floor(window.north_min_m / g) * g
-        native = GroundWindow(self._origin, float(n1), float(e0), g, int(round((e1 - e0) / g)), int(round((n1 - n0) / g)))
-        t = c.tile_size_m
-        ti0, ti1 = int(np.floor(n0 / t)), int(np.floor((n1 - 1e-9) / t))
-        tj0, tj1 = int(np.floor(e0 / t)), int(np.floor((e1 - 1e-9) / t))
-        out = GeometryLayers(
-            material=np.empty((native.height, native.width), np.uint8),
-            height_m=np.empty((native.height, native.width), np.float32),
-            building_id=np.empty((native.height, native.width), np.int64),
-            object_id=np.empty((native.height, native.width), np.int64),
-        )
+    def native_window(self, window: GroundWindow) -> GroundWindow:
+        """The window on the native grid that covers ``window``."""
+        g = self.config.native_gsd_m
+        e0 = np.floor(window.east_min_m / g + 1e-9) * g
+        n1 = np.ceil(window.north_max_m / g - 1e-9) * g
+        e1 = np.ceil(window.east_max_m / g - 1e-9) * g
+        n0 = np.floor(window.north_min_m / g + 1e-9) * g
+        return GroundWindow(self._origin, float(n1), float(e0), g, max(1, int(round((e1 - e0) / g))), max(1, int(round((n1 - n0) / g))))
+
+    def _tile_overlaps(self, native: GroundWindow):
+        """(ti, tj, dst slices in ``native``, src slices in the tile) for every tile touched."""
+        g = self.config.native_gsd_m
+        t = self.config.tile_size_m
+        ti0, ti1 = int(np.floor(native.north_min_m / t)), int(np.floor((native.north_max_m - 1e-9) / t))
+        tj0, tj1 = int(np.floor(native.east_min_m / t)), int(np.floor((native.east_max_m - 1e-9) / t))
         for ti in range(ti0, ti1 + 1):
             for tj in range(tj0, tj1 + 1):
                 tw = self.tile_window(ti, tj)
-                tl = self.tile_layers(ti, tj)
-                # overlap in native pixels
                 r0 = max(0, int(round((native.north_max_m - tw.north_max_m) / g)))
                 c0 = max(0, int(round((tw.east_min_m - native.east_min_m) / g)))
                 tr0 = max(0, int(round((tw.north_max_m - native.north_max_m) / g)))
                 tc0 = max(0, int(round((native.east_min_m - tw.east_min_m) / g)))
                 hh = min(native.height - r0, tw.height - tr0)
                 ww = min(native.width - c0, tw.width - tc0)
-                if hh <= 0 or ww <= 0:
-                    continue
-                for name in ("material", "height_m", "building_id", "object_id"):
-                    getattr(out, name)[r0 : r0 + hh, c0 : c0 + ww] = getattr(tl, name)[tr0 : tr0 + hh, tc0 : tc0 + ww]
+                if hh > 0 and ww > 0:
+                    yield ti, tj, (slice(r0, r0 + hh), slice(c0, c0 + ww)), (slice(tr0, tr0 + hh), slice(tc0, tc0 + ww))
+
+    def _assemble_layers(self, window: GroundWindow) -> tuple[GeometryLayers, GroundWindow]:
+        """Geometry layers on the native-grid window that covers ``window`` (and that window)."""
+        native = self.native_window(window)
+        shape = (native.height, native.width)
+        out = GeometryLayers(np.empty(shape, np.uint8), np.empty(shape, np.float32), np.empty(shape, np.int32), np.empty(shape, np.int32))
+        for ti, tj, dst, src in self._tile_overlaps(native):
+            tl = self.tile_layers(ti, tj)
+            for name in ("material", "height_m", "building_id", "object_id"):
+                getattr(out, name)[dst] = getattr(tl, name)[src]
         return out, native
+
+    read_layers = _assemble_layers
+
+    def tile_colours(self, ti: int, tj: int, variant: str) -> tuple[np.ndarray, np.ndarray]:
+        """Orthophoto and facade colours of tile (ti, tj) in ``variant`` (cached).
+
+        Coloured on the tile plus a margin so that shadows cast from neighbouring tiles
+        fall across the border."""
+        key = (ti, tj, variant)
+        if key in self._colours:
+            self._colours.move_to_end(key)
+            return self._colours[key]
+        tw = self.tile_window(ti, tj)
+        m = self.config.shadow_margin_m
+        padded = GroundWindow.covering(self._origin, tw.north_min_m - m, tw.north_max_m + m, tw.east_min_m - m, tw.east_max_m + m, tw.gsd_m)
+        layers, native = self._assemble_layers(padded)
+        rgb, facade = colourise(layers, native, variant, self.config.seed)
+        r0 = int(round((native.north_max_m - tw.north_max_m) / tw.gsd_m))
+        c0 = int(round((tw.east_min_m - native.east_min_m) / tw.gsd_m))
+        sl = (slice(r0, r0 + tw.height), slice(c0, c0 + tw.width))
+        out = (np.ascontiguousarray(rgb[sl]), np.ascontiguousarray(facade[sl]))
+        self._colours[key] = out
+        if len(self._colours) > self.config.cache_tiles:
+            self._colours.popitem(last=False)
+        return out
 
     def read(self, window: GroundWindow, variant: str = "satellite") -> OrthoRaster:
         """Ortho + DSM + facade colours of ``window`` in capture ``variant``."""
         self._check_variant(variant)
-        margin = self.config.shadow_margin_m
-        padded = GroundWindow.covering(
-            self._origin,
-            window.north_min_m - margin,
-            window.north_max_m + margin,
-            window.east_min_m - margin,
-            window.east_max_m + margin,
-            window.gsd_m,
-        )
-        layers, native = self.read_layers(padded)
-        rgb, facade = colourise(layers, native, variant, self.config.seed)
+        layers, native = self._assemble_layers(window)
+        rgb, facade = self._assemble_colours(native, variant)
         crop = is_aligned_crop(native, window)
         if crop is not None:
             r0, c0 = crop
@@ -444,6 +464,15 @@ class ProceduralCity(TileSource):
             resample(facade, native, window, nearest=True),
             resample(layers.material, native, window, nearest=True),
         )
+
+    def _assemble_colours(self, native: GroundWindow, variant: str) -> tuple[np.ndarray, np.ndarray]:
+        rgb = np.empty((native.height, native.width, 3), np.uint8)
+        facade = np.empty((native.height, native.width, 3), np.uint8)
+        for ti, tj, dst, src in self._tile_overlaps(native):
+            t_rgb, t_facade = self.tile_colours(ti, tj, variant)
+            rgb[dst] = t_rgb[src]
+            facade[dst] = t_facade[src]
+        return rgb, facade
 
 
 # -------------------------------------------------------------------- geometry helpers
