@@ -97,6 +97,7 @@ def train(
     threads: Optional[int] = typer.Option(None, help="torch threads (1 is often fastest on a shared CPU)"),
     resume: bool = typer.Option(False, help="continue from OUT/last.pt"),
     stop_after_epochs: Optional[int] = typer.Option(None, help="end this call after N epochs (resume later)"),
+    eval_split: Optional[str] = typer.Option(None, help="retrieval split (val | test) evaluated after every epoch"),
 ) -> None:
     """Train (MGS)²-Net on a dataset's training split."""
     import logging
@@ -110,10 +111,24 @@ def train(
     train_cfg = train_cfg.model_copy(update=dict(seed=seed, **updates))
     train_cfg = type(train_cfg).model_validate(train_cfg.model_dump())
     split = _train_split(dataset, data, altitude)
+    depth = _depth_source(relative_depth, seed)
+    on_epoch_end = None
+    if eval_split is not None:
+        from mgs2net.evaluate import evaluate_split
+
+        held_out = _test_splits(dataset, data, eval_split, [altitude])
+        (name, test), = held_out.items()
+
+        def on_epoch_end(model, epoch):
+            result = evaluate_split(model, test, model_cfg.img_size_test, depth)
+            d2s = result["drone_to_satellite"]
+            typer.echo(f"epoch {epoch + 1}: {name} drone→satellite R@1 {100 * d2s['R@1']:.2f} AP {100 * d2s['AP']:.2f}")
+            return {f"{name}/{k}": v for k, v in result.items() if k != "counts"}
+
     typer.echo(f"training {preset}/{variant.value} on {len(split.drone)} classes of {data} (seed {seed})")
     result = run_training(
-        model_cfg, train_cfg, split, out, _depth_source(relative_depth, seed),
-        str(weights) if weights else None, resume=resume, stop_after_epochs=stop_after_epochs,
+        model_cfg, train_cfg, split, out, depth, str(weights) if weights else None, resume=resume,
+        on_epoch_end=on_epoch_end, stop_after_epochs=stop_after_epochs,
     )
     _plot_losses(out / "metrics.jsonl", out / "loss.png")
     typer.echo(f"{result.epochs_done} epochs, {result.steps} steps, last loss {result.last_loss:.4f} → {result.checkpoint}")

@@ -16,8 +16,10 @@ def test_cvgl_train_then_eval_writes_checkpoint_plot_and_metrics(tmp_path):
     runner = CliRunner()
     run = tmp_path / "run"
     res = runner.invoke(app, ["cvgl", "train", "--data", str(root), "--out", str(run), "--dataset", "university1652",
-                              "--preset", "tiny", "--epochs", "2", "--batch-size", "4", "--threads", "1"])
+                              "--preset", "tiny", "--epochs", "2", "--batch-size", "4", "--threads", "1",
+                              "--eval-split", "test"])
     assert res.exit_code == 0, res.output
+    assert "epoch 2: test drone→satellite R@1" in res.output
     assert (run / "last.pt").is_file() and (run / "loss.png").is_file()
     res = runner.invoke(app, ["cvgl", "eval", "--checkpoint", str(run / "last.pt"), "--data", str(root),
                               "--dataset", "university1652", "--preset", "tiny", "--threads", "1",
