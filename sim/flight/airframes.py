@@ -6,8 +6,11 @@
 * ``F450``: JSBSim's bundled 1.4 kg quadrotor, which ships only a body-rate PID loop
   (``fcs/{aileron,elevator,rudder}-cmd-norm`` → 0.75 rad/s per unit). The position,
   velocity and attitude loops are written here, cascaded as in PX4's multicopter
-  controller: position P → velocity PID → acceleration → thrust vector and attitude
-  → attitude P (per Euler angle) → body rates.
+  controller: position P (vertical; horizontal via L1 + approach speed) → velocity PI
+  → acceleration → thrust vector and attitude → attitude P (per Euler angle) → body
+  rates, all at 50 Hz; the bundled rate loop runs in JSBSim every step. The bundled
+  yaw-rate loop reads ``sensor/imu/gyroZ_rps``, which no file provides: it is fed here.
+  Thrust is taken ∝ throttle² around the measured hover throttle 0.42.
 
 Controllers read position and velocity from the navigation source (truth or estimate);
 attitude, body rates and airspeed come from the airframe's own autopilot sensors
