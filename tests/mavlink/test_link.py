@@ -6,6 +6,7 @@ import socket
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from navfuse.mavlink.config import LinkConfig, OutputConfig, PacingConfig
@@ -307,3 +308,28 @@ def test_serial_stream_through_a_pseudo_terminal_and_its_unplugging():
     stats = streamer.link.stats.as_dict()
     assert stats["outages"] >= 1 and stats["dropped_total"] > 0
     assert stats["sent_total"] + stats["dropped_total"] == 2 * (10 + 10 + 1)
+
+
+def test_pacer_follows_the_wall_clock_at_the_configured_speed():
+    wall = [100.0]
+    pacer = Pacer(PacingConfig(mode="realtime", speed=4.0), clock=lambda: wall[0], sleep=lambda s: wall.__setitem__(0, wall[0] + s))
+    for t in (10.0, 11.0, 14.0):
+        pacer.wait_until(t)
+    assert wall[0] == pytest.approx(100.0 + 4.0 / 4.0)
+    assert Pacer(PacingConfig(mode="afap")).wait_until(1e6) == 0.0
+
+
+def test_realtime_pacing_spreads_messages_at_their_rate_on_the_wall_clock(receiver):
+    streamer = Streamer.open(OutputConfig(profile="gcs"), LinkConfig(url=f"udpout:127.0.0.1:{receiver.port}"))
+    arrivals: list[float] = []
+
+    def note(_est):
+        before = len(receiver.messages)
+        receiver.poll()
+        arrivals.extend(time.monotonic() for m in receiver.messages[before:] if m.get_type() == "GLOBAL_POSITION_INT")
+
+    report = run_stream(circling_estimates(2.0, 100.0), streamer, Pacer(PacingConfig(mode="realtime")), note)
+    streamer.link.close()
+    assert report.wall_s == pytest.approx(2.0, abs=0.15)
+    assert len(arrivals) == 20
+    assert np.median(np.diff(arrivals)) == pytest.approx(0.1, abs=0.02)

@@ -232,3 +232,19 @@ def test_closed_form_accuracies_match_numpy_eigenvalues():
         got = accuracy_from_covariance(cov)
         assert got.horizontal_m == pytest.approx(np.sqrt(np.linalg.eigvalsh(cov[0:2, 0:2]).max()), rel=1e-9)
         assert got.speed_mps == pytest.approx(np.sqrt(np.linalg.eigvalsh(cov[3:6, 3:6]).max()), rel=1e-9)
+
+
+def test_ardupilot_extnav_preset_sends_the_only_frames_ardupilot_accepts():
+    # ArduPilot drops ODOMETRY silently unless frame_id is LOCAL_FRD and child_frame_id BODY_FRD.
+    encoder = ProfileEncoder(OutputConfig(profile="ardupilot-extnav"))
+    msg = parse(encoder.encode("ODOMETRY", make_estimate()).pack(SENDER))
+    assert (msg.frame_id, msg.child_frame_id) == (mavlink.MAV_FRAME_LOCAL_FRD, mavlink.MAV_FRAME_BODY_FRD)
+    assert set(encoder.rates_hz) == {"HEARTBEAT", "ODOMETRY", "SET_GPS_GLOBAL_ORIGIN"}
+
+
+def test_gps_input_yaw_in_centidegrees_when_enabled_with_north_as_36000():
+    from navfuse.mavlink.config import GpsInputConfig
+
+    east = round_trip("GPS_INPUT", make_estimate(euler=(0.0, 0.0, math.pi / 2)), gps=GpsInputConfig(send_yaw=True))
+    north = round_trip("GPS_INPUT", make_estimate(euler=(0.0, 0.0, 0.0)), gps=GpsInputConfig(send_yaw=True))
+    assert (east.yaw, north.yaw) == (9000, 36000)  # 0 would mean "no yaw"
