@@ -140,3 +140,20 @@ def test_backbone_loads_weights_from_a_local_file_only(tmp_path):
     assert model.backbone.weights_source == str(tmp_path / "vit.pth")
     loaded = model.backbone.vit.state_dict()
     assert all(torch.equal(loaded[k], v) for k, v in reference.state_dict().items())
+
+
+def test_official_dinov2_style_checkpoint_is_converted_and_position_grid_resampled(tmp_path):
+    import timm
+
+    from mgs2net.model.backbone import ViTBackbone
+
+    arch = dict(embed_dim=48, depth=1, num_heads=2)
+    official = timm.create_model("vit_small_patch14_dinov2", pretrained=False, num_classes=0, img_size=518, **arch)
+    state = dict(official.state_dict())
+    state["mask_token"] = torch.zeros(1, 48)  # present in the official DINOv2 release files
+    torch.save(state, tmp_path / "dinov2_style.pth")
+    backbone = ViTBackbone("vit_small_patch14_dinov2", 224, 4, str(tmp_path / "dinov2_style.pth"), arch)
+    assert backbone.vit.pos_embed.shape == (1, 16 * 16 + 1, 48)  # 37×37 grid resampled to 16×16
+    assert torch.equal(backbone.vit.blocks[0].attn.qkv.weight, official.blocks[0].attn.qkv.weight)
+    f_r, cls_token = backbone(torch.randn(1, 3, 336, 336))
+    assert f_r.shape == (1, 48, 24, 24) and cls_token.shape == (1, 48)
