@@ -39,7 +39,8 @@ def fly(
 
     p = log.truth["p_ned"]
     distance_m = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
-    counts = ", ".join(f"{name} {len(getattr(log, name))}" for name in ("truth", "imu", "baro", "heading", "airspeed", "odometry"))
+    streams = ("truth", "imu", "baro", "heading", "airspeed", "odometry")
+    counts = ", ".join(f"{name} {len(getattr(log, name))}" for name in streams)
     typer.echo(
         f"Flew {sc.name} ({sc.airframe}, seed {sc.seed}) for {sc.duration_s:.0f} s: {distance_m / 1000:.2f} km flown, "
         f"{log.metadata['route']['waypoints_reached']} waypoints reached, AGL {log.truth['h_agl_m'].min():.0f}–"

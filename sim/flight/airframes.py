@@ -72,7 +72,8 @@ class C172xController:
         psi = fdm["attitude/psi-rad"]
         # Heading setpoint = own heading + course error: flies the commanded course with the crab it needs.
         course_now = math.atan2(v_ned[1], v_ned[0]) if speed_ground > 1.0 else psi
-        heading_cmd = psi + max(min(wrap_angle(course_cmd - course_now), self.max_heading_error_rad), -self.max_heading_error_rad)
+        limit = self.max_heading_error_rad
+        heading_cmd = psi + max(min(wrap_angle(course_cmd - course_now), limit), -limit)
         fdm["ap/heading_setpoint"] = math.degrees(heading_cmd) % 360.0
         speed_error = self.speed_mps - fdm["velocities/vt-fps"] * FT_M
         self._speed_integral = float(np.clip(self._speed_integral + speed_error * self.control_period_s, -20.0, 20.0))

@@ -148,7 +148,8 @@ class FlightSimulator:
                 self._truth_nav.update(*self._origin_frame.position_velocity(raw))
             p_ned, v_ned = self.navigation_source.position_velocity(self.t)
             p_ned, v_ned = np.asarray(p_ned, dtype=float), np.asarray(v_ned, dtype=float)
-            if p_ned.shape == (3,) and v_ned.shape == (3,) and np.all(np.isfinite(p_ned)) and np.all(np.isfinite(v_ned)):
+            usable = p_ned.shape == (3,) and v_ned.shape == (3,)
+            if usable and np.all(np.isfinite(p_ned)) and np.all(np.isfinite(v_ned)):
                 self._p_nav, self._v_nav = p_ned, v_ned
                 self.guidance.update(self._p_nav[:2])
             else:  # a diverged or not-yet-initialised estimate: keep flying on the last good one, count it

@@ -20,7 +20,8 @@ def _scenario_file(tmp_path, **changes):
 
 def test_fly_writes_loadable_log_metadata_and_plot(tmp_path):
     out = tmp_path / "run"
-    result = CliRunner().invoke(app, ["fly", str(_scenario_file(tmp_path, duration_s=5.0)), "--out", str(out), "--seed", "3"])
+    scenario = _scenario_file(tmp_path, duration_s=5.0)
+    result = CliRunner().invoke(app, ["fly", str(scenario), "--out", str(out), "--seed", "3"])
     assert result.exit_code == 0, result.output
     log = FlightLog.load(out / "flight.npz")
     assert len(log.truth) == 1001 and len(log.imu) == 1001 and len(log.baro) == 126

@@ -114,13 +114,19 @@ def test_quaternion_from_euler_roundtrip_covers_all_branches():
 
 
 def test_quaternion_path_matches_the_rotation_matrix_path():
-    from sim.flight.frames import quaternion_from_euler, quaternion_multiply, quaternion_ned_to_ecef, rotation_ned_to_ecef
+    from sim.flight.frames import (
+        quaternion_from_euler,
+        quaternion_multiply,
+        quaternion_ned_to_ecef,
+        rotation_ned_to_ecef,
+    )
 
     rng = np.random.default_rng(8)
     n = 500
     lat, lon = rng.uniform(-1.4, 1.4, n), rng.uniform(-3.1, 3.1, n)
     euler = rng.uniform([-np.pi, -1.5, -np.pi], [np.pi, 1.5, np.pi], size=(n, 3))
-    np.testing.assert_allclose(rotation_matrix_nb(quaternion_ned_to_ecef(lat, lon)), rotation_ned_to_ecef(lat, lon), atol=1e-12)
+    r_en = rotation_ned_to_ecef(lat, lon)
+    np.testing.assert_allclose(rotation_matrix_nb(quaternion_ned_to_ecef(lat, lon)), r_en, atol=1e-12)
     np.testing.assert_allclose(
         rotation_matrix_nb(quaternion_from_euler(*euler.T)), rotation_from_euler(*euler.T), atol=1e-12
     )

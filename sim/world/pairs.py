@@ -1,0 +1,202 @@
+"""Training-pair generator: drone frames paired with satellite tiles, University-1652 layout.
+
+Classes are places: the centre of a satellite tile. Train, validation and test classes
+come from disjoint regions of the world — bearing sectors around the origin, like
+University-1652's disjoint universities — and every tile lies wholly inside its sector.
+Each class gets ``frames_per_class`` drone frames from the ``"drone"`` capture (150–300 m
+AGL, pitch from nadir to 45°, any heading, optical axis on the class centre ± jitter)
+and one ``"satellite"`` tile. Beside every image ``X.ext``: ``X.depth.npy`` and ``X.json``
+(camera pose, or the tile's georeference). Drone depth is metric along the optical axis
+(0 where a ray met no surface); tile depth is ``H_ref − DSM``.
+
+Layout (the contract with the mgs2net dataset loaders)::
+
+    ROOT/train/drone/<cid>/image-XX.jpeg     ROOT/train/satellite/<cid>/<cid>.jpg
+    ROOT/{val,test}/query_drone/<cid>/…      ROOT/{val,test}/gallery_satellite/<cid>/<cid>.jpg (+ distractors)
+    ROOT/{val,test}/query_satellite/<cid>/…  ROOT/{val,test}/gallery_drone/<cid>/…
+    ROOT/dataset.json
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from sim.world.gallery import DEFAULT_H_REF_M, render_tile, write_image
+from sim.world.georef import GroundWindow
+
+#: Bearing sectors (deg clockwise from north, [start, end)) of the three regions; each is
+#: under 180° so a tile with all corners inside lies wholly inside.
+REGIONS_DEG = {"train": (0.0, 170.0), "val": (190.0, 260.0), "test": (280.0, 350.0)}
+
+
+class PairConfig(BaseModel):
+    """Parameters of a pair dataset (m, deg at this boundary)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    seed: int = 0
+    train_classes: int = Field(24, ge=0)
+    val_classes: int = Field(6, ge=0)
+    test_classes: int = Field(8, ge=0)
+    test_distractors: int = Field(4, ge=0)
+    frames_per_class: int = Field(4, ge=1)
+    altitude_m: tuple[float, float] = (150.0, 300.0)
+    pitch_deg: tuple[float, float] = (0.0, 45.0)
+    target_jitter_m: float = Field(15.0, ge=0.0)
+    tile_size_m: float = Field(200.0, gt=10.0)
+    tile_px: int = Field(256, ge=16)
+    image_px: int = Field(256, ge=16)
+    hfov_deg: float = Field(60.0, gt=5.0, lt=120.0)
+    terrain_gsd_m: float = Field(1.0, gt=0.0)
+    max_range_m: float = Field(700.0, gt=0.0)
+    region_radius_m: tuple[float, float] = (250.0, 1600.0)
+    h_ref_m: float = DEFAULT_H_REF_M
+    jpeg_quality: int = Field(90, ge=10, le=100)
+
+
+@dataclass(frozen=True)
+class PairClass:
+    class_id: str
+    split: str
+    centre_ne: tuple[float, float]
+    has_drone: bool = True
+
+
+def _bearing_deg(north, east):
+    return np.degrees(np.arctan2(east, north)) % 360.0
+
+
+def place_classes(config: PairConfig, rng: np.random.Generator) -> list[PairClass]:
+    """Class centres per split: inside the split's sector, tiles not overlapping."""
+    wanted = {
+        "train": [(config.train_classes, True)],
+        "val": [(config.val_classes, True)],
+        "test": [(config.test_classes, True), (config.test_distractors, False)],
+    }
+    half = config.tile_size_m / 2
+    r_min, r_max = config.region_radius_m
+    classes: list[PairClass] = []
+    next_id = 1
+    for split, groups in wanted.items():
+        lo, hi = REGIONS_DEG[split]
+        placed: list[tuple[float, float]] = []
+        for count, has_drone in groups:
+            made = 0
+            for _ in range(20000):
+                if made >= count:
+                    break
+                r = float(np.sqrt(rng.uniform(r_min**2, r_max**2)))
+                b = np.radians(rng.uniform(lo, hi))
+                n, e = r * np.cos(b), r * np.sin(b)
+                corners = np.array([[n + dn, e + de] for dn in (-half, half) for de in (-half, half)])
+                bearings = _bearing_deg(corners[:, 0], corners[:, 1])
+                if not np.all((bearings >= lo) & (bearings < hi)):
+                    continue
+                if any(max(abs(n - pn), abs(e - pe)) < config.tile_size_m for pn, pe in placed):
+                    continue
+                placed.append((n, e))
+                classes.append(PairClass(f"{next_id:04d}", split, (float(n), float(e)), has_drone))
+                next_id += 1
+                made += 1
+            if made < count:
+                raise ValueError(
+                    f"could place only {made} of {count} {split} classes of {config.tile_size_m} m in the sector "
+                    f"{REGIONS_DEG[split]} deg, radius {config.region_radius_m} m: lower the counts or widen region_radius_m"
+                )
+    return classes
+
+
+def drone_poses(cls: PairClass, config: PairConfig, rng: np.random.Generator):
+    """Camera poses of a class's drone frames (and their AGL, m)."""
+    from sim.camera.model import intrinsics_from_fov, look_at_pose
+
+    k = intrinsics_from_fov(config.image_px, config.image_px, np.radians(config.hfov_deg))
+    poses = []
+    for f in range(config.frames_per_class):
+        alt = float(rng.uniform(*config.altitude_m))
+        pitch = np.radians(rng.uniform(*config.pitch_deg))
+        heading = float(rng.uniform(0.0, 2 * np.pi))
+        jitter = rng.uniform(-config.target_jitter_m, config.target_jitter_m, 2)
+        target = (cls.centre_ne[0] + jitter[0], cls.centre_ne[1] + jitter[1])
+        poses.append((look_at_pose(target, alt, pitch, heading, k, t=float(f)), alt, target))
+    return poses
+
+
+def render_drone_frame(source, pose, config: PairConfig):
+    """(rgb, depth with 0 where no surface) of one drone frame from the ``drone`` capture."""
+    from sim.camera.render import render_view
+
+    frame = render_view(source, pose, "drone", gsd_m=config.terrain_gsd_m, max_range_m=config.max_range_m)
+    depth = np.where(np.isfinite(frame.depth_m), frame.depth_m, 0.0).astype(np.float32)
+    return frame.rgb, depth
+
+
+def write_pairs(source, config: PairConfig, root: str | Path, progress=None) -> dict:
+    """Generate the dataset under ``root`` (storage layer); returns what ``dataset.json`` holds.
+
+    ``progress``: optional callable ``(done, total)``.
+    """
+    from sim.camera.model import pose_to_json
+
+    root = Path(root)
+    rng = np.random.default_rng([config.seed, 6])
+    classes = place_classes(config, rng)
+    total = len(classes)
+    for k, cls in enumerate(classes):
+        window = GroundWindow.centred(source.origin, cls.centre_ne[0], cls.centre_ne[1], config.tile_size_m, config.tile_size_m / config.tile_px)
+        rgb, depth, georef = render_tile(source, window, "satellite", config.h_ref_m)
+        georef["class_id"] = cls.class_id
+        sat_dirs = ["train/satellite"] if cls.split == "train" else [f"{cls.split}/gallery_satellite"]
+        if cls.split != "train" and cls.has_drone:
+            sat_dirs.append(f"{cls.split}/query_satellite")
+        first = _write_sample(root / sat_dirs[0] / cls.class_id / f"{cls.class_id}.jpg", rgb, depth, georef, config.jpeg_quality)
+        for d in sat_dirs[1:]:
+            _copy_sample(first, root / d / cls.class_id)
+        if cls.has_drone:
+            frame_rng = np.random.default_rng([config.seed, 7, int(cls.class_id)])
+            drone_dirs = ["train/drone"] if cls.split == "train" else [f"{cls.split}/query_drone", f"{cls.split}/gallery_drone"]
+            for f, (pose, alt, target) in enumerate(drone_poses(cls, config, frame_rng)):
+                rgb_d, depth_d = render_drone_frame(source, pose, config)
+                meta = pose_to_json(pose, alt)
+                lat, lon, _ = source.origin.to_geodetic(np.array([target[0], target[1], 0.0]))
+                meta.update({"class_id": cls.class_id, "target_ne_m": list(target), "target_lat_deg": float(lat), "target_lon_deg": float(lon),
+                             "depth": "metric depth along the optical axis (m); 0 where no surface"})
+                path = _write_sample(root / drone_dirs[0] / cls.class_id / f"image-{f + 1:02d}.jpeg", rgb_d, depth_d, meta, config.jpeg_quality)
+                for d in drone_dirs[1:]:
+                    _copy_sample(path, root / d / cls.class_id)
+        if progress is not None:
+            progress(k + 1, total)
+    manifest = {
+        "generator": "navfuse sim.world.pairs",
+        "seed": config.seed,
+        "params": config.model_dump(),
+        "source": source.fingerprint(),
+        "origin": source.origin.as_dict(),
+        "regions_bearing_deg": REGIONS_DEG,
+        "h_ref_m": config.h_ref_m,
+        "satellite_depth": "H_ref - DSM (m)",
+        "drone_depth": "metric depth along the optical axis (m); 0 where no surface",
+        "classes": [{"class_id": c.class_id, "split": c.split, "centre_ne_m": list(c.centre_ne), "has_drone": c.has_drone} for c in classes],
+    }
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "dataset.json").write_text(json.dumps(manifest, indent=1))
+    return manifest
+
+
+def _write_sample(path: Path, rgb, depth, meta: dict, quality: int) -> Path:
+    write_image(path, rgb, quality)
+    np.save(path.with_suffix(".depth.npy"), depth.astype(np.float32))
+    path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
+    return path
+
+
+def _copy_sample(path: Path, dest_dir: Path) -> None:
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    for src in (path, path.with_suffix(".depth.npy"), path.with_suffix(".json")):
+        shutil.copy2(src, dest_dir / src.name)
