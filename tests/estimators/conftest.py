@@ -12,22 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from navfuse.estimators.eskf import gravity_ned, rot_to_quat
+from navfuse.estimators.eskf import R_EARTH, gravity_ned, quat_to_rot
 from navfuse.records import (
     AIRSPEED_DTYPE, BARO_DTYPE, HEADING_DTYPE, IMU_DTYPE, ODOMETRY_DTYPE, TRUTH_DTYPE, FlightLog, GeoOrigin,
 )
 
 ORIGIN = GeoOrigin(60.17, 24.94, 20.0)
-
-
-def _rot_z(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def _rot_x(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
 
 
 def coordinated_turn_log(
@@ -42,20 +32,29 @@ def coordinated_turn_log(
     t = np.arange(0.0, duration_s + 1e-9, dt)
     yaw_rate = speed_mps / radius_m
     n = len(t)
+    psi = yaw_rate * t
+    c, s = np.cos(psi), np.sin(psi)
+    p = np.stack([radius_m * s, radius_m * (1 - c), np.full(n, -height_m)], axis=1)
+    v = speed_mps * np.stack([c, s, np.zeros(n)], axis=1)
+    a = speed_mps * yaw_rate * np.stack([-s, c, np.zeros(n)], axis=1)
+    g0 = gravity_ned(np.zeros(3), ORIGIN)[2]
+    g_mag = g0 + 3.086e-6 * p[:, 2]
+    g = np.stack([-g_mag * p[:, 0] / R_EARTH, -g_mag * p[:, 1] / R_EARTH, g_mag], axis=1)  # = gravity_ned(p)
+    bank = np.arctan2(speed_mps * yaw_rate, g[:, 2])
+    cb, sb = np.cos(bank), np.sin(bank)
+    R = np.zeros((n, 3, 3))  # Rz(psi) @ Rx(bank)
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = c, -s * cb, s * sb
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = s, c * cb, -c * sb
+    R[:, 2, 1], R[:, 2, 2] = sb, cb
+    f_b = np.einsum("nji,nj->ni", R, a - g)
+    w_b = np.stack([np.zeros(n), yaw_rate * sb, yaw_rate * cb], axis=1)
     truth = np.zeros(n, TRUTH_DTYPE)
+    truth["t"], truth["alt_m"], truth["p_ned"], truth["v_ned"] = t, ORIGIN.h_m + height_m, p, v
+    ch, sh, cp, sp = np.cos(psi / 2), np.sin(psi / 2), np.cos(bank / 2), np.sin(bank / 2)
+    truth["q_nb"] = np.stack([ch * cp, ch * sp, sh * sp, sh * cp], axis=1)  # qz(ψ) ⊗ qx(φ)
+    truth["omega_ib_b"], truth["f_b"], truth["h_agl_m"], truth["airspeed_mps"] = w_b, f_b, height_m, speed_mps
     imu = np.zeros(n, IMU_DTYPE)
-    for k, tk in enumerate(t):
-        psi = yaw_rate * tk
-        p = np.array([radius_m * math.sin(psi), radius_m * (1 - math.cos(psi)), -height_m])
-        v = speed_mps * np.array([math.cos(psi), math.sin(psi), 0.0])
-        a = speed_mps * yaw_rate * np.array([-math.sin(psi), math.cos(psi), 0.0])
-        g = gravity_ned(p, ORIGIN)
-        bank = math.atan2(a @ np.array([-math.sin(psi), math.cos(psi), 0.0]), g[2])
-        R = _rot_z(psi) @ _rot_x(bank)
-        f_b = R.T @ (a - g)
-        w_b = np.array([0.0, yaw_rate * math.sin(bank), yaw_rate * math.cos(bank)])
-        truth[k] = (tk, 0.0, 0.0, ORIGIN.h_m + height_m, p, v, rot_to_quat(R), w_b, f_b, height_m, speed_mps)
-        imu[k] = (tk, f_b, w_b)
+    imu["t"], imu["f_b"], imu["omega_b"] = t, f_b, w_b
     if rng is not None:
         sa, sg = imu_noise
         imu["f_b"] += rng.normal(0.0, sa / math.sqrt(dt), (n, 3)) + np.asarray(accel_bias)
@@ -66,13 +65,11 @@ def coordinated_turn_log(
     baro["t"], baro["alt_m"], baro["sigma_m"] = sel["t"], ORIGIN.h_m - sel["p_ned"][:, 2], 0.5
     heading = np.zeros(len(sel), HEADING_DTYPE)
     heading["t"] = sel["t"]
-    heading["yaw_rad"] = [math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2)) for q in sel["q_nb"]]
+    heading["yaw_rad"] = np.arctan2(sel["v_ned"][:, 1], sel["v_ned"][:, 0])  # no sideslip: yaw = course
     heading["sigma_rad"] = 0.02
     odo = np.zeros(len(sel), ODOMETRY_DTYPE)
     odo["t"] = sel["t"]
-    from navfuse.estimators.eskf import quat_to_rot
-
-    odo["v_b"] = [quat_to_rot(q).T @ v for q, v in zip(sel["q_nb"], sel["v_ned"])]
+    odo["v_b"] = np.einsum("nji,nj->ni", R[::step], sel["v_ned"])
     odo["sigma_mps"] = 0.1
     return FlightLog(ORIGIN, truth, imu, baro, heading, np.zeros(0, AIRSPEED_DTYPE), odo, {"scenario": "analytic turn"})
 
