@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import socket
 import subprocess
 import sys
 import time
@@ -121,12 +120,12 @@ def latency(duration_s: float, seed: int) -> dict:
     from navfuse.mavlink.config import LinkConfig, OutputConfig, PacingConfig
     from navfuse.mavlink.pacing import Pacer
     from navfuse.mavlink.streamer import Streamer
-    from navfuse.estimators.eskf import normal_gravity
     from navfuse.records import GeoOrigin, ImuSample
 
     rng = np.random.default_rng(seed)
     origin = GeoOrigin(60.1699, 24.9384, 25.0)
-    g = normal_gravity(np.radians(origin.lat_deg), origin.h_m)
+    s2 = np.sin(np.radians(origin.lat_deg)) ** 2  # WGS-84 normal gravity (Somigliana)
+    g = 9.7803253359 * (1 + 0.00193185265241 * s2) / np.sqrt(1 - 0.00669437999013 * s2) - 3.086e-6 * origin.h_m
     est = create(origin)
     est.initialize(0.0, np.zeros(3), np.zeros(3), quaternion_from_euler(0, 0, 0), np.diag([1.0] * 9 + [1e-2] * 3 + [1e-4] * 3))
     proc, port = start_receiver(1.5)

@@ -9,7 +9,7 @@ position, ground stations) needs, at which rate, and the HEARTBEAT identity.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -33,7 +33,6 @@ class Preset:
     heartbeat: HeartbeatConfig
     odometry_frame: str = "LOCAL_NED"
     description: str = ""
-    extra: dict = field(default_factory=dict)
 
 
 PRESETS: dict[str, Preset] = {

@@ -12,9 +12,13 @@ import struct
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from navfuse.estimators.eskf import normal_gravity
-
 OMEGA_EARTH = 7.2921150e-5  # rad/s
+
+
+def normal_gravity(lat_rad: float, h_m: float) -> float:
+    """WGS-84 normal gravity (Somigliana) with the free-air gradient, m/s²."""
+    s2 = math.sin(lat_rad) ** 2
+    return 9.7803253359 * (1 + 0.00193185265241 * s2) / math.sqrt(1 - 0.00669437999013 * s2) - 3.086e-6 * h_m
 
 
 def stationary_messages(duration_s: float, lat_deg: float, h_m: float, imu_hz: float = 100.0, boot_s: float = 42.0):
