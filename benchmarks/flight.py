@@ -3,7 +3,8 @@ against a bare JSBSim ``run()`` loop on the same airframe and scenario, measured
 
     python benchmarks/flight.py [--duration 120] [--repeats 3] [--out results.json]
 
-Prints JSON: per airframe ``realtime_factor`` (simulated s per wall s, whole simulator),
+Prints JSON: per airframe ``realtime_factor`` (simulated s per wall s, whole simulator, 10-s blocks),
+``realtime_factor_in_20ms_chunks`` (the same flown in 20 ms ``run_until`` calls, as a closed loop does),
 ``jsbsim_only_realtime_factor`` (same initial state, same dt, same atmosphere, only
 ``fdm.run()``), and their ratio. Repeats alternate the two and keep the best of each
 (the machine is shared; the best is the least disturbed). Seed: the scenario's.
@@ -35,6 +36,15 @@ def time_full(scenario) -> float:
     return time.perf_counter() - start
 
 
+def time_stepped(scenario, chunk_s: float) -> float:
+    """Wall time to fly the scenario in ``run_until`` chunks of ``chunk_s`` (a closed-loop runner's pattern)."""
+    sim = FlightSimulator(scenario)
+    start = time.perf_counter()
+    while not sim.done:
+        sim.run_until(sim.t + chunk_s)
+    return time.perf_counter() - start
+
+
 def time_jsbsim_only(scenario) -> float:
     sim = FlightSimulator(scenario)  # trimmed / hovering start, wind and turbulence set, controls at trim
     n_steps = round(scenario.duration_s / sim.dt_s)
@@ -55,10 +65,11 @@ def main() -> None:
     results = {}
     for airframe, path in SCENARIOS.items():
         sc = _scenario(path, args.duration)
-        full, bare = [], []
+        full, bare, stepped = [], [], []
         for _ in range(args.repeats):
             bare.append(time_jsbsim_only(sc))
             full.append(time_full(sc))
+            stepped.append(time_stepped(sc, 0.02))
         rtf_full, rtf_bare = args.duration / min(full), args.duration / min(bare)
         results[airframe] = {
             "scenario": str(path.name),
@@ -68,6 +79,7 @@ def main() -> None:
             "realtime_factor": round(rtf_full, 1),
             "jsbsim_only_realtime_factor": round(rtf_bare, 1),
             "fraction_of_jsbsim_speed": round(rtf_full / rtf_bare, 3),
+            "realtime_factor_in_20ms_chunks": round(args.duration / min(stepped), 1),
             "wall_s_full": [round(x, 3) for x in full],
             "wall_s_jsbsim_only": [round(x, 3) for x in bare],
         }

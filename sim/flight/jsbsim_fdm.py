@@ -6,6 +6,7 @@ JSBSim properties are in feet/degrees; conversion to SI happens here and only he
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import sys
@@ -121,33 +122,13 @@ def read_raw_row(fdm) -> np.ndarray:
 
 
 def raw_to_truth(raw: np.ndarray, origin: GeoOrigin, *, t_offset_s: float = 0.0) -> np.ndarray:
-    """Convert raw rows ``[n, RAW_WIDTH]`` (JSBSim units, local frame) to ``TRUTH_DTYPE`` (SI, origin NED).
+    """Convert raw rows ``[n, RAW_WIDTH]`` (JSBSim units, local frame) to ``TRUTH_DTYPE`` (SI, origin NED)."""
+    return _origin_frame(origin.lat_deg, origin.lon_deg, origin.h_m).truth_from_raw(raw, t_offset_s=t_offset_s)
 
-    Specific force is taken at the centre of gravity: ``f_b = g0 (Nx, Ny, −Nz)``.
-    """
-    n = len(raw)
-    truth = np.zeros(n, dtype=TRUTH_DTYPE)
-    if n == 0:
-        return truth
-    lat_rad, lon_rad, alt_m = raw[:, 1], raw[:, 2], raw[:, 3] * FT_M
-    truth["t"] = raw[:, 0] - t_offset_s
-    truth["lat_deg"] = np.degrees(lat_rad)
-    truth["lon_deg"] = np.degrees(lon_rad)
-    truth["alt_m"] = alt_m
-    truth["p_ned"] = origin.to_ned(truth["lat_deg"], truth["lon_deg"], alt_m)
-    r_en0 = rotation_ned_to_ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg))
-    r_n0n = np.einsum("ji,njk->nik", r_en0, rotation_ned_to_ecef(lat_rad, lon_rad))
-    v_local = raw[:, 4:7] * FT_M
-    truth["v_ned"] = np.einsum("nij,nj->ni", r_n0n, v_local)
-    q_n0e = quaternion_ned_to_ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg)) * [1.0, -1.0, -1.0, -1.0]
-    q_n0n = quaternion_multiply(q_n0e, quaternion_ned_to_ecef(lat_rad, lon_rad))
-    q_nb = quaternion_multiply(q_n0n, quaternion_from_euler(raw[:, 7], raw[:, 8], raw[:, 9]))
-    truth["q_nb"] = q_nb / np.linalg.norm(q_nb, axis=1, keepdims=True)
-    truth["omega_ib_b"] = raw[:, 10:13]
-    truth["f_b"] = G0_MPS2 * np.stack([raw[:, 13], raw[:, 14], -raw[:, 15]], axis=-1)
-    truth["h_agl_m"] = raw[:, 16] * FT_M
-    truth["airspeed_mps"] = raw[:, 17] * FT_M
-    return truth
+
+@functools.lru_cache(maxsize=16)
+def _origin_frame(lat_deg: float, lon_deg: float, h_m: float) -> "OriginFrame":
+    return OriginFrame(GeoOrigin(lat_deg, lon_deg, h_m))
 
 
 _WGS84_A_M = 6378137.0
@@ -170,7 +151,47 @@ class OriginFrame:
     def __init__(self, origin: GeoOrigin) -> None:
         lat0, lon0 = math.radians(origin.lat_deg), math.radians(origin.lon_deg)
         self._ecef0 = np.array(_ecef(lat0, lon0, origin.h_m))
-        self._r_ne0_rows = rotation_ned_to_ecef(np.array(lat0), np.array(lon0)).T.tolist()
+        self._r_ne0 = rotation_ned_to_ecef(np.array(lat0), np.array(lon0)).T
+        self._r_ne0_rows = self._r_ne0.tolist()
+        self._q_n0e = quaternion_ned_to_ecef(np.array(lat0), np.array(lon0)) * np.array([1.0, -1.0, -1.0, -1.0])
+
+    def truth_from_raw(self, raw: np.ndarray, *, t_offset_s: float = 0.0) -> np.ndarray:
+        """Raw rows ``[n, RAW_WIDTH]`` (JSBSim units, local frame) → ``TRUTH_DTYPE`` (SI, origin NED).
+
+        Position: WGS-84 ECEF minus the origin's, rotated into the origin's NED (the
+        ``pymap3d.geodetic2ned`` maths). Velocity and attitude: rotated from the local NED
+        at the vehicle into the origin's NED. Specific force is taken at the centre of
+        gravity: ``f_b = g0 (Nx, Ny, −Nz)``. Written for small blocks too (closed loop).
+        """
+        n = len(raw)
+        truth = np.empty(n, dtype=TRUTH_DTYPE)
+        lat, lon, h = raw[:, 1], raw[:, 2], raw[:, 3] * FT_M
+        sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+        n_radius = _WGS84_A_M / np.sqrt(1.0 - _WGS84_E2 * sl * sl)
+        d_ecef = np.empty((n, 3))
+        d_ecef[:, 0] = (n_radius + h) * cl * co - self._ecef0[0]
+        d_ecef[:, 1] = (n_radius + h) * cl * so - self._ecef0[1]
+        d_ecef[:, 2] = (n_radius * (1.0 - _WGS84_E2) + h) * sl - self._ecef0[2]
+        vn, ve, vd = raw[:, 4] * FT_M, raw[:, 5] * FT_M, raw[:, 6] * FT_M
+        v_ecef = np.empty((n, 3))
+        v_ecef[:, 0] = -sl * co * vn - so * ve - cl * co * vd
+        v_ecef[:, 1] = -sl * so * vn + co * ve - cl * so * vd
+        v_ecef[:, 2] = cl * vn - sl * vd
+        truth["t"] = raw[:, 0] - t_offset_s
+        truth["lat_deg"] = np.degrees(lat)
+        truth["lon_deg"] = np.degrees(lon)
+        truth["alt_m"] = h
+        truth["p_ned"] = d_ecef @ self._r_ne0.T
+        truth["v_ned"] = v_ecef @ self._r_ne0.T
+        q_n0n = quaternion_multiply(self._q_n0e, quaternion_ned_to_ecef(lat, lon))
+        q_nb = quaternion_multiply(q_n0n, quaternion_from_euler(raw[:, 7], raw[:, 8], raw[:, 9]))
+        truth["q_nb"] = q_nb / np.linalg.norm(q_nb, axis=1, keepdims=True)
+        truth["omega_ib_b"] = raw[:, 10:13]
+        f_b = truth["f_b"]
+        f_b[:, 0], f_b[:, 1], f_b[:, 2] = G0_MPS2 * raw[:, 13], G0_MPS2 * raw[:, 14], -G0_MPS2 * raw[:, 15]
+        truth["h_agl_m"] = raw[:, 16] * FT_M
+        truth["airspeed_mps"] = raw[:, 17] * FT_M
+        return truth
 
     def position_velocity(self, raw_row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         lat, lon, h = float(raw_row[1]), float(raw_row[2]), float(raw_row[3]) * FT_M

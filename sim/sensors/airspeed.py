@@ -22,6 +22,8 @@ class AirspeedModel:
 
     def measure(self, truth: np.ndarray) -> np.ndarray:
         idx = self.schedule.indices(truth["t"])
+        if len(idx) == 0:  # small chunks (closed loop) mostly hold no sample of a slow sensor
+            return np.zeros(0, dtype=AIRSPEED_DTYPE)
         out = np.zeros(len(idx), dtype=AIRSPEED_DTYPE)
         out["t"] = truth["t"][idx]
         noise = self.config.noise_mps * self._white_rng.standard_normal(len(idx))

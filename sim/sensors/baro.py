@@ -29,6 +29,8 @@ class BaroModel:
     def measure(self, truth: np.ndarray) -> np.ndarray:
         """Baro rows for the truth block ``truth`` (``TRUTH_DTYPE``)."""
         idx = self.schedule.indices(truth["t"])
+        if len(idx) == 0:  # small chunks (closed loop) mostly hold no sample of a slow sensor
+            return np.zeros(0, dtype=BARO_DTYPE)
         n = len(idx)
         steps = self._walk_step_m * self._walk_rng.standard_normal(n)
         walk = np.cumsum(np.concatenate([[self._walk_m], steps]))[1:]  # bit-identical however chunked

@@ -133,6 +133,7 @@ class TriadErrorModel:
         np.fill_diagonal(off_diag, 0.0)
         self.transfer = np.eye(3) + np.diag(scale) + off_diag  # (I + S + M)
         self.bias_walk = np.zeros(3)
+        self._error_free = spec == _NO_ERROR
         self._white_sigma = spec.noise_density / math.sqrt(self.dt_s)
         self._walk_step_sigma = spec.bias_random_walk * math.sqrt(self.dt_s)
 
@@ -145,7 +146,7 @@ class TriadErrorModel:
         """Measure ``truth`` ``[n, 3]``; returns (measurement ``[n, 3]``, bias per sample ``[n, 3]``)."""
         n = len(truth)
         spec = self.spec
-        if spec == _NO_ERROR:
+        if self._error_free:
             return truth.copy(), np.zeros((n, 3))
         steps = self._walk_step_sigma * self._walk_rng.standard_normal((n, 3))
         # carry the state as the first summand: sequential sums, bit-identical however the stream is chunked

@@ -35,6 +35,8 @@ class HeadingModel:
 
     def measure(self, truth: np.ndarray) -> np.ndarray:
         idx = self.schedule.indices(truth["t"])
+        if len(idx) == 0:  # small chunks (closed loop) mostly hold no sample of a slow sensor
+            return np.zeros(0, dtype=HEADING_DTYPE)
         out = np.zeros(len(idx), dtype=HEADING_DTYPE)
         out["t"] = truth["t"][idx]
         noise = self.config.noise_rad * self._white_rng.standard_normal(len(idx))

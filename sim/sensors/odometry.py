@@ -36,6 +36,8 @@ class OdometryModel:
 
     def measure(self, truth: np.ndarray) -> np.ndarray:
         idx = self.schedule.indices(truth["t"])
+        if len(idx) == 0:  # small chunks (closed loop) mostly hold no sample of a slow sensor
+            return np.zeros(0, dtype=ODOMETRY_DTYPE)
         rows = truth[idx]
         r_nb = rotation_matrix_nb(rows["q_nb"])
         v_b_true = np.einsum("nji,nj->ni", r_nb, rows["v_ned"])  # R_bn = R_nbᵀ
