@@ -145,7 +145,8 @@ def _seeded(cfg: ParametricFixConfig, seed: int | None, salt: int) -> Parametric
 
 def _estimator_config(config: StudyConfig, flight: FlightLog) -> EstimatorConfig:
     est = config.estimator
-    grade = flight.metadata.get("scenario", {}).get("sensors", {}).get("imu", {}).get("grade")
+    scenario = flight.metadata.get("scenario")
+    grade = scenario.get("sensors", {}).get("imu", {}).get("grade") if isinstance(scenario, dict) else None
     if config.imu_noise_from_scenario and grade:
         est = est.model_copy(update={"imu": imu_noise_for_grade(grade, est.imu)})
     return est
@@ -302,8 +303,18 @@ def run_study(
         config=config, flight=flight, truth=_truth_at(flight, fused_tr.t), fused=fused_tr,
         imu_only=rec_dr.trajectory(), fixes=fixes, gnss_fixes=gnss, aid_log=list(fused.aid_log),
         counters=dict(fused.counters), events=list(fused.events), reset_counter=fused.reset_counter,
-        timing={"fly_s": t_fly, "fuse_s": t_fuse, "imu_samples": float(n_imu)},
+        timing={"fly_s": t_fly, "fuse_s": t_fuse, "imu_samples": float(n_imu), **_update_timing(fused)},
     )
+
+
+def _update_timing(est: Estimator) -> dict[str, float]:
+    """Median per-update wall time of backends that record it (the factor graph's ``update_times_s``)."""
+    times = getattr(est, "update_times_s", None)
+    if not times:
+        return {}
+    ms = 1e3 * np.asarray(times, dtype=float)
+    return {"update_ms_median": float(np.median(ms)), "update_ms_p95": float(np.percentile(ms, 95)),
+            "updates": float(len(ms))}
 
 
 class FusedNavigation:

@@ -71,7 +71,7 @@ def coordinated_turn_log(
     odo["t"] = sel["t"]
     odo["v_b"] = np.einsum("nji,nj->ni", R[::step], sel["v_ned"])
     odo["sigma_mps"] = 0.1
-    return FlightLog(ORIGIN, truth, imu, baro, heading, np.zeros(0, AIRSPEED_DTYPE), odo, {"scenario": "analytic turn"})
+    return FlightLog(ORIGIN, truth, imu, baro, heading, np.zeros(0, AIRSPEED_DTYPE), odo, {"scenario_name": "analytic turn"})
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,128 @@
+"""Acceptance benchmark of the fusion backends (issue 3) on the default GNSS-denied flight.
+
+Per seed: fly the default scenario (c172x, 10 min loop at 200 m AGL over Helsinki,
+consumer IMU 200 Hz, baro, magnetometer heading, odometry) with that seed, deny GNSS at
+60 s, fuse the parametric fixes of the acceptance settings (1 Hz, σ 5 m, 10 % outliers at
+50–300 m, 0.3 s latency, dropouts 200–260 s and 400–460 s); then the same flight with
+IMU + baro + heading only (no odometry). Per backend it reports every seed, the mean
+and the worst (max of errors, min of rates).
+
+Speed (ESKF): IMU samples per second of ``feed_imu`` over the whole flight's IMU stream
+(no aiding, covariance propagated every ``eskf_covariance_decimation`` samples), with a
+baseline measured in the same run: the same filter propagating its covariance at every
+sample (decimation 1). Factor graph: median keyframe update time from
+``FactorGraphEstimator.update_times_s`` (the 1-hour flatness is ``benchmarks/gtsam_cost.py``).
+
+    python benchmarks/fusion.py --seeds 1 2 3 4 5 --backends eskf gtsam --out fusion.json
+
+Prints JSON (seeds included). Not part of the test suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _imu_steps_per_s(flight, decimation: int) -> float:
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.estimators.eskf import EskfEstimator
+    from navfuse.records import ImuSample
+    from navfuse.runner import initial_covariance, InitSigma
+
+    cfg = EstimatorConfig(eskf_covariance_decimation=decimation)
+    est = EskfEstimator(flight.origin, cfg)
+    r = flight.truth[0]
+    est.initialize(float(r["t"]), r["p_ned"], r["v_ned"], r["q_nb"], initial_covariance(InitSigma(), cfg.imu))
+    samples = [ImuSample(t, f, w) for t, f, w in zip(flight.imu["t"].tolist()[1:], flight.imu["f_b"].tolist()[1:],
+                                                    flight.imu["omega_b"].tolist()[1:])]
+    start = time.perf_counter()
+    for s in samples:
+        est.feed_imu(s)
+    return len(samples) / (time.perf_counter() - start)
+
+
+def _summary(per_seed: list[dict], key: str, worst: str) -> dict[str, float]:
+    vals = np.array([p[key] for p in per_seed], dtype=float)
+    return {"mean": float(np.mean(vals)), "worst": float(np.max(vals) if worst == "max" else np.min(vals))}
+
+
+def run(seeds: list[int], backends: list[str], progress: bool) -> dict:
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.metrics import study_metrics
+    from navfuse.runner import StudyConfig, load_flight, run_study
+
+    out: dict = {"seeds": seeds, "machine": f"{platform.processor() or platform.machine()}, python {platform.python_version()}",
+                 "settings": "default scenario; GNSS denied from 60 s; fixes 1 Hz σ 5 m, 10% outliers 50-300 m, "
+                             "0.3 s latency, dropouts [200,260) and [400,460) s", "backends": {}}
+    flights = {}
+    for seed in seeds:
+        flights[seed] = load_flight(StudyConfig(seed=seed), progress=progress)
+    for backend in backends:
+        per_seed = []
+        for seed in seeds:
+            cfg = StudyConfig(seed=seed, estimator=EstimatorConfig(backend=backend))
+            res = run_study(cfg, flight_log=flights[seed], progress=progress)
+            m = study_metrics(res)
+            no_odo = study_metrics(run_study(cfg.model_copy(update={"use_odometry": False}), flight_log=flights[seed],
+                                             progress=progress))
+            row = {
+                "seed": seed,
+                "horizontal_rmse_m": m["fused"]["horizontal_rmse_m"],
+                "horizontal_max_m": m["fused"]["horizontal_max_m"],
+                "imu_only_horizontal_rmse_m": m["imu_only"]["horizontal_rmse_m"],
+                "raw_fix_horizontal_rmse_m": m["fixes"]["horizontal_rmse_m"],
+                "outlier_rejection_rate": m["gating"]["outlier_rejection_rate"],
+                "inlier_acceptance_rate": m["gating"]["inlier_acceptance_rate"],
+                "nees_in_band_fraction": m["consistency"]["nees_in_band_fraction"],
+                "no_odometry_horizontal_rmse_m": no_odo["fused"]["horizontal_rmse_m"],
+                "no_odometry_horizontal_max_m": no_odo["fused"]["horizontal_max_m"],
+                "error_after_60s_without_fixes_m": m["fused"].get("error_after_60s_without_fixes_m"),
+                "ate_rmse_m": m["fused"]["ate_rmse_m"],
+                "resets": m["estimator"]["reset_counter"],
+                "fuse_wall_s": res.timing["fuse_s"],
+            }
+            if "update_ms_median" in res.timing:
+                row["update_ms_median"] = res.timing["update_ms_median"]
+            per_seed.append(row)
+            print(json.dumps({"backend": backend, **row}), file=sys.stderr, flush=True)
+        summary = {k: _summary(per_seed, k, "min" if k.endswith("_rate") or k.endswith("fraction") else "max")
+                   for k in per_seed[0] if k not in ("seed",) and per_seed[0][k] is not None}
+        out["backends"][backend] = {"per_seed": per_seed, "summary": summary}
+    if "eskf" in backends:
+        flight = flights[seeds[0]]
+        fast = _imu_steps_per_s(flight, EstimatorConfig().eskf_covariance_decimation)
+        base = _imu_steps_per_s(flight, 1)
+        out["eskf_imu_steps_per_s"] = fast
+        out["eskf_imu_steps_per_s_baseline_decimation_1"] = base
+        out["eskf_speed_ratio_vs_baseline"] = fast / base
+    if "gtsam" in backends:
+        med = [p["update_ms_median"] for p in out["backends"]["gtsam"]["per_seed"] if "update_ms_median" in p]
+        if med:
+            out["gtsam_update_ms_median"] = float(np.median(med))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    ap.add_argument("--backends", nargs="+", default=["eskf", "gtsam"], choices=["eskf", "gtsam"])
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--progress", action="store_true")
+    args = ap.parse_args()
+    result = run(args.seeds, args.backends, args.progress)
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,99 @@
+"""Aiding measurement models: Jacobians against finite differences, input checks, the gate."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from navfuse.aiding.fix import check_fix, fix_position_ne, is_valid_covariance
+from navfuse.aiding.gate import Measurement, gate_measurement
+from navfuse.aiding.heading import heading_measurement, wrap_angle, yaw_of
+from navfuse.aiding.odometry import odometry_measurement, skew
+from navfuse.estimators.eskf import quat_to_rot, rot_to_quat
+from navfuse.records import Fix, FixProvenance, GeoOrigin
+
+ORIGIN = GeoOrigin(60.17, 24.94, 20.0)
+
+
+def _rotation(roll, pitch, yaw):
+    cr, sr, cp, sp, cy, sy = map(lambda f: f, (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                                               math.cos(yaw), math.sin(yaw)))
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    return Rz @ Ry @ Rx
+
+
+def _perturb(R, dtheta):
+    """(I + [δθ]×)R to first order, exactly as a rotation: Exp(δθ) R."""
+    a = np.linalg.norm(dtheta)
+    K = skew(dtheta / a)
+    return (np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K) @ R
+
+
+def test_heading_jacobian_matches_finite_differences_when_banked_and_pitched():
+    R = _rotation(0.4, -0.2, 2.0)
+    H = heading_measurement(0.0, 0.0, 0.01, R).H[0, 6:9]
+    eps = 1e-6
+    numeric = [(yaw_of(_perturb(R, eps * e)) - yaw_of(R)) / eps for e in np.eye(3)]
+    assert np.allclose(H, numeric, atol=1e-5)
+
+
+def test_odometry_jacobians_match_finite_differences():
+    R = _rotation(0.3, 0.1, -1.0)
+    v = np.array([30.0, -5.0, 1.0])
+    m = odometry_measurement(0.0, np.zeros(3), np.ones(3), R, v)
+    eps = 1e-6
+    num_theta = np.column_stack([(_perturb(R, eps * e).T @ v - R.T @ v) / eps for e in np.eye(3)])
+    assert np.allclose(m.H[:, 6:9], num_theta, atol=1e-4)
+    assert np.allclose(m.H[:, 3:6], R.T)
+
+
+def test_heading_innovation_wraps_across_pi():
+    R = _rotation(0.0, 0.0, math.radians(179.0))
+    m = heading_measurement(0.0, math.radians(-179.0), 0.01, R)
+    assert math.degrees(m.y[0]) == pytest_approx(2.0)
+    assert wrap_angle(3 * math.pi) == pytest_approx(math.pi)
+
+
+def pytest_approx(x):
+    import pytest
+
+    return pytest.approx(x, abs=1e-9)
+
+
+def test_quaternion_round_trip():
+    R = _rotation(0.7, -0.3, 2.9)
+    assert np.allclose(quat_to_rot(rot_to_quat(R)), R, atol=1e-12)
+
+
+def _fix(lat=60.171, lon=24.941, cov=np.eye(2) * 25.0, conf=0.8):
+    return Fix(10.0, 10.3, lat, lon, cov, conf, FixProvenance("test"))
+
+
+def test_check_fix_names_each_bad_input():
+    assert check_fix(_fix(), ORIGIN, 1e5) is None
+    assert check_fix(_fix(cov=np.array([[25.0, 0.0], [0.0, -1.0]])), ORIGIN, 1e5) == "fix_bad_covariance"
+    assert check_fix(_fix(cov=np.array([[25.0, 1.0], [0.0, 25.0]])), ORIGIN, 1e5) == "fix_bad_covariance"
+    assert check_fix(_fix(lat=float("nan")), ORIGIN, 1e5) == "fix_nonfinite"
+    assert check_fix(_fix(lat=61.17), ORIGIN, 1e5) == "fix_outside_map"  # ≈ 111 km north
+    assert check_fix(_fix(conf=1.5), ORIGIN, 1e5) == "fix_bad_confidence"
+    assert not is_valid_covariance(np.eye(3), 2)
+
+
+def test_fix_position_ne_is_metres_from_the_origin():
+    lat, lon, _ = ORIGIN.to_geodetic(np.array([120.0, -40.0, 0.0]))
+    ne = fix_position_ne(_fix(lat=float(lat), lon=float(lon)), ORIGIN)
+    assert np.allclose(ne, [120.0, -40.0], atol=1e-6)
+
+
+def test_gate_ratio_is_one_at_the_chi2_quantile():
+    # 2-dof χ² 99 % quantile = 9.2103; y = (3, 0) with S = I·(9/9.2103) → NIS = 9.2103
+    H = np.zeros((2, 15))
+    H[0, 0] = H[1, 1] = 1.0
+    s = 9.0 / 9.21034
+    m = Measurement("fix", 0.0, np.array([3.0, 0.0]), np.eye(2) * s, np.zeros(2), H)
+    ratio, S, _ = gate_measurement(m, np.zeros((15, 15)), 0.99)
+    assert abs(ratio - 1.0) < 1e-4
+    assert np.allclose(S, np.eye(2) * s)

@@ -1,0 +1,58 @@
+"""Study runner end to end on a short analytic flight, with metrics and the report files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from navfuse.estimators import create
+from navfuse.estimators.base import EstimatorConfig
+from navfuse.estimators.eskf import EskfEstimator
+from navfuse.fixsources.parametric import ParametricFixConfig
+from navfuse.metrics import study_metrics
+from navfuse.runner import StudyConfig, run_study
+
+from conftest import ORIGIN
+
+
+@pytest.fixture(scope="module")
+def study(turn_log):
+    cfg = StudyConfig(
+        estimator=EstimatorConfig(earth_rotation=False), gnss_denied_from_s=30.0,
+        fixes=ParametricFixConfig(rate_hz=1.0, sigma_m=5.0, outlier_probability=0.1, latency_s=0.3,
+                                  dropouts=[(60.0, 80.0)], seed=3),
+    )
+    return run_study(cfg, flight_log=turn_log)
+
+
+def test_factory_builds_the_eskf_and_rejects_unknown_backends():
+    assert isinstance(create(ORIGIN, EstimatorConfig(backend="eskf")), EskfEstimator)
+    with pytest.raises(ValueError):
+        EstimatorConfig(backend="kalman")
+
+
+def test_study_records_estimates_at_10_hz_and_fused_beats_raw_fixes(study):
+    m = study_metrics(study)
+    assert np.median(np.diff(study.fused.t)) == pytest.approx(0.1, abs=1e-6)
+    assert study.fused.cov.shape[1:] == (15, 15)
+    assert m["fused"]["horizontal_rmse_m"] < 0.5 * m["fixes"]["inlier_horizontal_rmse_m"]
+    assert m["gating"]["outlier_rejection_rate"] == 1.0
+
+
+def test_gnss_fixes_stop_at_the_denial_and_post_denial_fixes_start_there(study):
+    assert max(f.t for f in study.gnss_fixes) < 30.0
+    assert min(f.t for f in study.fixes) >= 30.0
+    assert not any(60.0 <= f.t < 80.0 for f in study.fixes)
+
+
+def test_report_writes_json_and_plots(study, tmp_path):
+    from navfuse.report import write_study
+
+    paths = write_study(study, tmp_path)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["metrics"]["fused"]["horizontal_rmse_m"] == pytest.approx(study_metrics(study)["fused"]["horizontal_rmse_m"])
+    for name in ("trajectory.png", "errors.png", "nees.png", "fused.tum", "flight.npz"):
+        assert (tmp_path / name).stat().st_size > 1000
+    assert len(paths) >= 10
