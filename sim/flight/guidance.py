@@ -36,12 +36,12 @@ class TruthNavigation:
         self.p_ned = np.zeros(3)
         self.v_ned = np.zeros(3)
 
-    def update(self, p_ned: np.ndarray, v_ned: np.ndarray) -> None:
+    def update(self, p_ned, v_ned) -> None:
         self.p_ned = p_ned
         self.v_ned = v_ned
 
     def position_velocity(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        return self.p_ned, self.v_ned
+        return np.asarray(self.p_ned, dtype=float), np.asarray(self.v_ned, dtype=float)
 
 
 @dataclass

@@ -193,7 +193,7 @@ class OriginFrame:
         truth["airspeed_mps"] = raw[:, 17] * FT_M
         return truth
 
-    def position_velocity(self, raw_row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def position_velocity(self, raw_row) -> tuple[list[float], list[float]]:
         lat, lon, h = float(raw_row[1]), float(raw_row[2]), float(raw_row[3]) * FT_M
         x, y, z = _ecef(lat, lon, h)
         d = (x - self._ecef0[0], y - self._ecef0[1], z - self._ecef0[2])
@@ -204,7 +204,7 @@ class OriginFrame:
         vn, ve, vd = (float(raw_row[4]) * FT_M, float(raw_row[5]) * FT_M, float(raw_row[6]) * FT_M)
         ve_ecef = (-sl * co * vn - so * ve - cl * co * vd, -sl * so * vn + co * ve - cl * so * vd, cl * vn - sl * vd)
         v_ned = [r[i][0] * ve_ecef[0] + r[i][1] * ve_ecef[1] + r[i][2] * ve_ecef[2] for i in range(3)]
-        return np.array(p_ned), np.array(v_ned)
+        return p_ned, v_ned  # plain lists (m, m/s): this runs in the stepping loop
 
 
 def make_quaternions_continuous(q: np.ndarray, previous: np.ndarray | None) -> np.ndarray:

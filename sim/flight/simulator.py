@@ -144,17 +144,23 @@ class FlightSimulator:
         raw = self._raw_now
         h_agl_m = raw[16] * FT_M
         if self.step_index % self._navigation_every == 0:
-            if self._truth_nav is not None:
-                self._truth_nav.update(*self._origin_frame.position_velocity(raw))
-            p_ned, v_ned = self.navigation_source.position_velocity(self.t)
-            p_ned, v_ned = np.asarray(p_ned, dtype=float), np.asarray(v_ned, dtype=float)
-            usable = p_ned.shape == (3,) and v_ned.shape == (3,)
-            if usable and np.all(np.isfinite(p_ned)) and np.all(np.isfinite(v_ned)):
-                self._p_nav, self._v_nav = p_ned, v_ned
-                self.guidance.update(self._p_nav[:2])
-            else:  # a diverged or not-yet-initialised estimate: keep flying on the last good one, count it
-                self.navigation_bad_samples += 1
+            if self._truth_nav is not None:  # fast path: the truth needs no checks
+                self._p_nav, self._v_nav = self._origin_frame.position_velocity(raw)
+                self._truth_nav.update(self._p_nav, self._v_nav)
+                self.guidance.update(self._p_nav)
+            else:
+                self._ask_navigation_source()
         self.controller.control(self.fdm, self._p_nav, self._v_nav, self.guidance, h_agl_m)
+
+    def _ask_navigation_source(self) -> None:
+        p_ned, v_ned = self.navigation_source.position_velocity(self.t)
+        p_ned, v_ned = np.asarray(p_ned, dtype=float), np.asarray(v_ned, dtype=float)
+        usable = p_ned.shape == (3,) and v_ned.shape == (3,)
+        if usable and np.all(np.isfinite(p_ned)) and np.all(np.isfinite(v_ned)):
+            self._p_nav, self._v_nav = p_ned, v_ned
+            self.guidance.update(p_ned)
+        else:  # a diverged or not-yet-initialised estimate: keep flying on the last good one, count it
+            self.navigation_bad_samples += 1
 
     def _check_state(self, raw: np.ndarray) -> None:
         if not np.all(np.isfinite(raw)):
