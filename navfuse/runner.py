@@ -224,15 +224,31 @@ def _initialize(est: Estimator, flight: FlightLog, config: StudyConfig, est_cfg:
     if config.init == "truth" or first_fix is None:
         est.initialize(float(t0_row["t"]), t0_row["p_ned"], t0_row["v_ned"], t0_row["q_nb"], P0)
         return float(t0_row["t"])
-    # first fix with a large prior: horizontal position from the fix, the rest wide
+    # first fix with a large prior: horizontal position from the fix, height from the baro, attitude
+    # level with the first heading, velocity from the first odometry sample — no truth
     from navfuse.aiding.fix import fix_position_ne
+    from navfuse.estimators.eskf import quat_to_rot
 
-    row = flight.truth[np.searchsorted(flight.truth["t"], first_fix.t_arrival)]
-    p = np.r_[fix_position_ne(first_fix, flight.origin), row["p_ned"][2]]
+    t = float(first_fix.t_arrival)
+    yaw = _first_after(flight.heading, t, "yaw_rad", 0.0)
+    q = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    alt = _first_after(flight.baro, t, "alt_m", flight.origin.h_m)
+    v_b = _first_after(flight.odometry, t, "v_b", np.zeros(3))
+    p = np.r_[fix_position_ne(first_fix, flight.origin), flight.origin.h_m - alt]
+    wide = InitSigma(position_m=1.0, velocity_mps=5.0, roll_pitch_rad=np.radians(15.0), yaw_rad=np.radians(10.0))
+    P0 = initial_covariance(wide, est_cfg.imu)
     P0[0:2, 0:2] = np.asarray(first_fix.cov_ne) * 4.0
-    P0[3:6, 3:6] = np.eye(3) * 5.0**2
-    est.initialize(float(row["t"]), p, row["v_ned"], row["q_nb"], P0)
-    return float(row["t"])
+    P0[2, 2] = 25.0
+    est.initialize(t, p, quat_to_rot(q) @ np.asarray(v_b, dtype=float), q, P0)
+    return t
+
+
+def _first_after(stream: np.ndarray, t: float, name: str, default):
+    """``stream[name]`` of the last sample at or before ``t`` (the first sample if none), else ``default``."""
+    if len(stream) == 0:
+        return default
+    k = max(int(np.searchsorted(stream["t"], t, side="right")) - 1, 0)
+    return stream[name][k]
 
 
 def run_study(

@@ -56,3 +56,15 @@ def test_report_writes_json_and_plots(study, tmp_path):
     for name in ("trajectory.png", "errors.png", "nees.png", "fused.tum", "flight.npz"):
         assert (tmp_path / name).stat().st_size > 1000
     assert len(paths) >= 10
+
+
+def test_initialising_from_the_first_fix_without_truth_converges(turn_log):
+    cfg = StudyConfig(
+        estimator=EstimatorConfig(earth_rotation=False), init="first_fix", gnss_denied_from_s=0.0,
+        fixes=ParametricFixConfig(rate_hz=1.0, sigma_m=5.0, seed=4),
+    )
+    res = run_study(cfg, flight_log=turn_log)
+    err = np.hypot(*(res.fused.p_ned[:, :2] - res.truth.p_ned[:, :2]).T)
+    assert res.gnss_fixes == []
+    assert err[0] > 0.5  # it did not start from the truth
+    assert np.sqrt(np.mean(err[res.fused.t > 60.0] ** 2)) < 4.0
