@@ -16,8 +16,8 @@ Closed loop (guidance on an estimate)::
 The first chunk also holds the initial sample at t = 0. Guidance asks the navigation
 source at 20 Hz (c172x) or 50 Hz (F450) for ``(p_ned, v_ned)`` in the scenario's NED
 frame (m, m/s); non-finite answers are skipped (the last good one is kept) and counted
-in ``FlightSimulator.navigation_bad_samples``. Chunking never changes the output: any
-sequence of ``run_until`` calls gives the same streams, bit for bit, as ``simulate``.
+in ``FlightSimulator.navigation_bad_samples``. Chunking never changes the output (truth as
+navigation source): any sequence of ``run_until`` calls gives the streams of ``simulate``, bit for bit.
 """
 
 from sim.flight.guidance import NavigationSource, TruthNavigation, WaypointGuidance
