@@ -34,6 +34,10 @@ def _remap(image: np.ndarray, col: np.ndarray, row: np.ndarray, nearest: bool) -
     return cv2.remap(image, col.astype(np.float32), row.astype(np.float32), interp, borderMode=cv2.BORDER_REPLICATE)
 
 
+def _apply_affine(tf, x, y):
+    return tf.a * x + tf.b * y + tf.c, tf.d * x + tf.e * y + tf.f
+
+
 # ------------------------------------------------------------------------------ GeoTIFF
 class GeoTiffSource(TileSource):
     """A GeoTIFF orthophoto (1 or ≥3 bands, any CRS) and an optional GeoTIFF DSM (m)."""
@@ -114,15 +118,14 @@ class _GeoRaster:
 
         lon = np.asarray(lon, dtype=float)
         xs, ys = transform("EPSG:4326", self.crs, lon.ravel().tolist(), np.asarray(lat, dtype=float).ravel().tolist())
-        inv = ~self.transform
-        col, row = inv * (np.asarray(xs), np.asarray(ys))
+        col, row = _apply_affine(~self.transform, np.asarray(xs), np.asarray(ys))
         return (np.asarray(col) - 0.5).reshape(lon.shape), (np.asarray(row) - 0.5).reshape(lon.shape)
 
     def pixel_to_lonlat(self, col, row):
         from rasterio.warp import transform
 
         col = np.asarray(col, dtype=float)
-        xs, ys = self.transform * (col.ravel() + 0.5, np.asarray(row, dtype=float).ravel() + 0.5)
+        xs, ys = _apply_affine(self.transform, col.ravel() + 0.5, np.asarray(row, dtype=float).ravel() + 0.5)
         lon, lat = transform(self.crs, "EPSG:4326", np.asarray(xs).tolist(), np.asarray(ys).tolist())
         return np.asarray(lon).reshape(col.shape), np.asarray(lat).reshape(col.shape)
 
