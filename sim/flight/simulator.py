@@ -114,7 +114,8 @@ class FlightSimulator:
 
     @property
     def done(self) -> bool:
-        return self.t >= self.duration_s - _EPS_S
+        """True once no further whole IMU period fits in the scenario's duration."""
+        return self.t + self.dt_s > self.duration_s + 1e-6 * self.dt_s
 
     def step(self) -> SimChunk:
         """Advance one IMU period."""

@@ -49,3 +49,8 @@ def test_step_returns_one_new_truth_and_imu_sample():
     second = sim.step()
     assert len(first.truth) == 2 and len(second.truth) == 1 and len(second.imu) == 1
     assert second.truth["t"][0] == pytest.approx(2 / 200.0)
+
+
+def test_duration_that_is_not_a_whole_number_of_imu_periods_ends_on_the_last_whole_one():
+    log = simulate(edited_scenario(duration_s=1.003))
+    assert len(log.truth) == 201 and log.truth["t"][-1] == pytest.approx(1.0)
