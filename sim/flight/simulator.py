@@ -24,15 +24,11 @@ from sim.flight.jsbsim_fdm import (
     RAW_WIDTH,
     load_fdm,
     make_quaternions_continuous,
-    raw_to_truth,
     property_getters,
     set_atmosphere,
     set_initial_conditions,
 )
 from sim.sensors.suite import STREAM_DTYPES, SensorSuite, seed_sequence
-
-_EPS_S = 1e-9
-
 
 class FlightError(RuntimeError):
     """The simulated flight left the envelope (hit the ground, NaN state)."""
@@ -77,13 +73,13 @@ class FlightSimulator:
         self._origin_frame = OriginFrame(self.origin)
         #: navigation-source answers refused (non-finite or wrong shape); guidance kept the last good one
         self.navigation_bad_samples = 0
-        self._p_nav = np.zeros(3)
-        self._v_nav = np.zeros(3)
         self.fdm = self._start_fdm()
         self.step_index = 0
         self._getters = property_getters(self.fdm)
         self._raw_now = [g() for g in self._getters]
         self._t0_s = float(self._raw_now[0])
+        # until the navigation source answers, guidance starts from the known initial state
+        self._p_nav, self._v_nav = self._origin_frame.position_velocity(self._raw_now)
         self._initial_pending = True
         self._last_q: np.ndarray | None = None
 
@@ -171,7 +167,7 @@ class FlightSimulator:
             raise FlightError(f"{self.scenario.airframe} hit the ground at t={raw[k, 0] - self._t0_s:.2f} s")
 
     def _chunk_from_raw(self, raw: np.ndarray) -> SimChunk:
-        truth = raw_to_truth(raw, self.origin, t_offset_s=self._t0_s)
+        truth = self._origin_frame.truth_from_raw(raw, t_offset_s=self._t0_s)
         truth["t"] = np.round(truth["t"] / self.dt_s) * self.dt_s  # exact grid, no float drift
         make_quaternions_continuous(truth["q_nb"], self._last_q)
         if len(truth):
