@@ -12,8 +12,9 @@ import typer
 
 _HELP = (
     "Run the estimator on a vehicle's IMU/ATTITUDE/SCALED_PRESSURE and stream the result.\n\n"
-    "Input: a live vehicle (--input udpin:127.0.0.1:14550, tcp:..., /dev/ttyACM0,115200) or a recorded "
-    ".tlog (--tlog FILE). The estimate goes out with --profile (ardupilot-gps, ardupilot-extnav, "
+    "Input: a live vehicle (--input udpin:127.0.0.1:14550, tcp:..., /dev/ttyACM0,115200), a recorded "
+    ".tlog (--tlog FILE), or a simulated flight (--flight flight.npz from navfuse fly, started from its "
+    "truth within the initial 1σ). The estimate goes out with --profile (ardupilot-gps, ardupilot-extnav, "
     "ardupilot-vision, px4-extnav, px4-aux-global, gcs, all) to --output (default: back over the input "
     "link). The filter starts at --origin at the first ATTITUDE.\n\n"
     "Camera frames (--frames: a folder with timestamps.csv or time-named images, or a video) are listed "
@@ -69,8 +70,9 @@ def _load_yaml(path: Optional[Path]) -> dict:
 def stream(
     input_url: Optional[str] = typer.Option(None, "--input", help="Live vehicle link (udpin:HOST:PORT, udpout:…, tcp:…, serial device)."),
     tlog: Optional[Path] = typer.Option(None, "--tlog", help="Recorded .tlog to replay instead of a live link."),
+    flight: Optional[Path] = typer.Option(None, "--flight", help="Simulated flight (navfuse fly's flight.npz) to replay as the vehicle's sensors."),
     output_url: Optional[str] = typer.Option(None, "--output", help="Where the estimate goes (default: back over --input)."),
-    origin: str = typer.Option(..., "--origin", help="Start position and local-frame origin LAT,LON[,H] (deg, deg, m)."),
+    origin: Optional[str] = typer.Option(None, "--origin", help="Start position and local-frame origin LAT,LON[,H] (deg, deg, m); a --flight brings its own."),
     profile: str = typer.Option("ardupilot-gps", "--profile", help="Output profile (see docs/autopilots.md)."),
     rate: list[str] = typer.Option([], "--rate", help="Override a message rate, NAME=HZ (repeatable; 0 turns it off)."),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML with sections output, link, input, pacing, initial, estimator."),
@@ -99,6 +101,7 @@ def stream(
         InitialUncertainty,
         VehicleSession,
         live_samples,
+        flight_log_samples,
         request_message_rates,
         run_session,
         tlog_samples,
@@ -106,11 +109,24 @@ def stream(
     from navfuse.mavlink.inputs import VehicleDecoder
     from navfuse.mavlink.streamer import Streamer
 
-    if (input_url is None) == (tlog is None):
-        raise typer.BadParameter("give exactly one of --input URL or --tlog FILE")
-    if tlog is not None and output_url is None:
-        raise typer.BadParameter("--tlog needs --output URL (there is no vehicle link to answer on)")
-    geo = _parse_origin(origin)
+    if sum(x is not None for x in (input_url, tlog, flight)) != 1:
+        raise typer.BadParameter("give exactly one of --input URL, --tlog FILE or --flight FILE")
+    if input_url is None and output_url is None:
+        raise typer.BadParameter("--tlog/--flight need --output URL (there is no vehicle link to answer on)")
+    flight_log = None
+    if flight is not None:
+        from navfuse.records import FlightLog
+
+        try:
+            flight_log = FlightLog.load(flight)
+        except (FileNotFoundError, ValueError, TypeError) as err:
+            raise typer.BadParameter(f"--flight {flight}: {err}") from None
+        geo = flight_log.origin
+        grade = (flight_log.metadata.get("scenario") or {}).get("sensors", {}).get("imu", {}).get("grade")
+    elif origin is None:
+        raise typer.BadParameter("--origin LAT,LON[,H] is needed with --input or --tlog")
+    else:
+        geo = _parse_origin(origin)
     cfg = _load_yaml(config)
     try:
         output_cfg = OutputConfig(**{**cfg.get("output", {}), "profile": profile, "rates_hz": {**cfg.get("output", {}).get("rates_hz", {}), **_parse_rates(rate)}})
@@ -123,6 +139,11 @@ def stream(
         pacing_cfg = PacingConfig(**{**cfg.get("pacing", {}), "mode": pacing})
         initial = InitialUncertainty(**cfg.get("initial", {}))
         est_cfg = EstimatorConfig(**{**cfg.get("estimator", {}), "backend": backend})
+        if flight_log is not None and grade and "imu" not in cfg.get("estimator", {}):
+            from navfuse.runner import imu_noise_for_grade
+
+            # As the study runner does: the filter assumes the simulated IMU's grade.
+            est_cfg = est_cfg.model_copy(update={"imu": imu_noise_for_grade(grade, est_cfg.imu)})
     except ValidationError as err:
         typer.echo(f"error: invalid configuration:\n{err}", err=True)
         raise typer.Exit(code=2) from err
@@ -133,8 +154,13 @@ def stream(
 
     # A signed link is signed both ways: the vehicle's messages must carry the same key.
     decoder = VehicleDecoder(input_cfg, load_key(signing_key_file) if signing_key_file and input_url else None)
-    session = VehicleSession(create(geo, est_cfg), streamer, input_cfg, initial, pairer)
-    if tlog is not None:
+    session = VehicleSession(create(geo, est_cfg), streamer, input_cfg, initial, pairer, reference_baro_to_origin=flight is None)
+    if flight_log is not None:
+        truth0 = flight_log.truth[0]
+        session.initialize_at(float(truth0["t"]), truth0["p_ned"], truth0["v_ned"], truth0["q_nb"])
+        samples = flight_log_samples(flight_log)
+        pacer = Pacer(pacing_cfg)
+    elif tlog is not None:
         samples = tlog_samples(tlog, decoder)
         pacer = Pacer(pacing_cfg)
     else:
@@ -152,7 +178,7 @@ def stream(
         run_session(samples, session, pacer, progress=lambda _s: bar.update(1))
     rep = session.report(decoder, time.monotonic() - wall0)
     streamer.link.close()
-    result = {"profile": profile, "output": out_link_cfg.url, "input": input_url or str(tlog), **rep.as_dict()}
+    result = {"profile": profile, "output": out_link_cfg.url, "input": input_url or str(tlog or flight), **rep.as_dict()}
     if pairer is not None:
         result["frames"] = [
             {"source": p.frame.source, "t": p.frame.t, "t_estimate": p.t_estimate, "lat_deg": p.lat_deg, "lon_deg": p.lon_deg}

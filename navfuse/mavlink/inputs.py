@@ -52,7 +52,25 @@ class BaroSample:
     sigma_m: float
 
 
-InputSample = ImuSample | AttitudeSample | BaroSample
+@dataclass(frozen=True)
+class HeadingSample:
+    """Magnetometer heading (true yaw, rad) with its 1σ (rad)."""
+
+    t: float
+    yaw_rad: float
+    sigma_rad: float
+
+
+@dataclass(frozen=True)
+class OdometrySample:
+    """Body-frame (FRD) velocity (m/s) with per-axis 1σ."""
+
+    t: float
+    v_b: np.ndarray
+    sigma_mps: np.ndarray
+
+
+InputSample = ImuSample | AttitudeSample | BaroSample | HeadingSample | OdometrySample
 
 
 def pressure_altitude_m(press_hpa: float, qnh_hpa: float) -> float:

@@ -22,7 +22,15 @@ from pydantic import BaseModel, ConfigDict, Field
 from navfuse.mavlink.accuracy import quaternion_from_euler
 from navfuse.mavlink.config import InputConfig
 from navfuse.mavlink.frames import FramePairer
-from navfuse.mavlink.inputs import AttitudeSample, BaroSample, InputSample, VehicleDecoder, read_tlog
+from navfuse.mavlink.inputs import (
+    AttitudeSample,
+    BaroSample,
+    HeadingSample,
+    InputSample,
+    OdometrySample,
+    VehicleDecoder,
+    read_tlog,
+)
 from navfuse.mavlink.link import Link
 from navfuse.mavlink.pacing import Pacer
 from navfuse.mavlink.streamer import Streamer
@@ -85,14 +93,17 @@ class VehicleSession:
         input_config: InputConfig,
         initial: InitialUncertainty = InitialUncertainty(),
         pairer: FramePairer | None = None,
+        reference_baro_to_origin: bool = True,
     ) -> None:
         self.estimator = estimator
+        self.reference_baro_to_origin = reference_baro_to_origin
         self.streamer = streamer
         self.input_config = input_config
         self.initial = initial
         self.pairer = pairer
         self.counters: Counter = Counter()
         self._baro_ref: float | None = None
+        self._t_init: float | None = None
         self.last_estimate = None
         #: Per published estimate: (t, horizontal 1σ, vertical 1σ, speed 1σ, GPS fix type).
         self.accuracy_log: list[tuple[float, float, float, float, int]] = []
@@ -100,10 +111,15 @@ class VehicleSession:
         self.t_last: float | None = None
 
     def _initialize(self, att: AttitudeSample) -> None:
+        q_nb = quaternion_from_euler(att.roll, att.pitch, att.yaw)
+        self.initialize_at(att.t, np.zeros(3), np.zeros(3), q_nb)
+
+    def initialize_at(self, t: float, p_ned: np.ndarray, v_ned: np.ndarray, q_nb: np.ndarray) -> None:
+        """Start the filter from a known state (m, m/s, body→NED quaternion) within the initial 1σ."""
         imu = self.estimator.config.imu
         cov = initial_covariance(self.initial, imu.accel_bias_sigma0, imu.gyro_bias_sigma0)
-        q_nb = quaternion_from_euler(att.roll, att.pitch, att.yaw)
-        self.estimator.initialize(att.t, np.zeros(3), np.zeros(3), q_nb, cov)
+        self.estimator.initialize(t, np.asarray(p_ned, float), np.asarray(v_ned, float), np.asarray(q_nb, float), cov)
+        self._t_init = t
 
     def on_sample(self, sample: InputSample) -> None:
         self.t_first = sample.t if self.t_first is None else self.t_first
@@ -116,6 +132,9 @@ class VehicleSession:
                 self.counters["before_initialization"] += 1
             return
         if isinstance(sample, ImuSample):
+            if self._t_init is not None and sample.t <= self._t_init:
+                self.counters["imu_at_or_before_start"] += 1
+                return
             self.estimator.feed_imu(sample)
             self.counters["imu"] += 1
             self._publish(sample.t)
@@ -124,9 +143,15 @@ class VehicleSession:
             self.counters["heading"] += 1
         elif isinstance(sample, BaroSample):
             if self._baro_ref is None:
-                self._baro_ref = sample.alt_m - self.estimator.origin.h_m
+                self._baro_ref = sample.alt_m - self.estimator.origin.h_m if self.reference_baro_to_origin else 0.0
             self.estimator.feed_baro(sample.t, sample.alt_m - self._baro_ref, sample.sigma_m)
             self.counters["baro"] += 1
+        elif isinstance(sample, HeadingSample):
+            self.estimator.feed_heading(sample.t, sample.yaw_rad, sample.sigma_rad)
+            self.counters["heading"] += 1
+        elif isinstance(sample, OdometrySample):
+            self.estimator.feed_odometry(sample.t, sample.v_b, sample.sigma_mps)
+            self.counters["odometry"] += 1
 
     def _publish(self, t: float) -> None:
         names = self.streamer.schedule.due(t)
@@ -180,6 +205,26 @@ def request_message_rates(link: Link, config: InputConfig, target_component: int
         )
         sent += link.send(command)
     return sent
+
+
+def flight_log_samples(flight, streams: tuple[str, ...] = ("imu", "baro", "heading")) -> Iterator[InputSample]:
+    """The sensor streams of a :class:`~navfuse.records.FlightLog` (``navfuse fly``), merged in time order.
+
+    At equal times the IMU sample comes first (the estimator propagates, then aids).
+    """
+    makers = {
+        "imu": lambda r: ImuSample(float(r["t"]), np.asarray(r["f_b"], float), np.asarray(r["omega_b"], float)),
+        "baro": lambda r: BaroSample(float(r["t"]), float(r["alt_m"]), float(r["sigma_m"])),
+        "heading": lambda r: HeadingSample(float(r["t"]), float(r["yaw_rad"]), float(r["sigma_rad"])),
+        "odometry": lambda r: OdometrySample(float(r["t"]), np.asarray(r["v_b"], float), np.asarray(r["sigma_mps"], float)),
+    }
+    arrays = [getattr(flight, name) for name in streams]
+    t = np.concatenate([a["t"] for a in arrays])
+    ranks = np.concatenate([np.full(len(a), rank) for rank, a in enumerate(arrays)])
+    index = np.concatenate([np.arange(len(a)) for a in arrays])
+    for j in np.lexsort((ranks, t)):
+        name = streams[ranks[j]]
+        yield makers[name](getattr(flight, name)[index[j]])
 
 
 def tlog_samples(path: str | Path, decoder: VehicleDecoder) -> Iterator[InputSample]:

@@ -152,3 +152,39 @@ def test_live_vehicle_over_udp_gets_gps_input_back_despite_garbage_and_a_foreign
 def test_tlog_without_output_is_a_clear_error(tmp_path):
     result = CliRunner().invoke(app, ["stream", "--tlog", str(tmp_path / "x.tlog"), "--origin", ORIGIN_ARG])
     assert result.exit_code != 0 and "--output" in result.output
+
+
+@pytest.fixture(scope="module")
+def simulated_flight(tmp_path_factory):
+    """30 s of the default scenario (JSBSim c172x over Helsinki), as navfuse fly writes it."""
+    from sim.flight import simulate
+    from sim.scenario import load_scenario
+
+    log = simulate(load_scenario(None).model_copy(update={"duration_s": 30.0}))
+    return log, log.save(tmp_path_factory.mktemp("flight") / "flight.npz")
+
+
+def test_simulated_flight_replay_streams_from_its_truth_start_and_stays_within_3_sigma(simulated_flight, receiver):
+    import pymap3d
+
+    log, path = simulated_flight
+    stop = threading.Event()
+    drainer = threading.Thread(target=lambda: [receiver.poll() or time.sleep(0.001) for _ in iter(stop.is_set, True)])
+    drainer.start()
+    try:
+        run_cli("--flight", str(path), "--output", f"udpout:127.0.0.1:{receiver.port}", "--profile", "all")
+    finally:
+        time.sleep(0.2)
+        stop.set()
+        drainer.join()
+    gpi = [m for m in receiver.messages if m.get_type() == "GLOBAL_POSITION_INT"]
+    gps = [m for m in receiver.messages if m.get_type() == "GPS_INPUT"]
+    assert len(gps) == pytest.approx(5 * 30, abs=2) and len(gpi) == pytest.approx(10 * 30, abs=2)
+    k = int(np.argmin(np.abs(log.truth["t"] - gpi[0].time_boot_ms / 1000.0)))  # one IMU step after the truth start
+    assert abs(gpi[0].lat - log.truth["lat_deg"][k] * 1e7) <= 2 and abs(gpi[0].lon - log.truth["lon_deg"][k] * 1e7) <= 4
+    last = gps[-1]
+    i = int(np.argmin(np.abs(log.truth["t"] - gpi[-1].time_boot_ms / 1000.0)))
+    n, e, _ = pymap3d.geodetic2ned(last.lat / 1e7, last.lon / 1e7, last.alt, log.origin.lat_deg, log.origin.lon_deg, log.origin.h_m)
+    error_m = float(np.hypot(n - log.truth["p_ned"][i][0], e - log.truth["p_ned"][i][1]))
+    assert error_m < 3.0 * last.horiz_accuracy  # dead reckoning 30 s: error and reported 1σ agree
+    assert last.horiz_accuracy > gps[0].horiz_accuracy
