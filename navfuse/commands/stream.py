@@ -73,10 +73,10 @@ def stream(
     flight: Optional[Path] = typer.Option(None, "--flight", help="Simulated flight (navfuse fly's flight.npz) to replay as the vehicle's sensors."),
     output_url: Optional[str] = typer.Option(None, "--output", help="Where the estimate goes (default: back over --input)."),
     origin: Optional[str] = typer.Option(None, "--origin", help="Start position and local-frame origin LAT,LON[,H] (deg, deg, m); a --flight brings its own."),
-    profile: str = typer.Option("ardupilot-gps", "--profile", help="Output profile (see docs/autopilots.md)."),
+    profile: Optional[str] = typer.Option(None, "--profile", help="Output profile (default ardupilot-gps; see docs/autopilots.md)."),
     rate: list[str] = typer.Option([], "--rate", help="Override a message rate, NAME=HZ (repeatable; 0 turns it off)."),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML with sections output, link, input, pacing, initial, estimator."),
-    pacing: str = typer.Option("afap", "--pacing", help="For --tlog: realtime (recorded pace) or afap (as fast as possible)."),
+    pacing: Optional[str] = typer.Option(None, "--pacing", help="For --tlog/--flight: realtime (recorded pace) or afap (default, as fast as possible)."),
     duration_s: float = typer.Option(600.0, "--duration-s", help="Live input: stop after this wall time (s)."),
     idle_timeout_s: float = typer.Option(10.0, "--idle-timeout-s", help="Live input: stop when nothing arrived for this long (s)."),
     frames: Optional[Path] = typer.Option(None, "--frames", help="Camera frames: a folder or a video (listed and paired, no fixes yet)."),
@@ -91,99 +91,144 @@ def stream(
 ) -> None:
     from pydantic import ValidationError
 
-    from navfuse.estimators import create
-    from navfuse.estimators.base import EstimatorConfig
-    from navfuse.mavlink.config import InputConfig, LinkConfig, OutputConfig, PacingConfig
-    from navfuse.mavlink.frames import FramePairer, list_frames
-    from navfuse.mavlink.link import Link
-    from navfuse.mavlink.pacing import Pacer
-    from navfuse.mavlink.session import (
-        InitialUncertainty,
-        VehicleSession,
-        live_samples,
-        flight_log_samples,
-        request_message_rates,
-        run_session,
-        tlog_samples,
-    )
-    from navfuse.mavlink.inputs import VehicleDecoder
-    from navfuse.mavlink.streamer import Streamer
-
     if sum(x is not None for x in (input_url, tlog, flight)) != 1:
         raise typer.BadParameter("give exactly one of --input URL, --tlog FILE or --flight FILE")
     if input_url is None and output_url is None:
         raise typer.BadParameter("--tlog/--flight need --output URL (there is no vehicle link to answer on)")
-    flight_log = None
-    if flight is not None:
-        from navfuse.records import FlightLog
-
-        try:
-            flight_log = FlightLog.load(flight)
-        except (FileNotFoundError, ValueError, TypeError) as err:
-            raise typer.BadParameter(f"--flight {flight}: {err}") from None
-        geo = flight_log.origin
-        grade = (flight_log.metadata.get("scenario") or {}).get("sensors", {}).get("imu", {}).get("grade")
-    elif origin is None:
+    flight_log = _load_flight(flight) if flight is not None else None
+    if flight_log is None and origin is None:
         raise typer.BadParameter("--origin LAT,LON[,H] is needed with --input or --tlog")
-    else:
-        geo = _parse_origin(origin)
-    cfg = _load_yaml(config)
+    geo = flight_log.origin if flight_log is not None else _parse_origin(origin)
+    yaml_cfg = _load_yaml(config)
     try:
-        output_cfg = OutputConfig(**{**cfg.get("output", {}), "profile": profile, "rates_hz": {**cfg.get("output", {}).get("rates_hz", {}), **_parse_rates(rate)}})
-        link_extra = {**cfg.get("link", {}), "allow_remote": allow_remote or cfg.get("link", {}).get("allow_remote", False)}
-        if signing_key_file is not None:
-            link_extra["signing_key_file"] = signing_key_file
-        out_link_cfg = LinkConfig(**{**link_extra, "url": output_url or input_url})
-        in_link_cfg = LinkConfig(**{**link_extra, "url": input_url}) if input_url else None
-        input_cfg = InputConfig(**{**cfg.get("input", {}), "vehicle_system_id": vehicle_sysid})
-        pacing_cfg = PacingConfig(**{**cfg.get("pacing", {}), "mode": pacing})
-        initial = InitialUncertainty(**cfg.get("initial", {}))
-        est_cfg = EstimatorConfig(**{**cfg.get("estimator", {}), "backend": backend})
-        if flight_log is not None and grade and "imu" not in cfg.get("estimator", {}):
-            from navfuse.runner import imu_noise_for_grade
-
-            # As the study runner does: the filter assumes the simulated IMU's grade.
-            est_cfg = est_cfg.model_copy(update={"imu": imu_noise_for_grade(grade, est_cfg.imu)})
+        cfgs = _configs(yaml_cfg, profile, rate, pacing, input_url, output_url, signing_key_file, allow_remote, vehicle_sysid, backend)
     except ValidationError as err:
         typer.echo(f"error: invalid configuration:\n{err}", err=True)
         raise typer.Exit(code=2) from err
+    if flight_log is not None and "imu" not in yaml_cfg.get("estimator", {}):
+        cfgs["estimator"] = _imu_noise_from_flight(flight_log, cfgs["estimator"])
+    try:
+        pairer = _pairer(frames, frames_t0, frames_fps)
+    except (FileNotFoundError, ValueError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(code=2) from err
 
-    pairer = FramePairer(list_frames(frames, frames_t0, frames_fps)) if frames is not None else None
-    streamer = Streamer.open(output_cfg, out_link_cfg)
-    from navfuse.mavlink.signing import load_key
-
-    # A signed link is signed both ways: the vehicle's messages must carry the same key.
-    decoder = VehicleDecoder(input_cfg, load_key(signing_key_file) if signing_key_file and input_url else None)
-    session = VehicleSession(create(geo, est_cfg), streamer, input_cfg, initial, pairer, reference_baro_to_origin=flight is None)
-    if flight_log is not None:
-        truth0 = flight_log.truth[0]
-        session.initialize_at(float(truth0["t"]), truth0["p_ned"], truth0["v_ned"], truth0["q_nb"])
-        samples = flight_log_samples(flight_log)
-        pacer = Pacer(pacing_cfg)
-    elif tlog is not None:
-        samples = tlog_samples(tlog, decoder)
-        pacer = Pacer(pacing_cfg)
-    else:
-        same_link = output_url is None or output_url == input_url
-        in_link = streamer.link if same_link else Link(in_link_cfg, output_cfg.system_id, streamer.encoder.component_id)
-        samples = live_samples(
-            in_link, decoder, duration_s, idle_timeout_s, on_first_data=lambda: request_message_rates(in_link, input_cfg)
-        )
-        pacer = None
-
+    session, decoder, samples, pacer = _open_session(cfgs, geo, pairer, input_url, output_url, tlog, flight_log,
+                                                     signing_key_file, duration_s, idle_timeout_s)
     from tqdm import tqdm
+
+    from navfuse.mavlink.session import run_session
 
     wall0 = time.monotonic()
     with tqdm(desc="samples", unit=" samples", mininterval=0.5, disable=None) as bar:
         run_session(samples, session, pacer, progress=lambda _s: bar.update(1))
     rep = session.report(decoder, time.monotonic() - wall0)
-    streamer.link.close()
-    result = {"profile": profile, "output": out_link_cfg.url, "input": input_url or str(tlog or flight), **rep.as_dict()}
+    session.streamer.link.close()
+    result = {
+        "profile": cfgs["output"].profile, "output": cfgs["out_link"].url, "input": input_url or str(tlog or flight),
+        **rep.as_dict(),
+    }
     if pairer is not None:
         result["frames"] = [
             {"source": p.frame.source, "t": p.frame.t, "t_estimate": p.t_estimate, "lat_deg": p.lat_deg, "lon_deg": p.lon_deg}
             for p in pairer.paired
         ]
+    _write_outputs(result, session, cfgs["output"], report, plot)
+
+
+def _load_flight(path: Path):
+    from navfuse.records import FlightLog
+
+    try:
+        return FlightLog.load(path)
+    except (FileNotFoundError, ValueError, TypeError) as err:
+        raise typer.BadParameter(f"--flight {path}: {err}") from None
+
+
+def _configs(yaml_cfg, profile, rate, pacing, input_url, output_url, signing_key_file, allow_remote, vehicle_sysid, backend) -> dict:
+    """Every typed configuration, from the YAML sections with the command-line options on top."""
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.mavlink.config import InputConfig, LinkConfig, OutputConfig, PacingConfig
+    from navfuse.mavlink.session import InitialUncertainty
+
+    out_yaml = yaml_cfg.get("output", {})
+    output = OutputConfig(**{
+        **out_yaml, "profile": profile or out_yaml.get("profile", "ardupilot-gps"),
+        "rates_hz": {**out_yaml.get("rates_hz", {}), **_parse_rates(rate)},
+    })
+    link_yaml = yaml_cfg.get("link", {})
+    link_extra = {**link_yaml, "allow_remote": allow_remote or link_yaml.get("allow_remote", False)}
+    if signing_key_file is not None:
+        link_extra["signing_key_file"] = signing_key_file
+    pacing_yaml = yaml_cfg.get("pacing", {})
+    return {
+        "output": output,
+        "out_link": LinkConfig(**{**link_extra, "url": output_url or input_url}),
+        "in_link": LinkConfig(**{**link_extra, "url": input_url}) if input_url else None,
+        "input": InputConfig(**{**yaml_cfg.get("input", {}), "vehicle_system_id": vehicle_sysid}),
+        "pacing": PacingConfig(**{**pacing_yaml, "mode": pacing or pacing_yaml.get("mode", "afap")}),
+        "initial": InitialUncertainty(**yaml_cfg.get("initial", {})),
+        "estimator": EstimatorConfig(**{**yaml_cfg.get("estimator", {}), "backend": backend}),
+    }
+
+
+def _imu_noise_from_flight(flight_log, est_cfg):
+    """As the study runner does: the filter assumes the simulated IMU's grade."""
+    scenario = flight_log.metadata.get("scenario")
+    grade = scenario.get("sensors", {}).get("imu", {}).get("grade") if isinstance(scenario, dict) else None
+    if not grade:
+        return est_cfg
+    from navfuse.runner import imu_noise_for_grade
+
+    return est_cfg.model_copy(update={"imu": imu_noise_for_grade(grade, est_cfg.imu)})
+
+
+def _pairer(frames: Optional[Path], t0: float, fps: Optional[float]):
+    if frames is None:
+        return None
+    from navfuse.mavlink.frames import FramePairer, list_frames
+
+    return FramePairer(list_frames(frames, t0, fps))
+
+
+def _open_session(cfgs, geo, pairer, input_url, output_url, tlog, flight_log, signing_key_file, duration_s, idle_timeout_s):
+    """The estimator session and its sample source: a flight log, a .tlog, or a live link."""
+    from navfuse.estimators import create
+    from navfuse.mavlink.inputs import VehicleDecoder
+    from navfuse.mavlink.link import Link
+    from navfuse.mavlink.pacing import Pacer
+    from navfuse.mavlink.session import (
+        VehicleSession,
+        flight_log_samples,
+        live_samples,
+        request_message_rates,
+        tlog_samples,
+    )
+    from navfuse.mavlink.signing import load_key
+    from navfuse.mavlink.streamer import Streamer
+
+    streamer = Streamer.open(cfgs["output"], cfgs["out_link"])
+    # A signed link is signed both ways: the vehicle's messages must carry the same key.
+    decoder = VehicleDecoder(cfgs["input"], load_key(signing_key_file) if signing_key_file and input_url else None)
+    session = VehicleSession(
+        create(geo, cfgs["estimator"]), streamer, cfgs["input"], cfgs["initial"], pairer,
+        reference_baro_to_origin=flight_log is None,
+    )
+    if flight_log is not None:
+        truth0 = flight_log.truth[0]
+        session.initialize_at(float(truth0["t"]), truth0["p_ned"], truth0["v_ned"], truth0["q_nb"])
+        return session, decoder, flight_log_samples(flight_log), Pacer(cfgs["pacing"])
+    if tlog is not None:
+        return session, decoder, tlog_samples(tlog, decoder), Pacer(cfgs["pacing"])
+    same_link = output_url is None or output_url == input_url
+    in_link = streamer.link if same_link else Link(cfgs["in_link"], cfgs["output"].system_id, streamer.encoder.component_id)
+    samples = live_samples(
+        in_link, decoder, duration_s, idle_timeout_s, on_first_data=lambda: request_message_rates(in_link, cfgs["input"])
+    )
+    return session, decoder, samples, None
+
+
+def _write_outputs(result: dict, session, output_cfg, report: Optional[Path], plot: Optional[Path]) -> None:
     if report is not None:
         report.parent.mkdir(parents=True, exist_ok=True)
         report.write_text(json.dumps(result, indent=2, default=str))
@@ -191,7 +236,7 @@ def stream(
         from navfuse.mavlink.plot import plot_reported_accuracy
 
         plot.parent.mkdir(parents=True, exist_ok=True)
-        fig = plot_reported_accuracy(session.accuracy_log, output_cfg.fix_type, f"navfuse stream ({profile})")
+        fig = plot_reported_accuracy(session.accuracy_log, output_cfg.fix_type, f"navfuse stream ({output_cfg.profile})")
         fig.savefig(plot, dpi=110)
     _print_summary(result)
     if plot is not None and session.accuracy_log:

@@ -188,3 +188,23 @@ def test_simulated_flight_replay_streams_from_its_truth_start_and_stays_within_3
     error_m = float(np.hypot(n - log.truth["p_ned"][i][0], e - log.truth["p_ned"][i][1]))
     assert error_m < 3.0 * last.horiz_accuracy  # dead reckoning 30 s: error and reported 1σ agree
     assert last.horiz_accuracy > gps[0].horiz_accuracy
+
+
+def test_yaml_config_sets_profile_and_rates_and_bad_values_name_the_field(tmp_path, receiver):
+    tlog = write_tlog(tmp_path / "rest.tlog", 2.0)
+    good = tmp_path / "good.yaml"
+    good.write_text("output:\n  profile: px4-aux-global\n  rates_hz: {GLOBAL_POSITION_SENSOR: 10}\n")
+    run_cli("--tlog", str(tlog), "--output", f"udpout:127.0.0.1:{receiver.port}", "--origin", ORIGIN_ARG, "--config", str(good))
+    got = [m.get_type() for m in receiver.poll(wait_s=0.2)]
+    assert got.count("GLOBAL_POSITION_SENSOR") == 20 and "GPS_INPUT" not in got
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("output:\n  fix_type: {fix3d_max_h_sigma_m: -1}\n")
+    result = CliRunner().invoke(app, ["stream", "--tlog", str(tlog), "--output", "udpout:127.0.0.1:9", "--origin", ORIGIN_ARG, "--config", str(bad)])
+    assert result.exit_code == 2 and "fix3d_max_h_sigma_m" in result.output
+
+
+def test_missing_frames_folder_is_a_clear_error(tmp_path):
+    tlog = write_tlog(tmp_path / "rest.tlog", 0.5)
+    result = CliRunner().invoke(app, ["stream", "--tlog", str(tlog), "--output", "udpout:127.0.0.1:9", "--origin", ORIGIN_ARG,
+                                      "--frames", str(tmp_path / "nope")])
+    assert result.exit_code == 2 and "nope" in result.output
