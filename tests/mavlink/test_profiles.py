@@ -248,3 +248,10 @@ def test_gps_input_yaw_in_centidegrees_when_enabled_with_north_as_36000():
     east = round_trip("GPS_INPUT", make_estimate(euler=(0.0, 0.0, math.pi / 2)), gps=GpsInputConfig(send_yaw=True))
     north = round_trip("GPS_INPUT", make_estimate(euler=(0.0, 0.0, 0.0)), gps=GpsInputConfig(send_yaw=True))
     assert (east.yaw, north.yaw) == (9000, 36000)  # 0 would mean "no yaw"
+
+
+def test_every_message_is_packed_as_mavlink_2():
+    encoder = ProfileEncoder(OutputConfig(profile="all"))
+    est = make_estimate()
+    magics = {encoder.encode(name, est).pack(SENDER)[0] for name in encoder.rates_hz}
+    assert magics == {0xFD}
