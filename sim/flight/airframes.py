@@ -28,6 +28,7 @@ from sim.flight.guidance import WaypointGuidance, wrap_angle
 from sim.flight.jsbsim_fdm import FT_M
 
 GRAVITY_MPS2 = 9.80665
+K_TURN_THROTTLE = 1.0  # measured on the default loop: AGL 179–217 m → 185–215 m, rms 7.7 → 6.6 m
 MAX_HEADING_ERROR_DEG = 30.0  # the bundled heading hold clips its error at ±30° too
 
 
@@ -49,6 +50,7 @@ class C172xController:
         self._speed_integral = 0.0
         self.kp_throttle = 0.03  # per m/s
         self.ki_throttle = 0.005  # per m
+        self.k_turn_throttle = K_TURN_THROTTLE
 
     def start(self, fdm) -> None:
         """Engine running, trimmed at the initial conditions already set, autopilot on."""
@@ -78,6 +80,8 @@ class C172xController:
         speed_error = self.speed_mps - fdm["velocities/vt-fps"] * FT_M
         self._speed_integral = float(np.clip(self._speed_integral + speed_error * self.control_period_s, -20.0, 20.0))
         throttle = self.throttle_trim + self.kp_throttle * speed_error + self.ki_throttle * self._speed_integral
+        # Banked, the wing needs 1/cos φ more lift: add the power for it before the altitude sags.
+        throttle += self.k_turn_throttle * (1.0 / max(math.cos(fdm["attitude/phi-rad"]), 0.5) - 1.0)
         fdm["fcs/throttle-cmd-norm"] = float(np.clip(throttle, 0.0, 1.0))
 
 
