@@ -46,6 +46,9 @@ from navfuse.commands import demo as _demo  # noqa: E402
 
 app.command("fuse")(_fuse.fuse)
 app.command("demo")(_demo.demo)
+from navfuse.commands import world as _world  # noqa: E402
+
+app.add_typer(_world.app, name="world")
 
 
 def main() -> None:

@@ -1,0 +1,64 @@
+"""The visual check: a sheet of drone views (RGB, depth, normals, orthorectified) at
+several altitudes and pitches beside the satellite tile of the same place."""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: (altitude AGL m, gimbal pitch from nadir deg, heading deg) of the sheet's rows
+DEFAULT_VIEWS = ((150.0, 0.0, 20.0), (220.0, 25.0, 110.0), (300.0, 45.0, 250.0))
+
+
+def preview_panels(source, target_ne=(0.0, 0.0), views=DEFAULT_VIEWS, image_px: int = 256, hfov_deg: float = 60.0,
+                   tile_size_m: float = 250.0, terrain_gsd_m: float = 0.5, attitude_error_deg: float = 1.0):
+    """Rendered panels per view: dict rows with rgb, depth, normals, ortho, ortho_err, sat (pure)."""
+    from sim.camera.model import intrinsics_from_fov, look_at_pose
+    from sim.camera.ortho import PoseError, orthorectify
+    from sim.camera.render import render_view
+    from sim.world.georef import GroundWindow
+
+    k = intrinsics_from_fov(image_px, image_px, np.radians(hfov_deg))
+    tile_win = GroundWindow.centred(source.origin, target_ne[0], target_ne[1], tile_size_m, tile_size_m / image_px)
+    sat = source.read(tile_win, "satellite").rgb
+    rows = []
+    for alt, pitch, heading in views:
+        pose = look_at_pose(target_ne, alt, np.radians(pitch), np.radians(heading), k)
+        frame = render_view(source, pose, "drone", gsd_m=terrain_gsd_m, max_range_m=900.0)
+        ortho, _ = orthorectify(frame.rgb, pose, tile_win)
+        err = PoseError(dtheta_ned_rad=(np.radians(attitude_error_deg), 0.0, 0.0))
+        ortho_err, _ = orthorectify(frame.rgb, pose, tile_win, pose_error=err)
+        rows.append({"alt": alt, "pitch": pitch, "heading": heading, "rgb": frame.rgb, "depth": frame.depth_m,
+                     "normals": frame.normal_ned, "facade_share": float(frame.facade.mean()), "ortho": ortho,
+                     "ortho_err": ortho_err, "sat": sat})
+    return rows
+
+
+def preview_figure(rows, title: str = "", attitude_error_deg: float = 1.0):
+    """A matplotlib Figure (Agg) of the panels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = ["drone RGB", "depth (m)", "normals (NED)", "orthorectified", f"ortho, {attitude_error_deg:g}° roll error", "satellite tile"]
+    fig, axes = plt.subplots(len(rows), len(cols), figsize=(2.1 * len(cols), 2.25 * len(rows)), squeeze=False)
+    for r, row in enumerate(rows):
+        depth = np.where(np.isfinite(row["depth"]), row["depth"], np.nan)
+        normals = (np.clip(row["normals"] * np.array([1, 1, -1]), -1, 1) * 0.5 + 0.5)
+        panels = [row["rgb"], depth, normals, row["ortho"], row["ortho_err"], row["sat"]]
+        for c, img in enumerate(panels):
+            ax = axes[r, c]
+            if c == 1:
+                im = ax.imshow(img, cmap="viridis")
+                fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02).ax.tick_params(labelsize=6)
+            else:
+                ax.imshow(img)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if r == 0:
+                ax.set_title(cols[c], fontsize=8)
+        axes[r, 0].set_ylabel(f"{row['alt']:.0f} m AGL\npitch {row['pitch']:.0f}°\nfacades {100 * row['facade_share']:.0f}%", fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig
