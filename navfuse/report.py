@@ -88,7 +88,7 @@ def plot_trajectory(result: "StudyResult", path: Path) -> Path:
 
 
 def _shade(ax, result: "StudyResult", t_end: float) -> None:
-    ax.axvspan(0.0, result.denied_from_s, color="tab:green", alpha=0.08, label="GNSS available")
+    ax.axvspan(0.0, result.denied_from_s, color="0.5", alpha=0.12, label="GNSS available")
     for i, (a, b) in enumerate(_dropouts(result)):
         ax.axvspan(a, min(b, t_end), color="tab:orange", alpha=0.15, label="fix dropout" if i == 0 else None)
 
@@ -142,7 +142,8 @@ def plot_nees(result: "StudyResult", path: Path) -> Path:
     ax.set_ylabel("NEES")
     ax.set_title(f"Consistency: {100 * frac:.1f}% of samples inside the band (GNSS-denied part)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_ylim(min(0.05, float(np.min(nees)) / 2) if len(nees) else 0.05, max(50.0, float(np.max(nees)) * 2) if len(nees) else 50.0)
+    ax.legend(loc="upper left", fontsize=7, ncol=5)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
