@@ -41,7 +41,7 @@ def preview(
 
     from sim.world.preview import preview_figure, preview_panels
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # shading; the march uses numba threads
     src = _source(source, path, dsm, zoom, seed, lat, lon, h)
     rows = preview_panels(src, (north, east))
     fig = preview_figure(rows, title=f"{src.describe()} — target N{north:.0f} E{east:.0f} m of ({lat:.4f}, {lon:.4f})")
@@ -110,7 +110,7 @@ def pairs(
 
     from sim.world.pairs import PairConfig, write_pairs
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # shading; the march uses numba threads
     src = _source(source, path, None, None, seed, lat, lon, 0.0)
     cfg = PairConfig(seed=seed, train_classes=train_classes, val_classes=val_classes, test_classes=test_classes,
                      test_distractors=test_distractors, frames_per_class=frames_per_class, image_px=image_px, tile_px=image_px)

@@ -45,7 +45,7 @@ def _cell_exit_dt(north, east, rn, re, north_max, east_min, gsd):
     return min(tx, ty) + 1e-3 / max(math.sqrt(rx * rx + ry * ry), 1e-9)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def cast_kernel(c, rays, dsm, gsd, north_max, east_min, clearance, level_tops, coarse_factor, h_max, h_min,
                 facade_tol, n_bisect, t_hit, t_above, facade):
     """Fill ``t_hit``, ``t_above`` (inf: no hit) and ``facade`` for every ray."""
