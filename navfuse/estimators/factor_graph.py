@@ -46,6 +46,7 @@ consistent innovations trigger a position reset to the fixes (``ResetConfig``).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -58,14 +59,26 @@ from navfuse.aiding import heading as heading_aid
 from navfuse.aiding import odometry as odo_aid
 from navfuse.aiding.gate import Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.estimators import factor_graph_factors as ff
-from navfuse.estimators.eskf import normal_gravity
 from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, fix_covariance_from_confidence
+from navfuse.estimators.eskf import normal_gravity
+from navfuse.estimators.factor_graph_factors import wrap_angle
 from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
 
-#: WGS-84 Earth rotation rate, rad/s.
+#: WGS-84 Earth rotation rate, rad/s; mean Earth radius, m (gravity tilt in the tangent frame).
 OMEGA_IE = 7.292115e-5
+EARTH_RADIUS_M = 6_371_000.0
 #: Huber threshold on the whitened fix residual (GTSAM's customary 1.345).
-HUBER_K = 1.345
+HUBER_K = 3.0
+#: iSAM2 relinearisation: threshold on the tangent-space delta, and every how many updates.
+ISAM2_RELINEARIZE_THRESHOLD = 0.5
+ISAM2_RELINEARIZE_SKIP = 1
+#: Baro (m) and heading (rad) sensor biases: one scalar per segment of this length, s,
+#: chained by random-walk factors (``EstimatorConfig.*_bias_rw_*``).
+SENSOR_BIAS_SEGMENT_S = 1.0
+SENSOR_BIAS_SYMBOL = {
+    "baro": lambda segment: (ord("z") << 56) | segment,  # gtsam.Symbol("z", segment)
+    "heading": lambda segment: (ord("h") << 56) | segment,
+}
 #: Floors of the "wide prior" used when restarting after a divergence (1σ).
 WIDE_PRIOR_SIGMA = {"p_h": 100.0, "p_d": 20.0, "v": 5.0, "theta": 0.05, "b_a": 0.1, "b_g": 0.01}
 
@@ -115,7 +128,10 @@ class FactorGraphEstimator(Estimator):
     """GTSAM fixed-lag smoother over IMU-preintegrated keyframes (see module doc).
 
     ``gravity_mps2``: gravity magnitude for preintegration, m/s² (default: normal gravity
-    at the origin, as the ESKF). With ``config.earth_rotation`` the gyro is taken to read
+    at the origin's latitude and the height given to :meth:`initialize`). Preintegration
+    takes one constant gravity vector; the position dependence (tilt toward the Earth's
+    centre, free-air change) is fed in as a specific-force correction per keyframe
+    (:meth:`_gravity_correction`) unless ``gravity_mps2`` is given (flat-Earth tests). With ``config.earth_rotation`` the gyro is taken to read
     inertial rates and GTSAM's Coriolis terms use the Earth rate in NED at the origin.
     ``update_times_s`` records the wall time of every keyframe update (smoother update +
     reading the newest keys and their marginals), s.
@@ -133,6 +149,7 @@ class FactorGraphEstimator(Estimator):
         super().__init__(origin, config or EstimatorConfig(backend="gtsam"))
         self._gtsam = gtsam
         lat0 = np.radians(origin.lat_deg)
+        self._gravity_given = gravity_mps2 is not None
         self.gravity_mps2 = float(gravity_mps2) if gravity_mps2 is not None else normal_gravity(lat0, origin.h_m)
         self._omega_ie_n = OMEGA_IE * np.array([np.cos(lat0), 0.0, -np.sin(lat0)])
         self.update_times_s: list[float] = []
@@ -162,9 +179,9 @@ class FactorGraphEstimator(Estimator):
     def _new_smoother(self):
         gtsam = self._gtsam
         isam_params = gtsam.ISAM2Params()
-        isam_params.setRelinearizeThreshold(0.01)
-        isam_params.relinearizeSkip = 1
-        isam_params.setFactorization("QR")
+        isam_params.setRelinearizeThreshold(ISAM2_RELINEARIZE_THRESHOLD)
+        isam_params.relinearizeSkip = ISAM2_RELINEARIZE_SKIP
+        isam_params.setFactorization("QR")  # Cholesky meets "indeterminant" on gyro-bias scales
         return gtsam.IncrementalFixedLagSmoother(self.config.smoother_lag_s, isam_params)
 
     @property
@@ -177,6 +194,9 @@ class FactorGraphEstimator(Estimator):
         cov = np.asarray(cov, dtype=float)
         if not fix_aid.is_valid_covariance(cov, 15):
             raise ValueError("FactorGraphEstimator.initialize: cov must be a finite, symmetric, positive-definite 15x15 matrix")
+        if not self._gravity_given:  # free-air gravity at the starting height (6e-4 m/s² per 200 m)
+            self.gravity_mps2 = normal_gravity(np.radians(self.origin.lat_deg), self.origin.h_m - float(p_ned[2]))
+            self._pim_params = self._make_pim_params()
         q = np.asarray(q_nb, dtype=float)
         q = q / np.linalg.norm(q)
         rot = gtsam.Rot3.Quaternion(q[0], q[1], q[2], q[3])
@@ -185,8 +205,12 @@ class FactorGraphEstimator(Estimator):
         self._restart(float(t), state, gtsam.imuBias.ConstantBias(), cov)
         self._initialized = True
 
-    def _restart(self, t: float, state, bias, cov_ned: np.ndarray) -> None:
-        """Fresh smoother with priors on a new keyframe at ``t`` (used by init, reset, recovery)."""
+    def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None) -> None:
+        """Fresh smoother with priors on a new keyframe at ``t`` (used by init, reset, recovery).
+
+        ``sensor_bias``: {"baro"|"heading": (mean, variance)} to carry over; None → zero
+        mean with the configured turn-on σ.
+        """
         gtsam = self._gtsam
         from gtsam.symbol_shorthand import B, V, X
 
@@ -203,8 +227,20 @@ class FactorGraphEstimator(Estimator):
         values.insert(X(k), state.pose())
         values.insert(V(k), state.velocity())
         values.insert(B(k), bias)
+        timestamps = {X(k): t, V(k): t, B(k): t}
+        self._segment = self._segment + 1 if hasattr(self, "_segment") else 0
+        if sensor_bias is None:
+            sensor_bias = {kind: (0.0, sigma0**2) for kind, (sigma0, _) in self._sensor_bias_model().items()}
+        for kind, (mean, variance) in sensor_bias.items():
+            key = SENSOR_BIAS_SYMBOL[kind](self._segment)
+            graph.add(gtsam.PriorFactorDouble(key, float(mean), gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(variance)))))
+            values.insert(key, float(mean))
+            timestamps[key] = t
         self._smoother = self._new_smoother()
-        self._smoother.update(graph, values, {X(k): t, V(k): t, B(k): t})
+        self._smoother.update(graph, values, timestamps)
+        self._sensor_bias = dict(sensor_bias)
+        self._key_segment = {k: self._segment}
+        self._t_next_segment = t + SENSOR_BIAS_SEGMENT_S
         self._key_index = k
         self._key_times = {k: t}
         self._pending: list[_Pending] = []
@@ -213,6 +249,7 @@ class FactorGraphEstimator(Estimator):
         self._omega_b = np.zeros(3)
         self._state_k, self._bias_k, self._cov_k = state, bias, 0.5 * (cov_ned + cov_ned.T)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
+        self._gravity_correction_b = self._gravity_correction(state)
         self._rejected_fix_innovations.clear()
 
     # ----------------------------------------------------------------------------------
@@ -233,7 +270,7 @@ class FactorGraphEstimator(Estimator):
         if dt <= 0.0:
             self.counters["imu_time_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
             return
-        self._pim.integrateMeasurement(f_b, omega_b, dt)
+        self._pim.integrateMeasurement(f_b + self._gravity_correction_b, omega_b, dt)
         self._t_imu = float(sample.t)
         self._omega_b = omega_b
         if self._t_imu >= self._t_next_keyframe - 0.25 * dt:
@@ -253,10 +290,12 @@ class FactorGraphEstimator(Estimator):
         values.insert(V(j), predicted.velocity())
         values.insert(B(j), self._bias_k)
         self._key_times[j] = t
+        timestamps = {X(j): t, V(j): t, B(j): t}
+        self._extend_sensor_bias(j, t, graph, values, timestamps)
         self._add_pending_factors(graph, upto=j)
         last_good = (self._state_k, self._bias_k, self._cov_k, predicted)
         try:
-            self._smoother.update(graph, values, {X(j): t, V(j): t, B(j): t})
+            self._smoother.update(graph, values, timestamps)
             self._key_index = j
             self._read_newest()
         except RuntimeError:  # IndeterminantLinearSystemException and kin
@@ -268,6 +307,29 @@ class FactorGraphEstimator(Estimator):
             self._t_next_keyframe = t + self._keyframe_dt
         self.update_times_s.append(time.perf_counter() - start)
         self._check_bounds(last_good)
+
+    def _sensor_bias_model(self) -> dict[str, tuple[float, float]]:
+        """(1σ at start, random walk per √s) of the baro (m) and heading (rad) biases."""
+        c = self.config
+        return {"baro": (c.baro_bias_sigma0_m, c.baro_bias_rw_m), "heading": (c.heading_bias_sigma0_rad, c.heading_bias_rw_rad)}
+
+    def _extend_sensor_bias(self, j: int, t: float, graph, values, timestamps) -> None:
+        """Keyframe ``j`` uses the current bias segment; a new segment every
+        ``SENSOR_BIAS_SEGMENT_S`` joins the last by a random-walk ``BetweenFactorDouble``.
+        The segment in use has its timestamp refreshed so the lag never drops it."""
+        gtsam = self._gtsam
+        if t >= self._t_next_segment:
+            previous, self._segment = self._segment, self._segment + 1
+            segment_s = t - (self._t_next_segment - SENSOR_BIAS_SEGMENT_S)
+            self._t_next_segment = t + SENSOR_BIAS_SEGMENT_S
+            for kind, (_, rw) in self._sensor_bias_model().items():
+                symbol = SENSOR_BIAS_SYMBOL[kind]
+                sigma = max(rw * np.sqrt(segment_s), 1e-9)
+                graph.add(gtsam.BetweenFactorDouble(symbol(previous), symbol(self._segment), 0.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
+                values.insert(symbol(self._segment), float(self._sensor_bias[kind][0]))
+        for kind in SENSOR_BIAS_SYMBOL:
+            timestamps[SENSOR_BIAS_SYMBOL[kind](self._segment)] = t
+        self._key_segment[j] = self._segment
 
     def _add_pending_factors(self, graph, upto: int) -> None:
         from gtsam.symbol_shorthand import V, X
@@ -281,7 +343,10 @@ class FactorGraphEstimator(Estimator):
                 self.counters[f"{item.kind}_missed_window"] += 1
                 continue
             dt = item.t - self._key_times[item.key_index]
-            graph.add(ff.make_factor(item.kind, X(item.key_index), V(item.key_index), dt, item.measurement, item.noise_model))
+            keys = [X(item.key_index), V(item.key_index)]
+            if item.kind in SENSOR_BIAS_SYMBOL:
+                keys.append(SENSOR_BIAS_SYMBOL[item.kind](self._key_segment[item.key_index]))
+            graph.add(ff.make_factor(item.kind, keys, dt, item.measurement, item.noise_model))
         self._pending = keep
 
     def _read_newest(self) -> None:
@@ -294,6 +359,26 @@ class FactorGraphEstimator(Estimator):
         self._state_k = self._gtsam.NavState(pose, velocity)
         self._cov_k = self._key_covariance(k, pose.rotation().matrix())
         self._pim.resetIntegrationAndSetBias(self._bias_k)
+        self._gravity_correction_b = self._gravity_correction(self._state_k)
+        for kind, symbol in SENSOR_BIAS_SYMBOL.items():
+            key = symbol(self._segment)
+            self._sensor_bias[kind] = (self._smoother.calculateEstimateDouble(key), float(self._smoother.marginalCovariance(key)[0, 0]))
+
+    def _gravity_correction(self, state) -> np.ndarray:
+        """Specific-force correction (body, m/s²) that turns preintegration's constant
+        ``[0, 0, g0]`` into the gravity at the keyframe's position: ``Rᵀ (g(p) − g0)``.
+
+        In the origin's tangent NED frame gravity points to the Earth's centre, tilted by
+        ``−p_ne / R_earth`` (≈ 1.5e-3 m/s² per km), and weakens with height (free-air).
+        Held constant over one keyframe interval (attitude change ≤ a few degrees there).
+        """
+        if self._gravity_given:
+            return np.zeros(3)
+        p = np.asarray(state.position(), dtype=float)
+        g = normal_gravity(np.radians(self.origin.lat_deg), self.origin.h_m - p[2])
+        g_ned = g * np.array([-p[0] / EARTH_RADIUS_M, -p[1] / EARTH_RADIUS_M, 1.0])
+        delta = g_ned - np.array([0.0, 0.0, self.gravity_mps2])
+        return state.attitude().matrix().T @ delta
 
     def _key_covariance(self, k: int, R_nb: np.ndarray) -> np.ndarray:
         from gtsam.symbol_shorthand import B, V, X
@@ -305,6 +390,7 @@ class FactorGraphEstimator(Estimator):
         oldest = self._t_imu - self.config.smoother_lag_s + self._keyframe_dt
         for k in [k for k, t in self._key_times.items() if t < oldest]:
             del self._key_times[k]
+            self._key_segment.pop(k, None)
 
     # ----------------------------------------------------------------------------------
     # divergence, resets
@@ -330,7 +416,7 @@ class FactorGraphEstimator(Estimator):
         self.reset_counter += 1
         self.events.append(EstimatorEvent(self._t_imu, "divergence", detail + "; restarted from the last good estimate"))
         state = predicted if np.all(np.isfinite(predicted.position())) else state_k
-        self._restart(self._t_imu, state, bias_k, widen_covariance(cov_k))
+        self._restart(self._t_imu, state, bias_k, widen_covariance(cov_k), self._sensor_bias)
 
     def _reset_position(self, delta_ne: np.ndarray, cov_ne: np.ndarray, kind: str, detail: str) -> None:
         """Shift the horizontal position at "now" by ``delta_ne`` (m), give it ``cov_ne``
@@ -348,7 +434,7 @@ class FactorGraphEstimator(Estimator):
         self.reset_counter += 1
         self._diverged = False
         self.events.append(EstimatorEvent(self._t_imu, kind, detail))
-        self._restart(self._t_imu, state, bias, cov)
+        self._restart(self._t_imu, state, bias, cov, self._sensor_bias)
 
     # ----------------------------------------------------------------------------------
     # prediction at a measurement time
@@ -475,7 +561,9 @@ class FactorGraphEstimator(Estimator):
         if rejection is not None:
             return rejection
         _, p_ned, v_ned, P, dt = self._state_for(index, t)
-        m = baro_aid.baro_measurement(t, float(alt_m), float(sigma_m), self.origin.h_m, p_ned, v_ned, dt)
+        bias, bias_var = self._sensor_bias["baro"]
+        m = baro_aid.baro_measurement(t, float(alt_m), float(sigma_m), self.origin.h_m + bias, p_ned, v_ned, dt)
+        m = dataclasses.replace(m, R_gate=m.R + bias_var)
         noise = self._gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_m))
         return self._gate_and_queue(m, P, index, self.config.aid_gate.probability, float(alt_m) - self.origin.h_m, noise)
 
@@ -485,7 +573,9 @@ class FactorGraphEstimator(Estimator):
         if rejection is not None:
             return rejection
         R_nb, _, _, P, _ = self._state_for(index, t)
+        bias, bias_var = self._sensor_bias["heading"]
         m = heading_aid.heading_measurement(t, float(yaw_rad), float(sigma_rad), R_nb)
+        m = dataclasses.replace(m, innovation=np.array([wrap_angle(m.y[0] - bias)]), R_gate=m.R + bias_var)
         noise = self._gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_rad))
         return self._gate_and_queue(m, P, index, self.config.aid_gate.probability, float(yaw_rad), noise)
 

@@ -99,14 +99,20 @@ def yaw_error(
 # --------------------------------------------------------------------------------------
 
 
-def _custom_error(residual_fn, dt_s, measurement, this, values, jacobians):
+def _custom_error(residual_fn, dt_s, measurement, wrap, this, values, jacobians):
     keys = this.keys()
     pose = values.atPose3(keys[0])
     v_ned = values.atVector(keys[1])
     residual, H_pose, H_vel = residual_fn(pose.rotation().matrix(), pose.translation(), v_ned, dt_s, measurement)
+    if len(keys) == 3:  # additive sensor bias (baro m, heading rad): z = h(x) + b
+        residual = residual + values.atDouble(keys[2])
+        if wrap:
+            residual = np.array([wrap_angle(residual[0])])
     if jacobians is not None:
         jacobians[0] = H_pose
         jacobians[1] = H_vel
+        if len(keys) == 3:
+            jacobians[2] = np.ones((len(residual), 1))
     return residual
 
 
@@ -118,9 +124,10 @@ RESIDUALS = {
 }
 
 
-def make_factor(kind: str, pose_key: int, vel_key: int, dt_s: float, measurement, noise_model):
-    """A ``gtsam.CustomFactor`` of ``kind`` (``fix``/``baro``/``odometry``/``heading``) on (X, V)."""
+def make_factor(kind: str, keys: list[int], dt_s: float, measurement, noise_model):
+    """A ``gtsam.CustomFactor`` of ``kind`` (``fix``/``baro``/``odometry``/``heading``) on
+    ``keys = [X, V]`` or ``[X, V, b]`` with ``b`` a scalar additive sensor bias (``z = h(x) + b``)."""
     import gtsam
 
-    error_fn = partial(_custom_error, RESIDUALS[kind], float(dt_s), measurement)
-    return gtsam.CustomFactor(noise_model, gtsam.KeyVector([pose_key, vel_key]), error_fn)
+    error_fn = partial(_custom_error, RESIDUALS[kind], float(dt_s), measurement, kind == "heading")
+    return gtsam.CustomFactor(noise_model, list(keys), error_fn)

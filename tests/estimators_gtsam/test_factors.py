@@ -52,9 +52,13 @@ def test_custom_factor_error_is_half_whitened_residual_squared():
     values = gtsam.Values()
     values.insert(1, pose)
     values.insert(2, v)
-    factor = ff.make_factor("baro", 1, 2, 0.0, 201.0, gtsam.noiseModel.Isotropic.Sigma(1, 0.5))
-    residual = -pose.translation()[2] - 201.0  # −p_d − z_up = 200 − 201
+    values.insert(3, 0.4)  # baro bias, m
+    factor = ff.make_factor("baro", [1, 2, 3], 0.0, 201.0, gtsam.noiseModel.Isotropic.Sigma(1, 0.5))
+    residual = -pose.translation()[2] + 0.4 - 201.0  # −p_d + b − z_up = 200 + 0.4 − 201
     assert abs(factor.error(values) - 0.5 * (residual / 0.5) ** 2) < 1e-9
+    linear = factor.linearize(values)
+    A, b = linear.jacobian()
+    assert np.allclose(A[0, -1], 1.0 / 0.5)  # whitened ∂r/∂b
 
 
 def test_pose_covariance_maps_body_axes_into_ned():
