@@ -68,3 +68,31 @@ def test_initialising_from_the_first_fix_without_truth_converges(turn_log):
     assert res.gnss_fixes == []
     assert err[0] > 0.5  # it did not start from the truth
     assert np.sqrt(np.mean(err[res.fused.t > 60.0] ** 2)) < 4.0
+
+
+def test_fused_navigation_is_a_simulator_navigation_source(study):
+    from sim.flight.guidance import NavigationSource
+
+    from navfuse.runner import FusedNavigation
+
+    est = create(ORIGIN, EstimatorConfig())
+    est.initialize(0.0, np.array([1.0, 2.0, -3.0]), np.array([4.0, 0.0, 0.0]), np.array([1.0, 0, 0, 0]), np.eye(15))
+    nav = FusedNavigation(est)
+    p, v = nav.position_velocity(0.0)
+    assert isinstance(nav, NavigationSource)
+    assert np.allclose(p, [1.0, 2.0, -3.0]) and np.allclose(v, [4.0, 0.0, 0.0])
+
+
+def test_fuse_command_writes_the_report_for_a_flight_log(turn_log, tmp_path):
+    from typer.testing import CliRunner
+
+    from navfuse.cli import app
+
+    log_path = turn_log.save(tmp_path / "turn.npz")
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["fuse", "--log", str(log_path), "--out", str(out), "--denied-from", "30",
+                                   "--no-odometry"])
+    assert res.exit_code == 0, res.output
+    report = json.loads((out / "report.json").read_text())
+    assert report["config"]["use_odometry"] is False and report["config"]["gnss_denied_from_s"] == 30.0
+    assert (out / "errors.png").exists()
