@@ -77,6 +77,7 @@ _LAYER_ORDER = {  # lower is painted first
     Material.PLAZA: 1,
     Material.FIELD: 1,
     Material.WATER: 2,
+    Material.ROAD: 2,
     Material.TREE: 3,
     Material.ROOF_FLAT: 4,
     Material.ROOF_PITCHED: 4,
@@ -350,12 +351,25 @@ class ProceduralCity(TileSource):
         win = self.tile_window(ti, tj)
         n = win.height
         layers = GeometryLayers(
-            material=np.full((n, n), Material.ROAD, dtype=np.uint8),
+            material=np.empty((n, n), dtype=np.uint8),
             height_m=np.zeros((n, n), dtype=np.float32),
             building_id=np.zeros((n, n), dtype=np.int32),
             object_id=np.zeros((n, n), dtype=np.int32),
         )
-        s = c.block_spacing_m
+        layers.material[:] = self.base_material
+        features = self.features_for_window(win)
+        features.sort(key=lambda f: _LAYER_ORDER[Material(f.material)])
+        for feat in features:
+            _rasterize_feature(layers, win, feat)
+        self._paint_river(layers, win)
+        return layers
+
+    #: what lies where no feature does (streets, in the procedural city)
+    base_material = Material.ROAD
+
+    def features_for_window(self, win: GroundWindow) -> list[Feature]:
+        """The features of every block that may touch ``win``."""
+        s = self.config.block_spacing_m
         i0 = int(np.floor((win.north_min_m - s) / s))
         i1 = int(np.floor((win.north_max_m + s) / s))
         j0 = int(np.floor((win.east_min_m - s) / s))
@@ -364,11 +378,7 @@ class ProceduralCity(TileSource):
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 features.extend(self._block_cache(i, j))
-        features.sort(key=lambda f: _LAYER_ORDER[Material(f.material)])
-        for feat in features:
-            _rasterize_feature(layers, win, feat)
-        self._paint_river(layers, win)
-        return layers
+        return features
 
     def _paint_river(self, layers: GeometryLayers, win: GroundWindow) -> None:
         c = self.config
