@@ -29,7 +29,8 @@ def _inputs(n: int, size: int, gen: torch.Generator) -> tuple[torch.Tensor, torc
 
 def time_query(model: MGS2Net, repeats: int, gen: torch.Generator) -> float:
     image, depth = _inputs(1, model.config.img_size_test, gen)
-    model.describe(image, depth)  # warm-up
+    for _ in range(2):  # warm-up (allocator, oneDNN kernels)
+        model.describe(image, depth)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -57,7 +58,7 @@ def time_train_step(model: MGS2Net, cfg, classes: int, repeats: int, gen: torch.
 
 def bench_preset(preset: str, args, gen: torch.Generator) -> dict:
     out: dict = {}
-    for variant in ("baseline_i", "full"):
+    for variant in args.variants:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(args.seed)
             model_cfg, train_cfg = get_preset(preset, variant)
@@ -71,6 +72,8 @@ def bench_preset(preset: str, args, gen: torch.Generator) -> dict:
             "train_batch_classes": classes, "train_batch_images": classes * (1 + train_cfg.drones_per_class),
             "train_step_s": time_train_step(model, train_cfg, classes, args.step_repeats, gen),
         }
+    if "baseline_i" not in out or "full" not in out:
+        return out
     out["full_over_baseline_i"] = {
         "ms_per_query": out["full"]["ms_per_query"] / out["baseline_i"]["ms_per_query"],
         "train_step_s": out["full"]["train_step_s"] / out["baseline_i"]["train_step_s"],
@@ -87,9 +90,11 @@ def main() -> None:
     parser.add_argument("--step-repeats", type=int, default=2)
     parser.add_argument("--batch", action="append", default=[], metavar="PRESET=CLASSES",
                         help="override a preset's classes per training batch (reported in the output)")
+    parser.add_argument("--variants", default="baseline_i,full", help="comma-separated; baseline_i is the baseline")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     args.batch_override = {k: int(v) for k, v in (b.split("=") for b in args.batch)}
+    args.variants = args.variants.split(",")
     torch.set_num_threads(args.threads)
     gen = torch.Generator().manual_seed(args.seed)
     result = {
