@@ -72,3 +72,23 @@ class CvglLocalizer:
             cov_ne=cov_ne, confidence=confidence,
             provenance=FixProvenance(source="cvgl", tile_id=keys[0][0], top1_similarity=s1, top2_similarity=s2),
         )
+
+
+def build_gallery(model, tile_items, image_size: int, depth_source=None, batch_size: int = 32,
+                  progress: bool = False) -> tuple[GalleryIndex, dict[str, TileGeoref]]:
+    """Describe georeferenced satellite tiles (:class:`~mgs2net.data.common.ViewItem` whose
+    ``X.json`` holds the tile georeference) into a gallery index keyed by class id."""
+    import json
+
+    from mgs2net.data.views import ViewDataset
+    from mgs2net.evaluate import compute_descriptors
+
+    source = depth_source if model.config.uses_depth else None
+    desc, _ = compute_descriptors(model, ViewDataset(tile_items, image_size, source), batch_size, progress, "gallery")
+    tiles = {}
+    for item in tile_items:
+        meta_path = item.path.with_suffix(".json")
+        if not meta_path.is_file():
+            raise FileNotFoundError(f"tile {item.path} has no georeference {meta_path}")
+        tiles[item.class_id] = TileGeoref.from_json(json.loads(meta_path.read_text()), str(meta_path))
+    return GalleryIndex(desc.numpy(), [i.class_id for i in tile_items]), tiles

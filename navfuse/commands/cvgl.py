@@ -172,6 +172,32 @@ def evaluate(
         out.write_text(json.dumps(payload, indent=2))
 
 
+@app.command()
+def index(
+    checkpoint: Path = typer.Option(..., help="checkpoint written by `cvgl train`"),
+    data: Path = typer.Option(..., help="simulator pair dataset root"),
+    split: str = typer.Option("test", help="split whose gallery_satellite tiles form the gallery"),
+    out: Path = typer.Option(..., help="gallery .npz (descriptors + tile keys)"),
+    threads: int = typer.Option(2),
+) -> None:
+    """Describe a split's georeferenced satellite tiles into a FAISS gallery (.npz) + tiles.json."""
+    import torch
+
+    from mgs2net.data.depth_sources import StoredDepth
+    from mgs2net.data.simulator import SimulatorPairs
+    from mgs2net.localize import build_gallery
+    from mgs2net.model.net import load_model
+
+    torch.set_num_threads(threads)
+    model = load_model(checkpoint)
+    tiles_items = SimulatorPairs(data).test_split(split).gallery_satellite
+    gallery, tiles = build_gallery(model, tiles_items, model.config.img_size_test, StoredDepth(), progress=True)
+    gallery.save(out)
+    tiles_json = out.with_suffix(".tiles.json")
+    tiles_json.write_text(json.dumps({k: vars(v) for k, v in tiles.items()}, indent=1))
+    typer.echo(f"{len(tiles)} tiles → {out}, {tiles_json}")
+
+
 def parameter_report(preset: str, variant: str = "full") -> dict:
     """Total / trainable parameter counts of a preset, by module (no pretrained weights)."""
     import logging

@@ -47,3 +47,22 @@ def test_cvgl_params_reports_counts_as_json():
     report = json.loads(res.output)[0]
     assert report["total"] == sum(m["total"] for m in report["modules"].values())
     assert report["descriptor_dim"] == 16 + 8 * 8
+
+
+def test_cvgl_index_builds_gallery_of_georeferenced_tiles(tmp_path):
+    from mgs2net.index import GalleryIndex
+
+    root = make_u1652(tmp_path / "d", n_classes=3, drones=1, distractors=1)
+    geo = {"centre": {"lat_deg": 60.0, "lon_deg": 25.0}, "gsd_m": 1.25, "width": 128, "height": 128}
+    for tile in (root / "test" / "gallery_satellite").glob("*/*.jpg"):
+        tile.with_suffix(".json").write_text(json.dumps(geo))
+    runner = CliRunner()
+    runner.invoke(app, ["cvgl", "train", "--data", str(root), "--out", str(tmp_path / "run"), "--dataset",
+                        "university1652", "--preset", "tiny", "--epochs", "1", "--batch-size", "3", "--threads", "1"])
+    res = runner.invoke(app, ["cvgl", "index", "--checkpoint", str(tmp_path / "run" / "last.pt"), "--data", str(root),
+                              "--out", str(tmp_path / "g.npz"), "--threads", "1"])
+    assert res.exit_code == 0, res.output
+    gallery = GalleryIndex.load(tmp_path / "g.npz")
+    assert gallery.keys == ["1001", "1002", "1003", "1004"]
+    tiles = json.loads((tmp_path / "g.tiles.json").read_text())
+    assert tiles["1004"]["width_m"] == 160.0
