@@ -18,7 +18,13 @@ Graph
   with a huge vertical σ: no artificial information, and the fix's NE cross-covariance
   is kept exactly.
 * Baro: altitude factor (1-D), odometry: body-frame velocity factor (3-D), heading:
-  yaw factor (1-D); each χ²-gated at ``aid_gate``.
+  yaw factor (1-D); each χ²-gated at ``aid_gate`` (checks and linearised measurement
+  models from :mod:`navfuse.aiding`, shared with the ESKF). Baro and heading carry an
+  additive sensor bias (``z = h(x) + b``): one scalar key per sensor per
+  ``SENSOR_BIAS_SEGMENT_S`` (1 s), chained by random-walk ``BetweenFactorDouble``s with
+  the ESKF's ``baro_bias_*``/``heading_bias_*`` σ; without them a 1° magnetometer bias
+  turns odometry into ~0.5 m/s of cross-track drift (measured: 7.9 m → 3.1 m horizontal
+  RMSE on the acceptance study).
 * A measurement valid at ``t`` is attached to the keyframe nearest ``t`` (past keyframes
   up to the lag for late fixes, or the next keyframe) and predicted there with the
   keyframe's velocity, ``p(t) ≈ p_k + v_k (t − t_k)``; so a fix 1 s late lands where it
@@ -237,7 +243,16 @@ class FactorGraphEstimator(Estimator):
             values.insert(key, float(mean))
             timestamps[key] = t
         self._smoother = self._new_smoother()
-        self._smoother.update(graph, values, timestamps)
+        try:
+            self._smoother.update(graph, values, timestamps)
+        except RuntimeError:  # a prior GTSAM cannot factor: retry once from the wide floors
+            self.counters["restart_prior_rejected"] += 1
+            floors = widen_covariance(np.full((15, 15), np.nan))
+            if np.allclose(cov_ned, floors):
+                raise
+            self._segment -= 1
+            self._restart(t, state, bias, floors, sensor_bias)
+            return
         self._sensor_bias = dict(sensor_bias)
         self._key_segment = {k: self._segment}
         self._t_next_segment = t + SENSOR_BIAS_SEGMENT_S
@@ -332,22 +347,39 @@ class FactorGraphEstimator(Estimator):
         self._key_segment[j] = self._segment
 
     def _add_pending_factors(self, graph, upto: int) -> None:
-        from gtsam.symbol_shorthand import V, X
+        """Factors for the queued measurements on keyframes ≤ ``upto``.
 
+        Baro samples on one keyframe (25 Hz baro, 10 Hz keyframes) become one factor at
+        their inverse-variance mean of ``z`` and ``dt`` — the same least-squares term up to
+        a constant and a negligible ``(dt_i − dt̄)²`` curvature in ``v_d`` — which keeps
+        the number of Python factors per keyframe small.
+        """
         keep: list[_Pending] = []
+        baro_groups: dict[int, list[_Pending]] = {}
         for item in self._pending:
             if item.key_index > upto:
                 keep.append(item)
-                continue
-            if item.key_index not in self._key_times:
+            elif item.key_index not in self._key_times:
                 self.counters[f"{item.kind}_missed_window"] += 1
-                continue
-            dt = item.t - self._key_times[item.key_index]
-            keys = [X(item.key_index), V(item.key_index)]
-            if item.kind in SENSOR_BIAS_SYMBOL:
-                keys.append(SENSOR_BIAS_SYMBOL[item.kind](self._key_segment[item.key_index]))
-            graph.add(ff.make_factor(item.kind, keys, dt, item.measurement, item.noise_model))
+            elif item.kind == "baro":
+                baro_groups.setdefault(item.key_index, []).append(item)
+            else:
+                self._add_factor(graph, item.kind, item.key_index, item.t, item.measurement, item.noise_model)
+        for key_index, items in baro_groups.items():
+            weights = np.array([1.0 / float(i.noise_model.sigmas()[0]) ** 2 for i in items])
+            z = float(np.dot(weights, [i.measurement for i in items]) / weights.sum())
+            t = float(np.dot(weights, [i.t for i in items]) / weights.sum())
+            noise = items[0].noise_model if len(items) == 1 else self._gtsam.noiseModel.Isotropic.Sigma(1, float(1.0 / np.sqrt(weights.sum())))
+            self._add_factor(graph, "baro", key_index, t, z, noise)
         self._pending = keep
+
+    def _add_factor(self, graph, kind: str, key_index: int, t: float, measurement, noise_model) -> None:
+        from gtsam.symbol_shorthand import V, X
+
+        keys = [X(key_index), V(key_index)]
+        if kind in SENSOR_BIAS_SYMBOL:
+            keys.append(SENSOR_BIAS_SYMBOL[kind](self._key_segment[key_index]))
+        graph.add(ff.make_factor(kind, keys, t - self._key_times[key_index], measurement, noise_model))
 
     def _read_newest(self) -> None:
         from gtsam.symbol_shorthand import B, V, X
@@ -595,6 +627,10 @@ class FactorGraphEstimator(Estimator):
     # ----------------------------------------------------------------------------------
     # output
     # ----------------------------------------------------------------------------------
+
+    def sensor_bias(self) -> dict[str, tuple[float, float]]:
+        """Current baro (m) and heading (rad) bias estimates: ``{kind: (mean, 1σ)}``."""
+        return {kind: (float(mean), float(np.sqrt(var))) for kind, (mean, var) in self._sensor_bias.items()}
 
     def estimate(self) -> NavEstimate:
         """State at the latest IMU time: last keyframe propagated through the pending preintegration."""

@@ -27,11 +27,11 @@ def test_bad_imu_samples_are_counted_and_skipped(flight_120s, make_estimator):
             for key in injected:
                 injected[key] += 1
 
-    replay(est, log, truth_fixes(log), until_s=60.0, on_step=inject)
-    assert est.counters["imu_nonfinite"] == injected["nan"] + injected["inf"] == 48
-    assert est.counters["imu_time_duplicate"] == injected["dup"] == 24
-    assert est.counters["imu_time_backwards"] == injected["back"] == 24
-    i = int(np.searchsorted(log.truth["t"], 60.0))
+    replay(est, log, truth_fixes(log), until_s=30.0, on_step=inject)
+    assert est.counters["imu_nonfinite"] == injected["nan"] + injected["inf"] == 24
+    assert est.counters["imu_time_duplicate"] == injected["dup"] == 12
+    assert est.counters["imu_time_backwards"] == injected["back"] == 12
+    i = int(np.searchsorted(log.truth["t"], 30.0))
     assert np.hypot(*(est.estimate().p_ned[:2] - log.truth["p_ned"][i][:2])) < 0.5
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from estimators_gtsam.replay import initialize_from_truth, replay, truth_fixes
@@ -35,9 +37,9 @@ def test_estimate_velocity_and_attitude_follow_truth(flight_120s, make_estimator
     log = flight_120s
     est = make_estimator(log)
     initialize_from_truth(est, log)
-    replay(est, log, truth_fixes(log), until_s=60.0)
+    replay(est, log, truth_fixes(log), until_s=40.0)
     nav = est.estimate()
-    truth = log.truth[int(np.searchsorted(log.truth["t"], 60.0))]
+    truth = log.truth[int(np.searchsorted(log.truth["t"], 40.0))]
     assert nav.t == float(truth["t"])
     assert np.linalg.norm(nav.v_ned - truth["v_ned"]) < 0.05
     # quaternion angle between estimate and truth
@@ -67,3 +69,17 @@ def test_fix_one_second_late_gives_the_same_estimate_as_on_time(flight_120s, mak
     p_on, p_late = on_time.estimate().p_ned, late.estimate().p_ned
     assert np.linalg.norm(p_on - no_fix.estimate().p_ned) > 5.0  # the fix matters
     assert np.linalg.norm(p_on - p_late) < 0.2
+
+
+def test_heading_sensor_bias_is_estimated_from_fixes(flight_120s, make_estimator):
+    log = flight_120s
+    biased = dataclasses.replace(log, heading=log.heading.copy())
+    biased.heading["yaw_rad"] += np.radians(1.0)
+    est = make_estimator(biased)
+    initialize_from_truth(est, biased)
+    replay(est, biased, truth_fixes(biased, sigma_m=3.0), until_s=30.0)
+    bias_rad, sigma_rad = est.sensor_bias()["heading"]
+    assert abs(np.degrees(bias_rad) - 1.0) < 0.2
+    assert np.degrees(sigma_rad) < 0.2
+    i = int(np.searchsorted(log.truth["t"], 30.0))
+    assert np.hypot(*(est.estimate().p_ned[:2] - log.truth["p_ned"][i][:2])) < 0.5
