@@ -24,7 +24,7 @@ def retrieval_metrics(
     gallery_desc: torch.Tensor,
     gallery_labels: torch.Tensor,
     ks: Sequence[int] = (1, 5, 10),
-    chunk: int = 1024,
+    chunk: int = 256,
 ) -> dict[str, float]:
     """``{"R@1": …, "R@5": …, "R@10": …, "R@1%": …, "AP": …}`` as fractions in [0, 1]."""
     keep = gallery_labels != -1
@@ -58,14 +58,16 @@ def retrieval_metrics(
 
 
 @torch.no_grad()
-def compute_descriptors(model, dataset, batch_size: int = 32, progress: bool = False, desc: str = "describe"):
+def compute_descriptors(
+    model, dataset, batch_size: int = 32, progress: bool = False, desc: str = "describe", workers: int = 0
+):
     """``(descriptors [N, D], labels [N])`` for a :class:`~mgs2net.data.views.ViewDataset`."""
     from torch.utils.data import DataLoader
     from tqdm import tqdm
 
     from mgs2net.data.views import collate
 
-    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate)
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate, num_workers=workers)
     descs, labels = [], []
     model.eval()
     for batch in tqdm(loader, desc=desc, disable=not progress, leave=False):
@@ -74,7 +76,9 @@ def compute_descriptors(model, dataset, batch_size: int = 32, progress: bool = F
     return torch.cat(descs), torch.cat(labels)
 
 
-def evaluate_split(model, split, image_size: int, depth_source, batch_size: int = 32, progress: bool = False) -> dict:
+def evaluate_split(
+    model, split, image_size: int, depth_source, batch_size: int = 32, progress: bool = False, workers: int = 0
+) -> dict:
     """Both directions of a :class:`~mgs2net.data.university1652.RetrievalSplit`:
     ``{"drone_to_satellite": metrics, "satellite_to_drone": metrics, "counts": …}``."""
     from mgs2net.data.views import ViewDataset
@@ -83,7 +87,7 @@ def evaluate_split(model, split, image_size: int, depth_source, batch_size: int 
     d = {}
     for name in ("query_drone", "gallery_satellite", "query_satellite", "gallery_drone"):
         d[name] = compute_descriptors(
-            model, ViewDataset(getattr(split, name), image_size, source), batch_size, progress, name
+            model, ViewDataset(getattr(split, name), image_size, source), batch_size, progress, name, workers
         )
     return {
         "drone_to_satellite": retrieval_metrics(*d["query_drone"], *d["gallery_satellite"]),

@@ -6,9 +6,11 @@ train/test split (``script/split_dataset.py`` of Reza-Zhu/SUES-200-Benchmark)::
     ROOT/Testing/<altitude>/query_drone/<class_id>/*.jpg
     ROOT/Testing/<altitude>/gallery_satellite/<class_id>/*      (all 200 satellites)
     ROOT/Testing/<altitude>/query_satellite/<class_id>/*
-    ROOT/Testing/<altitude>/gallery_drone/<class_id>/*
+    ROOT/Testing/<altitude>/gallery_drone/<class_id>/*          (all 200 locations)
 
-Altitudes 150, 200, 250, 300 m; 120 training and 80 test locations.
+Altitudes 150, 200, 250, 300 m; 120 training and 80 test locations (the benchmark's
+``split_datasets.py`` copies every location into both galleries, so the gallery holds the
+200 satellites as the protocol requires; this loader takes the folders as they are).
 """
 
 from __future__ import annotations

@@ -146,6 +146,7 @@ def evaluate(
     seed: int = typer.Option(0),
     batch_size: int = typer.Option(32),
     threads: int = typer.Option(2),
+    workers: int = typer.Option(0, help="image-loading worker processes"),
     out: Optional[Path] = typer.Option(None, help="write the metrics as JSON"),
 ) -> None:
     """Recall@1/5/10, Recall@1% and AP in both directions (University-1652 reference protocol)."""
@@ -159,7 +160,9 @@ def evaluate(
     size = model.config.img_size_test
     results = {}
     for name, test in _test_splits(dataset, data, split, [int(a) for a in altitudes.split(",")]).items():
-        results[name] = evaluate_split(model, test, size, _depth_source(relative_depth, seed), batch_size, progress=True)
+        results[name] = evaluate_split(
+            model, test, size, _depth_source(relative_depth, seed), batch_size, progress=True, workers=workers
+        )
         for direction in ("drone_to_satellite", "satellite_to_drone"):
             m = results[name][direction]
             typer.echo(
