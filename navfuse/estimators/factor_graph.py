@@ -13,8 +13,8 @@ Graph
 * Fixes: a horizontal-only factor on ``(X, V)`` (:mod:`.factor_graph_factors`), noise
   = the fix covariance inflated by its confidence
   (:func:`~navfuse.estimators.base.fix_covariance_from_confidence`), wrapped in a Huber
-  robust model (k = 1.345) — after a χ² pre-gate on the innovation against the
-  smoother's marginal covariance. A partial (2-D) factor rather than a 3-D ``GPSFactor``
+  robust model (``HUBER_K``) — after a χ² pre-gate on the innovation against the
+  smoother's marginal covariance (gate on the *reported* covariance, as the ESKF). A partial (2-D) factor rather than a 3-D ``GPSFactor``
   with a huge vertical σ: no artificial information, and the fix's NE cross-covariance
   is kept exactly.
 * Baro: altitude factor (1-D), odometry: body-frame velocity factor (3-D), heading:
@@ -73,7 +73,10 @@ from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
 #: WGS-84 Earth rotation rate, rad/s; mean Earth radius, m (gravity tilt in the tangent frame).
 OMEGA_IE = 7.292115e-5
 EARTH_RADIUS_M = 6_371_000.0
-#: Huber threshold on the whitened fix residual (GTSAM's customary 1.345).
+#: Huber threshold on the whitened fix residual. Not the customary 1.345: the χ² pre-gate
+#: already removes gross outliers, and the residual is whitened by the fix σ alone, so a
+#: low k would down-weight the good fixes that pull the state back after a dropout
+#: (measured on the acceptance study: 3.15 m RMSE at 1.345, 3.05 m at 3.0).
 HUBER_K = 3.0
 #: iSAM2 relinearisation: threshold on the tangent-space delta, and every how many updates.
 ISAM2_RELINEARIZE_THRESHOLD = 0.5
@@ -137,8 +140,9 @@ class FactorGraphEstimator(Estimator):
     at the origin's latitude and the height given to :meth:`initialize`). Preintegration
     takes one constant gravity vector; the position dependence (tilt toward the Earth's
     centre, free-air change) is fed in as a specific-force correction per keyframe
-    (:meth:`_gravity_correction`) unless ``gravity_mps2`` is given (flat-Earth tests). With ``config.earth_rotation`` the gyro is taken to read
-    inertial rates and GTSAM's Coriolis terms use the Earth rate in NED at the origin.
+    (:meth:`_gravity_correction`) unless ``gravity_mps2`` is given (flat-Earth tests).
+    With ``config.earth_rotation`` the gyro is taken to read inertial rates and GTSAM's
+    Coriolis terms use the Earth rate in NED at the origin.
     ``update_times_s`` records the wall time of every keyframe update (smoother update +
     reading the newest keys and their marginals), s.
     """
@@ -448,16 +452,18 @@ class FactorGraphEstimator(Estimator):
         self.reset_counter += 1
         self.events.append(EstimatorEvent(self._t_imu, "divergence", detail + "; restarted from the last good estimate"))
         state = predicted if np.all(np.isfinite(predicted.position())) else state_k
-        self._restart(self._t_imu, state, bias_k, widen_covariance(cov_k), self._sensor_bias)
+        sensor_bias = self._sensor_bias if np.all(np.isfinite(list(self._sensor_bias.values()))) else None
+        self._restart(self._t_imu, state, bias_k, widen_covariance(cov_k), sensor_bias)
 
     def _reset_position(self, delta_ne: np.ndarray, cov_ne: np.ndarray, kind: str, detail: str) -> None:
         """Shift the horizontal position at "now" by ``delta_ne`` (m), give it ``cov_ne``
         (m², no cross terms) and restart the smoother there; ``kind`` is the event logged.
-        After a divergence the other blocks restart from :func:`widen_covariance`."""
+        After a divergence the other blocks restart from the wide-prior floors
+        (:data:`WIDE_PRIOR_SIGMA`), as the ESKF's recovery prior."""
         nav = self.estimate()
         p = nav.p_ned.copy()
         p[:2] += delta_ne
-        cov = widen_covariance(nav.cov) if self._diverged else nav.cov.copy()
+        cov = widen_covariance(np.full((15, 15), np.nan)) if self._diverged else nav.cov.copy()
         cov[0:2, :] = 0.0
         cov[:, 0:2] = 0.0
         cov[0:2, 0:2] = cov_ne
