@@ -60,6 +60,6 @@ class ArraySource(TileSource):
         return OrthoRaster(
             window,
             resample(self.rgb, self.window, window),
-            resample(self.dsm_m, self.window, window, nearest=window.gsd_m <= self.window.gsd_m * 1.01),
+            resample(self.dsm_m, self.window, window, nearest=True),
             facade,
         )

@@ -470,7 +470,7 @@ class ProceduralCity(TileSource):
         return OrthoRaster(
             window,
             resample(rgb, native, window),
-            resample(layers.height_m, native, window, nearest=window.gsd_m <= native.gsd_m * 1.01),
+            resample(layers.height_m, native, window, nearest=True),  # keep walls as steps
             resample(facade, native, window, nearest=True),
             resample(layers.material, native, window, nearest=True),
         )

@@ -128,3 +128,20 @@ def test_stabilised_mount_ignores_roll_and_pitch_rigid_mount_follows_them():
     tilt = np.degrees(np.arccos(rigid.R_nc[2, 2]))
     assert tilt == pytest.approx(np.degrees(np.arccos(np.cos(np.radians(10)) * np.cos(np.radians(5)))), abs=1e-6)
     assert np.degrees(yaw_of(R_nb)) == pytest.approx(60.0)
+
+
+def test_camera_pose_from_flight_truth_interpolates_position_at_exposure():
+    from navfuse.records import TRUTH_DTYPE
+    from sim.camera.model import camera_pose_at
+
+    truth = np.zeros(3, dtype=TRUTH_DTYPE)
+    truth["t"] = [0.0, 0.01, 0.02]
+    truth["p_ned"] = [[0.0, 0.0, -200.0], [0.3, 0.0, -200.0], [0.6, 0.0, -200.0]]
+    truth["q_nb"] = [1.0, 0.0, 0.0, 0.0]
+    pose = camera_pose_at(truth, 0.015, CameraConfig(gimbal_pitch_deg=30.0))
+    assert pose.p_ned == pytest.approx([0.45, 0.0, -200.0])
+    assert pose.t == 0.015
+    # heading north, 30° forward of nadir: the optical axis points north and down
+    assert pose.R_nc[:, 2] == pytest.approx([np.sin(np.radians(30)), 0.0, np.cos(np.radians(30))])
+    with pytest.raises(ValueError, match="outside the truth stream"):
+        camera_pose_at(truth, 0.5, CameraConfig())

@@ -39,7 +39,7 @@ def test_gallery_is_written_with_georeference_and_reused_when_unchanged(tmp_path
     p = origin.to_ned(lat, lon, 0.0)
     assert p[:2] == pytest.approx([50.0, -50.0], abs=0.01)
     depth = np.load(tmp_path / tile["image"].replace(".jpg", ".depth.npy"))
-    assert set(np.unique(depth)) <= {cfg.h_ref_m, cfg.h_ref_m - 12.0}
+    assert set(np.unique(depth)) <= {cfg.h_ref_m, cfg.h_ref_m - 12.0}  # DSM resampled to nearest: walls stay steps
     mtime = (tmp_path / tile["image"]).stat().st_mtime_ns
     second = write_gallery(source, cfg, tmp_path)
     assert second["reused"] and (tmp_path / tile["image"]).stat().st_mtime_ns == mtime
