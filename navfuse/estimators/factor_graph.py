@@ -81,6 +81,9 @@ HUBER_K = 3.0
 #: iSAM2 relinearisation: threshold on the tangent-space delta, and every how many updates.
 ISAM2_RELINEARIZE_THRESHOLD = 0.5
 ISAM2_RELINEARIZE_SKIP = 1
+#: QR, not GTSAM's default Cholesky: with consumer-IMU gyro-bias random walks (σ ~ 1e-5 rad/s
+#: per keyframe) Cholesky throws IndeterminantLinearSystem at the first keyframe (measured).
+ISAM2_FACTORIZATION = "QR"
 #: Baro (m) and heading (rad) sensor biases: one scalar per segment of this length, s,
 #: chained by random-walk factors (``EstimatorConfig.*_bias_rw_*``).
 SENSOR_BIAS_SEGMENT_S = 1.0
@@ -191,7 +194,7 @@ class FactorGraphEstimator(Estimator):
         isam_params = gtsam.ISAM2Params()
         isam_params.setRelinearizeThreshold(ISAM2_RELINEARIZE_THRESHOLD)
         isam_params.relinearizeSkip = ISAM2_RELINEARIZE_SKIP
-        isam_params.setFactorization("QR")  # Cholesky meets "indeterminant" on gyro-bias scales
+        isam_params.setFactorization(ISAM2_FACTORIZATION)
         return gtsam.IncrementalFixedLagSmoother(self.config.smoother_lag_s, isam_params)
 
     @property

@@ -85,3 +85,27 @@ def test_position_sigma_beyond_bound_is_divergence_recovered_by_next_fix(flight_
     i = int(np.searchsorted(log.truth["t"], 30.0))
     assert abs(est.estimate().p_ned[0] - (log.truth["p_ned"][i][0] + 40.0)) < 1.0
     assert [e.kind for e in est.events] == ["divergence", "recovery"]
+
+
+def test_gtsam_indeterminant_system_is_caught_counted_and_recovered(flight_120s, make_estimator, monkeypatch):
+    """GTSAM's Cholesky (instead of the backend's QR) throws IndeterminantLinearSystem on the
+    IMU-bias scales of this graph: a real solver failure, which must never escape."""
+    import navfuse.estimators.factor_graph as factor_graph
+
+    log = flight_120s
+    monkeypatch.setattr(factor_graph, "ISAM2_FACTORIZATION", "CHOLESKY")
+    est = make_estimator(log)
+    initialize_from_truth(est, log)
+    replay(est, log, [f for f in truth_fixes(log) if f.t < 3.0], until_s=3.0)
+    assert est.counters["divergence"] >= 1
+    assert est.reset_counter == est.counters["divergence"]
+    assert est.events[0].kind == "divergence" and "solver" in est.events[0].detail
+    nav = est.estimate()
+    i = int(np.searchsorted(log.truth["t"], 3.0))
+    assert nav.t == float(log.truth["t"][i])
+    assert np.hypot(*(nav.p_ned[:2] - log.truth["p_ned"][i][:2])) < 1.0  # restarted from the last good state
+    monkeypatch.setattr(factor_graph, "ISAM2_FACTORIZATION", "QR")
+    healthy = make_estimator(log)
+    initialize_from_truth(healthy, log)
+    replay(healthy, log, until_s=3.0)
+    assert healthy.counters["divergence"] == 0
