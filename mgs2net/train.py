@@ -68,11 +68,13 @@ def training_loss(model: MGS2Net, batch: dict, cfg: TrainConfig) -> tuple[torch.
 
 def epoch_loader(split: PairSplit, model_cfg: ModelConfig, cfg: TrainConfig, epoch: int, depth: DepthSource | None):
     per_batch = cfg.batch_size * (1 + cfg.drones_per_class)
-    items = pair_batches(
-        split.drone, split.satellite, cfg.batch_size, cfg.drones_per_class,
-        np.random.default_rng([cfg.seed, epoch]),
-    )
-    dataset = ViewDataset(items, model_cfg.img_size_train, depth if model_cfg.uses_depth else None)
+    rng = np.random.default_rng([cfg.seed, epoch])
+    items = pair_batches(split.drone, split.satellite, cfg.batch_size, cfg.drones_per_class, rng)
+    turns = None
+    if cfg.rotate_satellite:
+        block = 1 + cfg.drones_per_class  # pair_batches lays out [satellite, drone, …] per class
+        turns = [int(rng.integers(4)) if i % block == 0 else 0 for i in range(len(items))]
+    dataset = ViewDataset(items, model_cfg.img_size_train, depth if model_cfg.uses_depth else None, turns)
     return DataLoader(dataset, batch_size=per_batch, shuffle=False, collate_fn=collate, drop_last=True)
 
 

@@ -15,10 +15,20 @@ from mgs2net.data.depth_sources import DepthSource, StoredDepth
 class ViewDataset(Dataset):
     """Items → ``{"image": [3,S,S], "depth": [1,S,S] (if depth_source), "label": int}``."""
 
-    def __init__(self, items: Sequence[ViewItem], image_size: int, depth_source: DepthSource | None = StoredDepth()):
+    def __init__(
+        self,
+        items: Sequence[ViewItem],
+        image_size: int,
+        depth_source: DepthSource | None = StoredDepth(),
+        quarter_turns: Sequence[int] | None = None,
+    ):
+        """``quarter_turns[i]``: rotate item i (image and depth together) by that many 90° turns."""
         self.items = list(items)
         self.image_size = image_size
         self.depth_source = depth_source
+        if quarter_turns is not None and len(quarter_turns) != len(self.items):
+            raise ValueError(f"{len(quarter_turns)} quarter_turns for {len(self.items)} items")
+        self.quarter_turns = list(quarter_turns) if quarter_turns is not None else None
 
     def __len__(self) -> int:
         return len(self.items)
@@ -28,6 +38,11 @@ class ViewDataset(Dataset):
         sample = {"image": load_image(item.path, self.image_size), "label": item.label}
         if self.depth_source is not None:
             sample["depth"] = resize_depth(self.depth_source(item.path, index), self.image_size)
+        k = self.quarter_turns[index] if self.quarter_turns is not None else 0
+        if k:
+            sample["image"] = torch.rot90(sample["image"], k, dims=(1, 2))
+            if "depth" in sample:
+                sample["depth"] = torch.rot90(sample["depth"], k, dims=(1, 2))
         return sample
 
 

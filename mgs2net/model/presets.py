@@ -87,6 +87,9 @@ class TrainConfig(BaseModel):
     ms_base: float = 0.0
     miner_epsilon: float = 0.1
     seed: int = 0
+    rotate_satellite: bool = False
+    """Augmentation (not in the paper, off in its preset): rotate each training satellite
+    tile (image + depth) by a random multiple of 90°, for drone views of any heading."""
     threads: int = Field(2, gt=0)
     """torch intra-op threads. On a shared 2-core machine 1 can be ~10x faster than 2
     (OpenMP threads spinning against other processes)."""

@@ -94,6 +94,7 @@ def train(
     weights: Optional[Path] = typer.Option(None, help="local backbone weights file (DINOv2 .pth / timm file)"),
     relative_depth: bool = typer.Option(False, help="degrade stored depth to affine-ambiguous noisy depth"),
     seed: int = typer.Option(0),
+    rotate_satellite: bool = typer.Option(False, help="augment: random 90° turns of training satellite tiles"),
     threads: Optional[int] = typer.Option(None, help="torch threads (1 is often fastest on a shared CPU)"),
     resume: bool = typer.Option(False, help="continue from OUT/last.pt"),
     stop_after_epochs: Optional[int] = typer.Option(None, help="end this call after N epochs (resume later)"),
@@ -108,7 +109,7 @@ def train(
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     model_cfg, train_cfg = get_preset(preset, variant.value)
     updates = {k: v for k, v in dict(epochs=epochs, batch_size=batch_size, threads=threads).items() if v is not None}
-    train_cfg = train_cfg.model_copy(update=dict(seed=seed, **updates))
+    train_cfg = train_cfg.model_copy(update=dict(seed=seed, rotate_satellite=rotate_satellite, **updates))
     train_cfg = type(train_cfg).model_validate(train_cfg.model_dump())
     split = _train_split(dataset, data, altitude)
     depth = _depth_source(relative_depth, seed)

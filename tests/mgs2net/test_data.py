@@ -133,3 +133,11 @@ def test_pair_batches_give_each_class_its_satellite_and_drones(u1652_root):
     assert first[0].path.parent.parent.name == "satellite" and {i.class_id for i in first} == {first[0].class_id}
     again = pair_batches(split.drone, split.satellite, 4, 2, np.random.default_rng(0))
     assert [i.path for i in flat] == [i.path for i in again]
+
+
+def test_quarter_turns_rotate_image_and_depth_together(u1652_root):
+    item = University1652(u1652_root).train_split().satellite["0001"][0]
+    plain = ViewDataset([item], 32)[0]
+    turned = ViewDataset([item], 32, quarter_turns=[1])[0]
+    assert torch.equal(turned["image"], torch.rot90(plain["image"], 1, dims=(1, 2)))
+    assert torch.equal(turned["depth"], torch.rot90(plain["depth"], 1, dims=(1, 2)))
