@@ -25,8 +25,10 @@ def retrieval_metrics(
     gallery_labels: torch.Tensor,
     ks: Sequence[int] = (1, 5, 10),
     chunk: int = 256,
-) -> dict[str, float]:
-    """``{"R@1": …, "R@5": …, "R@10": …, "R@1%": …, "AP": …}`` as fractions in [0, 1]."""
+    cmc_up_to: int = 0,
+) -> dict:
+    """``{"R@1": …, "R@5": …, "R@10": …, "R@1%": …, "AP": …}`` as fractions in [0, 1]; with
+    ``cmc_up_to`` = n also ``"CMC"``: [R@1, …, R@n]."""
     keep = gallery_labels != -1
     gallery_desc, gallery_labels = gallery_desc[keep], gallery_labels[keep]
     n_gallery = len(gallery_labels)
@@ -35,6 +37,8 @@ def retrieval_metrics(
     cmc_hits = torch.zeros(len(cols), dtype=torch.float64)
     ap_sum = 0.0
     cols_t = torch.tensor(cols)
+    n_cmc = min(cmc_up_to, n_gallery)
+    first_hits = torch.zeros(n_cmc + 1, dtype=torch.float64)
     positions = torch.arange(n_gallery, dtype=torch.float64)
     for start in range(0, len(query_labels), chunk):
         q = query_desc[start : start + chunk]
@@ -45,6 +49,8 @@ def retrieval_metrics(
         n_good = good.sum(dim=1)
         first = torch.where(n_good > 0, good.argmax(dim=1), torch.full_like(ql, n_gallery))
         cmc_hits += (first.unsqueeze(1) <= cols_t.unsqueeze(0)).sum(dim=0).to(torch.float64)
+        if n_cmc:
+            first_hits += torch.bincount(first.clamp(max=n_cmc), minlength=n_cmc + 1)[: n_cmc + 1].to(torch.float64)
         cum = good.cumsum(dim=1)  # i+1 at true matches
         precision = cum / (positions + 1)
         old = torch.where(positions > 0, (cum - 1) / positions.clamp_min(1), torch.ones_like(cum))
@@ -54,6 +60,8 @@ def retrieval_metrics(
     out = {f"R@{k}": float(cmc_hits[cols.index(k - 1)]) / n_query for k in ks if k <= n_gallery}
     out["R@1%"] = float(cmc_hits[cols.index(one_percent)]) / n_query
     out["AP"] = ap_sum / n_query
+    if n_cmc:
+        out["CMC"] = (first_hits[:n_cmc].cumsum(0) / n_query).tolist()
     return out
 
 
@@ -76,8 +84,33 @@ def compute_descriptors(
     return torch.cat(descs), torch.cat(labels)
 
 
+def plot_cmc(results: dict, out_png, title: str = "") -> None:
+    """Recall@K curves of :func:`evaluate_split` results (``{name: result}``) to a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for name, result in results.items():
+        for direction, style in (("drone_to_satellite", "-"), ("satellite_to_drone", "--")):
+            cmc = result[direction].get("CMC")
+            if cmc:
+                ax.plot(range(1, len(cmc) + 1), [100 * c for c in cmc], style, label=f"{name} {direction}")
+    ax.set_xlabel("K")
+    ax.set_ylabel("Recall@K (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=120)
+    plt.close(fig)
+
+
 def evaluate_split(
-    model, split, image_size: int, depth_source, batch_size: int = 32, progress: bool = False, workers: int = 0
+    model, split, image_size: int, depth_source, batch_size: int = 32, progress: bool = False, workers: int = 0,
+    cmc_up_to: int = 0,
 ) -> dict:
     """Both directions of a :class:`~mgs2net.data.university1652.RetrievalSplit`:
     ``{"drone_to_satellite": metrics, "satellite_to_drone": metrics, "counts": …}``."""
@@ -90,7 +123,7 @@ def evaluate_split(
             model, ViewDataset(getattr(split, name), image_size, source), batch_size, progress, name, workers
         )
     return {
-        "drone_to_satellite": retrieval_metrics(*d["query_drone"], *d["gallery_satellite"]),
-        "satellite_to_drone": retrieval_metrics(*d["query_satellite"], *d["gallery_drone"]),
+        "drone_to_satellite": retrieval_metrics(*d["query_drone"], *d["gallery_satellite"], cmc_up_to=cmc_up_to),
+        "satellite_to_drone": retrieval_metrics(*d["query_satellite"], *d["gallery_drone"], cmc_up_to=cmc_up_to),
         "counts": {name: len(getattr(split, name)) for name in d},
     }

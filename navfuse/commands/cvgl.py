@@ -149,6 +149,7 @@ def evaluate(
     threads: int = typer.Option(2),
     workers: int = typer.Option(0, help="image-loading worker processes"),
     out: Optional[Path] = typer.Option(None, help="write the metrics as JSON"),
+    plot: Optional[Path] = typer.Option(None, help="write Recall@K curves (K ≤ 50) as PNG"),
 ) -> None:
     """Recall@1/5/10, Recall@1% and AP in both directions (University-1652 reference protocol)."""
     import torch
@@ -162,7 +163,8 @@ def evaluate(
     results = {}
     for name, test in _test_splits(dataset, data, split, [int(a) for a in altitudes.split(",")]).items():
         results[name] = evaluate_split(
-            model, test, size, _depth_source(relative_depth, seed), batch_size, progress=True, workers=workers
+            model, test, size, _depth_source(relative_depth, seed), batch_size, progress=True, workers=workers,
+            cmc_up_to=50 if plot else 0,
         )
         for direction in ("drone_to_satellite", "satellite_to_drone"):
             m = results[name][direction]
@@ -174,6 +176,10 @@ def evaluate(
                "image_size": size, "results": results}
     if out:
         out.write_text(json.dumps(payload, indent=2))
+    if plot:
+        from mgs2net.evaluate import plot_cmc
+
+        plot_cmc(results, plot, f"{model.config.preset}/{model.config.variant} {checkpoint.parent.name}")
 
 
 @app.command()

@@ -23,8 +23,9 @@ def test_cvgl_train_then_eval_writes_checkpoint_plot_and_metrics(tmp_path):
     assert (run / "last.pt").is_file() and (run / "loss.png").is_file()
     res = runner.invoke(app, ["cvgl", "eval", "--checkpoint", str(run / "last.pt"), "--data", str(root),
                               "--dataset", "university1652", "--preset", "tiny", "--threads", "1",
-                              "--out", str(tmp_path / "m.json")])
+                              "--out", str(tmp_path / "m.json"), "--plot", str(tmp_path / "cmc.png")])
     assert res.exit_code == 0, res.output
+    assert (tmp_path / "cmc.png").stat().st_size > 1000
     metrics = json.loads((tmp_path / "m.json").read_text())["results"]["test"]
     assert metrics["counts"]["gallery_satellite"] == 5
     assert 0.0 <= metrics["drone_to_satellite"]["AP"] <= 1.0

@@ -66,3 +66,12 @@ def test_chunked_evaluation_equals_single_pass():
     ql, gl = torch.randint(0, 10, (37,), generator=g), torch.randint(0, 12, (50,), generator=g)
     chunked, single = retrieval_metrics(q, ql, gal, gl, chunk=4), retrieval_metrics(q, ql, gal, gl, chunk=1000)
     assert chunked == pytest.approx(single, abs=1e-12)
+
+
+def test_cmc_curve_is_cumulative_first_hit_fraction():
+    gallery = torch.eye(3)
+    q = torch.tensor([[0.9, 0.5, 0.1], [0.5, 0.9, 0.1], [0.1, 0.5, 0.9]])
+    # gallery labels [0, 2, 1]; first true match at ranks 0, 1 and 0
+    m = retrieval_metrics(q, torch.tensor([0, 0, 1]), gallery, torch.tensor([0, 2, 1]), ks=(1,), cmc_up_to=3)
+    assert m["CMC"] == pytest.approx([2 / 3, 1.0, 1.0])
+    assert m["R@1"] == pytest.approx(2 / 3)
