@@ -101,7 +101,17 @@ def train(
         raise ValueError(f"training split has {len(split.drone)} classes, fewer than batch_size={cfg.batch_size}")
     depth_source = depth_source or StoredDepth()
     ckpt_path = out_dir / "last.pt"
+    previous_threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
+    try:
+        return _run(model_cfg, cfg, split, out_dir, ckpt_path, depth_source, pretrained_file, resume, progress,
+                    on_epoch_end, stop_after_epochs)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _run(model_cfg, cfg, split, out_dir, ckpt_path, depth_source, pretrained_file, resume, progress,
+         on_epoch_end, stop_after_epochs) -> TrainResult:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         model = MGS2Net(model_cfg, pretrained_file)

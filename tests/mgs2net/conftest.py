@@ -10,9 +10,16 @@ import pytest
 import torch
 from PIL import Image
 
-# One intra-op thread: the suite shares 2 cores with other work, and 2 spinning OpenMP
-# threads per process make small models ~10x slower there.
-torch.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One intra-op thread for these tests (restored after each): the suite shares 2 cores
+    with other work, and 2 spinning OpenMP threads make small models ~10x slower there."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
 
 
 def _scene(rng: np.random.Generator, size: int) -> tuple[np.ndarray, np.ndarray]:
