@@ -114,3 +114,80 @@ def cast_kernel(c, rays, dsm, gsd, north_max, east_min, clearance, level_tops, c
                 tb = t_cross
             t_hit[i] = tb
         t_above[i] = ta
+
+
+@njit(cache=True, inline="always")
+def _frac(x):
+    return x - math.floor(x)
+
+
+@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+def shade_kernel(c, rays, t_hit, facade, dsm, rgb, facade_rgb, has_facade, normals, gsd, north_max, east_min, sun_ned,
+                 sky, floor_h, bay_w, out_rgb, out_normal):
+    """Colour and normal of every ray's hit — the same rules as ``render._shade`` (torch)."""
+    n = rays.shape[0]
+    h_px, w_px = dsm.shape
+    for i in prange(n):
+        t = t_hit[i]
+        out_normal[i, 0] = 0.0
+        out_normal[i, 1] = 0.0
+        out_normal[i, 2] = 0.0
+        if not math.isfinite(t):
+            for k in range(3):
+                out_rgb[i, k] = sky[k]
+            continue
+        rn, re, rd = rays[i, 0], rays[i, 1], rays[i, 2]
+        pn = c[0] + t * rn
+        pe = c[1] + t * re
+        pd = c[2] + t * rd
+        if not facade[i]:
+            x = (pe - east_min) / gsd - 0.5
+            y = (north_max - pn) / gsd - 0.5
+            x0 = int(math.floor(x))
+            y0 = int(math.floor(y))
+            fx = x - x0
+            fy = y - y0
+            xa = min(max(x0, 0), w_px - 1)
+            xb = min(max(x0 + 1, 0), w_px - 1)
+            ya = min(max(y0, 0), h_px - 1)
+            yb = min(max(y0 + 1, 0), h_px - 1)
+            for k in range(3):
+                top = rgb[ya, xa, k] * (1 - fx) + rgb[ya, xb, k] * fx
+                bottom = rgb[yb, xa, k] * (1 - fx) + rgb[yb, xb, k] * fx
+                out_rgb[i, k] = top * (1 - fy) + bottom * fy
+            col = min(max(int(math.floor((pe - east_min) / gsd)), 0), w_px - 1)
+            row = min(max(int(math.floor((north_max - pn) / gsd)), 0), h_px - 1)
+            for k in range(3):
+                out_normal[i, k] = normals[row, col, k]
+            continue
+        hz = max(math.sqrt(rn * rn + re * re), 1e-6)
+        step = 0.25 * gsd / hz
+        col_b = min(max(int(math.floor((pe + step * re - east_min) / gsd)), 0), w_px - 1)
+        row_b = min(max(int(math.floor((north_max - pn - step * rn) / gsd)), 0), h_px - 1)
+        col_a = min(max(int(math.floor((pe - step * re - east_min) / gsd)), 0), w_px - 1)
+        row_a = min(max(int(math.floor((north_max - pn + step * rn) / gsd)), 0), h_px - 1)
+        col_changed = col_a != col_b
+        nn = 0.0
+        ne = 0.0
+        if col_changed:
+            ne = -1.0 if re > 0 else (1.0 if re < 0 else 0.0)
+        else:
+            nn = -1.0 if rn > 0 else (1.0 if rn < 0 else 0.0)
+        norm = max(math.sqrt(nn * nn + ne * ne), 1e-6)
+        nn /= norm
+        ne /= norm
+        out_normal[i, 0] = nn
+        out_normal[i, 1] = ne
+        walled = has_facade[row_b, col_b]
+        z = -pd - dsm[row_a, col_a]
+        along = pn if col_changed else pe
+        ff = _frac(z / floor_h)
+        bf = _frac(along / bay_w)
+        window = walled and ff > 0.3 and ff < 0.78 and bf > 0.2 and bf < 0.8 and z > 1.0
+        lambert = max(0.0, -(nn * sun_ned[0] + ne * sun_ned[1]))
+        gain = 0.55 + 0.6 * lambert
+        glass = (0.22, 0.27, 0.33)
+        for k in range(3):
+            base = facade_rgb[row_b, col_b, k] if walled else rgb[row_b, col_b, k]
+            colour = 0.75 * glass[k] + 0.25 * base if window else base
+            out_rgb[i, k] = colour * gain

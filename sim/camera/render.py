@@ -68,11 +68,15 @@ class Terrain:
         self.dsm_flat = self.dsm.reshape(-1)
         self.h_max = float(dsm.max())
         self.h_min = float(dsm.min())
-        self.rgb_flat = torch.from_numpy(raster.rgb.reshape(-1, 3).astype(np.float32) / 255.0)
+        self.rgb_np = raster.rgb.astype(np.float32) / 255.0
+        self.rgb_flat = torch.from_numpy(self.rgb_np.reshape(-1, 3))
         facade = raster.facade_rgb if raster.facade_rgb is not None else np.zeros_like(raster.rgb)
-        self.facade_flat = torch.from_numpy(facade.reshape(-1, 3).astype(np.float32) / 255.0)
-        self.has_facade = torch.from_numpy((facade.reshape(-1, 3).max(axis=1) > 0))
-        self.normal_flat = torch.from_numpy(_dsm_normals(dsm, self.gsd).reshape(-1, 3))
+        self.facade_np = facade.astype(np.float32) / 255.0
+        self.facade_flat = torch.from_numpy(self.facade_np.reshape(-1, 3))
+        self.has_facade_np = facade.max(axis=2) > 0
+        self.has_facade = torch.from_numpy(self.has_facade_np.reshape(-1))
+        self.normal_np = _dsm_normals(dsm, self.gsd)
+        self.normal_flat = torch.from_numpy(self.normal_np.reshape(-1, 3))
         self.coarse_factor = int(coarse_factor)
         self._build_clearance(dsm)
         sun = np.asarray(sun_ned, dtype=np.float32)
@@ -180,14 +184,43 @@ def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, 
     ``backend`` picks the march (see :func:`cast`)."""
     import torch
 
+    from sim.camera.model import pixel_rays_ned
+
     k = pose.intrinsics
-    v, u = torch.meshgrid(torch.arange(k.height, dtype=torch.float32), torch.arange(k.width, dtype=torch.float32), indexing="ij")
-    rays_c = torch.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, torch.ones_like(u)], dim=-1).reshape(-1, 3)
-    R_nc = torch.from_numpy(np.asarray(pose.R_nc, dtype=np.float32))
-    rays = rays_c @ R_nc.T
-    c = torch.from_numpy(np.asarray(pose.p_ned, dtype=np.float32))
+    rays_np = np.ascontiguousarray(pixel_rays_ned(pose).reshape(-1, 3))
+    c_np = np.asarray(pose.p_ned, dtype=np.float64)
+    if backend == "auto":
+        backend = "numba" if _numba_available() else "torch"
+    if backend == "numba":
+        t_hit, facade, _ = _cast_numba_np(terrain, c_np, rays_np, bisection_steps, facade_tolerance_m)
+        return _shade_numba(terrain, c_np, rays_np, t_hit, facade, k, sky_rgb)
+    rays = torch.from_numpy(rays_np.astype(np.float32))
+    c = torch.from_numpy(c_np.astype(np.float32))
     t_hit, facade, ta = cast(terrain, c, rays, bisection_steps, facade_tolerance_m, backend)
     return _shade(terrain, c, rays, t_hit, facade, ta, k, sky_rgb)
+
+
+def _shade_numba(terrain: Terrain, c, rays, t_hit, facade, k, sky_rgb) -> RenderResult:
+    from sim.camera._cast_numba import shade_kernel
+
+    n = rays.shape[0]
+    out_rgb = np.empty((n, 3), np.float32)
+    out_normal = np.empty((n, 3), np.float32)
+    t_np = np.asarray(t_hit, dtype=np.float64)
+    facade = np.asarray(facade)
+    shade_kernel(
+        c, rays, t_np, facade, terrain.dsm_np,
+        terrain.rgb_np, terrain.facade_np, terrain.has_facade_np, terrain.normal_np, terrain.gsd, terrain.north_max,
+        terrain.east_min, terrain.sun_ned.numpy().astype(np.float64), np.asarray(sky_rgb, np.float64), FLOOR_HEIGHT_M,
+        BAY_WIDTH_M, out_rgb, out_normal,
+    )
+    h, w = k.height, k.width
+    return RenderResult(
+        rgb=(np.clip(out_rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).reshape(h, w, 3),
+        depth_m=np.where(np.isfinite(t_np), t_np, np.inf).astype(np.float32).reshape(h, w),
+        normal_ned=out_normal.reshape(h, w, 3),
+        facade=facade.reshape(h, w),
+    )
 
 
 def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, backend: str = "auto"):
@@ -220,19 +253,26 @@ def cast_numba(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tole
     """:func:`cast` through the compiled kernel of :mod:`sim.camera._cast_numba`."""
     import torch
 
+    t_hit, facade, t_above = _cast_numba_np(
+        terrain, c.detach().cpu().numpy().astype(np.float64), rays.detach().cpu().numpy().astype(np.float64),
+        bisection_steps, facade_tolerance_m,
+    )
+    return torch.from_numpy(t_hit.astype(np.float32)), torch.from_numpy(facade), torch.from_numpy(t_above.astype(np.float32))
+
+
+def _cast_numba_np(terrain: Terrain, c: np.ndarray, rays: np.ndarray, bisection_steps: int, facade_tolerance_m: float):
     from sim.camera._cast_numba import cast_kernel
 
-    rays_np = rays.detach().cpu().numpy().astype(np.float64)
-    n = rays_np.shape[0]
+    n = rays.shape[0]
     t_hit = np.empty(n, np.float64)
     t_above = np.empty(n, np.float64)
     facade = np.empty(n, np.bool_)
     cast_kernel(
-        c.detach().cpu().numpy().astype(np.float64), rays_np, terrain.dsm_np, terrain.gsd, terrain.north_max,
+        c, np.ascontiguousarray(rays, dtype=np.float64), terrain.dsm_np, terrain.gsd, terrain.north_max,
         terrain.east_min, terrain.clearance_np, terrain.level_tops_np, terrain.coarse_factor, terrain.h_max,
         terrain.h_min, float(facade_tolerance_m), int(bisection_steps), t_hit, t_above, facade,
     )
-    return torch.from_numpy(t_hit.astype(np.float32)), torch.from_numpy(facade), torch.from_numpy(t_above.astype(np.float32))
+    return t_hit, facade, t_above
 
 
 def cast_torch(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, max_iterations: int = 4000):

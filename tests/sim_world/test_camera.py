@@ -145,3 +145,15 @@ def test_camera_pose_from_flight_truth_interpolates_position_at_exposure():
     assert pose.R_nc[:, 2] == pytest.approx([np.sin(np.radians(30)), 0.0, np.cos(np.radians(30))])
     with pytest.raises(ValueError, match="outside the truth stream"):
         camera_pose_at(truth, 0.5, CameraConfig())
+
+
+def test_numba_and_torch_renderers_give_the_same_frame(origin, make_tower_world):
+    source = make_tower_world(origin)
+    k = intrinsics_from_fov(96, 96, np.radians(60))
+    pose = look_at_pose((10.0, 5.0), 180.0, np.radians(40), np.radians(20), k)
+    terrain = Terrain(source.read(view_window(pose, origin, 0.5, max_range_m=200)))
+    a = render(terrain, pose, backend="numba")
+    b = render(terrain, pose, backend="torch")
+    assert np.mean(a.facade == b.facade) > 0.999
+    assert np.max(np.abs(a.depth_m - b.depth_m)) < 0.05  # m (float32 vs float64 rays)
+    assert np.mean(np.abs(a.rgb.astype(float) - b.rgb.astype(float))) < 0.5  # DN
