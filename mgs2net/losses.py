@@ -2,10 +2,9 @@
 
 ``L_total = L_MS + λ_geo · L_SGC`` (paper Eq. 15; λ_geo = 1.0, ξ = 0.5).
 
-The Multi-Similarity loss and miner are written out here (vectorised, on the cosine
-similarity of unit descriptors) with the settings MixVPR and SALAD use from
-pytorch-metric-learning (α = 1, β = 50, base = 0, miner ε = 0.1); the tests check them
-against the library on the same batch.
+The Multi-Similarity loss and miner are pytorch-metric-learning's, with the settings
+MixVPR and SALAD use (α = 1, β = 50, base = 0, ``DotProductSimilarity``; miner ε = 0.1,
+``CosineSimilarity``); the tests check them against the formula written out by hand.
 
 SGC per-image thresholds (the paper says only "dynamically computed"): over the
 M_geo values of one image, ``τ_high = mean + 0.5·std`` and ``τ_low = mean − 0.5·std``.
@@ -16,32 +15,21 @@ structural contrast and is left out; L_SGC is the mean over the remaining images
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import torch
-from torch.nn import functional as F
 
 
-def multi_similarity_mine(
-    sim: torch.Tensor, labels: torch.Tensor, epsilon: float = 0.1
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """MS miner masks ``(hard_pos, hard_neg)`` ``[N, N]`` for a similarity matrix.
+@lru_cache(maxsize=8)
+def _ms_loss_and_miner(alpha: float, beta: float, base: float, epsilon: float):
+    """pytorch-metric-learning's loss and miner, configured as MixVPR and SALAD use them."""
+    from pytorch_metric_learning.distances import CosineSimilarity, DotProductSimilarity
+    from pytorch_metric_learning.losses import MultiSimilarityLoss
+    from pytorch_metric_learning.miners import MultiSimilarityMiner
 
-    A positive (a, p) is kept if ``S_ap − ε < max_n S_an``; a negative (a, n) if
-    ``S_an + ε > min_p S_ap`` (self-pairs excluded).
-    """
-    same = labels.unsqueeze(0) == labels.unsqueeze(1)
-    eye = torch.eye(len(labels), dtype=torch.bool, device=sim.device)
-    pos = same & ~eye
-    neg = ~same
-    max_neg = sim.masked_fill(~neg, float("-inf")).max(dim=1, keepdim=True).values
-    min_pos = sim.masked_fill(~pos, float("inf")).min(dim=1, keepdim=True).values
-    return pos & (sim - epsilon < max_neg), neg & (sim + epsilon > min_pos)
-
-
-def _log1p_sum_exp(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Row-wise ``log(1 + Σ_mask exp(x))`` (0 for rows with an empty mask)."""
-    x = x.masked_fill(~mask, float("-inf"))
-    zeros = torch.zeros(x.shape[0], 1, dtype=x.dtype, device=x.device)
-    return torch.logsumexp(torch.cat([zeros, x], dim=1), dim=1)
+    loss = MultiSimilarityLoss(alpha=alpha, beta=beta, base=base, distance=DotProductSimilarity())
+    miner = MultiSimilarityMiner(epsilon=epsilon, distance=CosineSimilarity())
+    return loss, miner
 
 
 def multi_similarity_loss(
@@ -52,16 +40,14 @@ def multi_similarity_loss(
     base: float = 0.0,
     epsilon: float = 0.1,
 ) -> torch.Tensor:
-    """Mean over anchors of ``1/α·log(1+Σ_P e^{−α(S−base)}) + 1/β·log(1+Σ_N e^{β(S−base)})``
-    on the mined pairs. Like the library's ``DotProductSimilarity`` (normalize_embeddings
-    defaults to True) the descriptors are L2-normalised first — a no-op on values for unit
-    descriptors, and it gives the library's gradient exactly."""
-    descriptors = F.normalize(descriptors, dim=1)
-    sim = descriptors @ descriptors.T
-    hard_pos, hard_neg = multi_similarity_mine(sim.detach(), labels, epsilon)
-    pos_loss = _log1p_sum_exp(-alpha * (sim - base), hard_pos) / alpha
-    neg_loss = _log1p_sum_exp(beta * (sim - base), hard_neg) / beta
-    return (pos_loss + neg_loss).mean()
+    """Multi-Similarity loss on the pairs its miner keeps (pytorch-metric-learning).
+
+    Mean over anchors of ``1/α·log(1+Σ_P e^{−α(S−base)}) + 1/β·log(1+Σ_N e^{β(S−base)})``
+    with S the dot product of the (L2-normalised) descriptors; the miner keeps a
+    positive if ``S_ap − ε < max_n S_an`` and a negative if ``S_an + ε > min_p S_ap``.
+    """
+    loss, miner = _ms_loss_and_miner(float(alpha), float(beta), float(base), float(epsilon))
+    return loss(descriptors, labels, miner(descriptors, labels))
 
 
 def sgc_activations(f_tilde_a: torch.Tensor, m_geo: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -1,36 +1,56 @@
-"""Multi-Similarity against pytorch-metric-learning; SGC hinge behaviour."""
+"""Multi-Similarity (library-backed) against the formula written out by hand; SGC hinge behaviour."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from pytorch_metric_learning.distances import CosineSimilarity, DotProductSimilarity
-from pytorch_metric_learning.losses import MultiSimilarityLoss
-from pytorch_metric_learning.miners import MultiSimilarityMiner
 
 from mgs2net.losses import multi_similarity_loss, sgc_activations, sgc_loss
 
 
+def _reference_multi_similarity(desc, labels, alpha=1.0, beta=50.0, base=0.0, epsilon=0.1):
+    """Wang et al. (CVPR 2019) Multi-Similarity loss with its miner, written out by hand."""
+    desc = torch.nn.functional.normalize(desc, dim=1)
+    sim = desc @ desc.T
+    n = len(labels)
+    total = desc.new_zeros(())
+    for a in range(n):
+        pos = [p for p in range(n) if p != a and labels[p] == labels[a]]
+        neg = [q for q in range(n) if labels[q] != labels[a]]
+        if not pos or not neg:
+            continue
+        s = sim[a].detach()
+        max_neg, min_pos = max(s[q] for q in neg), min(s[p] for p in pos)
+        hard_pos = [p for p in pos if s[p] - epsilon < max_neg]
+        hard_neg = [q for q in neg if s[q] + epsilon > min_pos]
+        term = desc.new_zeros(())
+        if hard_pos:
+            term = term + torch.log1p(torch.exp(-alpha * (sim[a, hard_pos] - base)).sum()) / alpha
+        if hard_neg:
+            term = term + torch.log1p(torch.exp(beta * (sim[a, hard_neg] - base)).sum()) / beta
+        total = total + term
+    return total / n
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_multi_similarity_loss_equals_library_with_salad_settings(seed):
+def test_multi_similarity_loss_equals_hand_computed_formula_with_salad_settings(seed):
     g = torch.Generator().manual_seed(seed)
     desc = torch.nn.functional.normalize(torch.randn(48, 24, generator=g), dim=1)
     labels = torch.randint(0, 12, (48,), generator=g)
-    lib_loss = MultiSimilarityLoss(alpha=1.0, beta=50, base=0.0, distance=DotProductSimilarity())
-    lib_miner = MultiSimilarityMiner(epsilon=0.1, distance=CosineSimilarity())
-    expected = lib_loss(desc, labels, lib_miner(desc, labels))
-    assert float(multi_similarity_loss(desc, labels)) == pytest.approx(float(expected), rel=1e-6)
+    expected = _reference_multi_similarity(desc, labels)
+    assert float(expected) > 0.1
+    assert float(multi_similarity_loss(desc, labels)) == pytest.approx(float(expected), rel=1e-5)
 
 
-def test_multi_similarity_gradient_equals_library():
+def test_multi_similarity_gradient_equals_hand_computed_formula():
     g = torch.Generator().manual_seed(3)
     base = torch.nn.functional.normalize(torch.randn(16, 8, generator=g), dim=1)
     labels = torch.arange(8).repeat_interleave(2)
-    ours, theirs = base.clone().requires_grad_(), base.clone().requires_grad_()
+    ours, reference = base.clone().requires_grad_(), base.clone().requires_grad_()
     multi_similarity_loss(ours, labels).backward()
-    lib = MultiSimilarityLoss(alpha=1.0, beta=50, base=0.0, distance=DotProductSimilarity())
-    lib(theirs, labels, MultiSimilarityMiner(epsilon=0.1)(theirs, labels)).backward()
-    assert torch.allclose(ours.grad, theirs.grad, atol=1e-6)
+    _reference_multi_similarity(reference, labels).backward()
+    assert float(reference.grad.abs().max()) > 1e-3
+    assert torch.allclose(ours.grad, reference.grad, atol=1e-6)
 
 
 def _two_region_mask() -> torch.Tensor:
