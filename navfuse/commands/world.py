@@ -103,17 +103,20 @@ def pairs(
     test_distractors: int = typer.Option(4, help="gallery-only test tiles without drone queries"),
     frames_per_class: int = typer.Option(4),
     image_px: int = typer.Option(256),
+    effects: bool = typer.Option(False, help="camera effects on drone frames: motion blur, noise, vignetting, JPEG"),
 ) -> None:
     """Render drone/satellite training pairs from disjoint train/val/test regions."""
     import torch
     from tqdm import tqdm
 
+    from sim.camera.effects import ExposureConfig
     from sim.world.pairs import PairConfig, write_pairs
 
     torch.set_num_threads(1)  # shading; the march uses numba threads
     src = _source(source, path, None, None, seed, lat, lon, 0.0)
     cfg = PairConfig(seed=seed, train_classes=train_classes, val_classes=val_classes, test_classes=test_classes,
-                     test_distractors=test_distractors, frames_per_class=frames_per_class, image_px=image_px, tile_px=image_px)
+                     test_distractors=test_distractors, frames_per_class=frames_per_class, image_px=image_px, tile_px=image_px,
+                     exposure=ExposureConfig() if effects else None)
     bar = tqdm(desc="classes", unit="class")
 
     def progress(done, total):

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from sim.camera.effects import ExposureConfig
 from sim.world.gallery import DEFAULT_H_REF_M, render_tile, write_image
 from sim.world.georef import GroundWindow
 
@@ -58,6 +59,10 @@ class PairConfig(BaseModel):
     region_radius_m: tuple[float, float] = (250.0, 1600.0)
     h_ref_m: float = DEFAULT_H_REF_M
     jpeg_quality: int = Field(90, ge=10, le=100)
+    #: camera effects on the drone frames (None: clean renders); motion blur from body
+    #: rates drawn per frame with this 1σ per axis (rad/s)
+    exposure: ExposureConfig | None = None
+    body_rate_sigma_rad_s: float = Field(0.15, ge=0.0)
 
 
 @dataclass(frozen=True)
@@ -164,6 +169,8 @@ def write_pairs(source, config: PairConfig, root: str | Path, progress=None) -> 
             for f, (pose, alt, target) in enumerate(drone_poses(cls, config, frame_rng)):
                 rgb_d, depth_d = render_drone_frame(source, pose, config)
                 meta = pose_to_json(pose, alt)
+                if config.exposure is not None:
+                    rgb_d, meta["exposure"] = _expose(rgb_d, pose, config, frame_rng)
                 lat, lon, _ = source.origin.to_geodetic(np.array([target[0], target[1], 0.0]))
                 meta.update({"class_id": cls.class_id, "target_ne_m": list(target), "target_lat_deg": float(lat), "target_lon_deg": float(lon),
                              "depth": "metric depth along the optical axis (m); 0 where no surface"})
@@ -187,6 +194,15 @@ def write_pairs(source, config: PairConfig, root: str | Path, progress=None) -> 
     root.mkdir(parents=True, exist_ok=True)
     (root / "dataset.json").write_text(json.dumps(manifest, indent=1))
     return manifest
+
+
+def _expose(rgb, pose, config: PairConfig, rng: np.random.Generator):
+    """Apply the configured camera effects with body rates drawn from ``rng``."""
+    from sim.camera.effects import apply_exposure
+
+    omega_c = rng.normal(0.0, config.body_rate_sigma_rad_s, 3)
+    out = apply_exposure(rgb, pose.intrinsics, omega_c, config.exposure, rng)
+    return out, {"omega_c_rad_s": omega_c.tolist(), **config.exposure.model_dump()}
 
 
 def _write_sample(path: Path, rgb, depth, meta: dict, quality: int) -> Path:

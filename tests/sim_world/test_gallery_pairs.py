@@ -96,6 +96,26 @@ def test_drone_frame_pose_json_projects_its_target_to_the_image_centre(pair_root
     assert d[24, 24] == pytest.approx(depth, rel=0.05)  # the checker world has 12 m blocks
 
 
+def test_pairs_with_exposure_effects_record_them_and_change_the_frame(tmp_path, origin):
+    from sim.camera.effects import ExposureConfig
+
+    source = _checker_source(origin, 3600.0, 2.0)
+    base = dict(seed=2, train_classes=1, val_classes=0, test_classes=0, test_distractors=0, frames_per_class=1,
+                image_px=48, tile_px=48, terrain_gsd_m=2.0, max_range_m=400.0)
+    write_pairs(source, PairConfig(**base), tmp_path / "clean")
+    write_pairs(source, PairConfig(**base, exposure=ExposureConfig(jpeg_quality=None)), tmp_path / "exposed")
+    clean = next((tmp_path / "clean").rglob("image-01.depth.npy"))
+    exposed = next((tmp_path / "exposed").rglob("image-01.json"))
+    meta = json.loads(exposed.read_text())
+    assert len(meta["exposure"]["omega_c_rad_s"]) == 3
+    import cv2
+
+    a = cv2.imread(str(clean).replace(".depth.npy", ".jpeg")).astype(float)
+    b = cv2.imread(str(exposed.with_suffix(".jpeg"))).astype(float)
+    assert np.mean(np.abs(a - b)) > 2.0  # vignetting + noise + blur
+    assert b[0, 0].mean() < a[0, 0].mean()  # the corner is darker (vignetting)
+
+
 def test_split_regions_are_disjoint(pair_root):
     manifest = json.loads((pair_root / "dataset.json").read_text())
     half = manifest["params"]["tile_size_m"] / 2
