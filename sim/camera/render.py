@@ -177,7 +177,7 @@ def _dsm_normals(dsm: np.ndarray, gsd: float) -> np.ndarray:
     return (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
 
 
-def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, bisection_steps: int = 10,
+def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, bisection_steps: int = 7,
            sky_rgb=(0.62, 0.72, 0.85), backend: str = "auto") -> RenderResult:
     """Render ``pose`` over ``terrain`` (see module doc). Pure computation, no I/O.
 
@@ -223,7 +223,7 @@ def _shade_numba(terrain: Terrain, c, rays, t_hit, facade, k, sky_rgb) -> Render
     )
 
 
-def cast(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, backend: str = "auto"):
+def cast(terrain: Terrain, c, rays, bisection_steps: int = 7, facade_tolerance_m: float = 0.3, backend: str = "auto"):
     """March ``rays`` (``[N, 3]`` NED torch, unit optical-axis component) from ``c`` (NED).
 
     ``backend``: ``"numba"`` (compiled per-ray loop, the fast CPU path), ``"torch"``
@@ -249,7 +249,7 @@ def _numba_available() -> bool:
     return True
 
 
-def cast_numba(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3):
+def cast_numba(terrain: Terrain, c, rays, bisection_steps: int = 7, facade_tolerance_m: float = 0.3):
     """:func:`cast` through the compiled kernel of :mod:`sim.camera._cast_numba`."""
     import torch
 
@@ -275,7 +275,7 @@ def _cast_numba_np(terrain: Terrain, c: np.ndarray, rays: np.ndarray, bisection_
     return t_hit, facade, t_above
 
 
-def cast_torch(terrain: Terrain, c, rays, bisection_steps: int = 10, facade_tolerance_m: float = 0.3, max_iterations: int = 4000):
+def cast_torch(terrain: Terrain, c, rays, bisection_steps: int = 7, facade_tolerance_m: float = 0.3, max_iterations: int = 4000):
     """:func:`cast` as a vectorised lock-step march in torch.
 
     Returns (t_hit ``[N]`` with ``inf`` for no hit, facade ``[N]`` bool, t_above ``[N]``:
