@@ -25,9 +25,11 @@ Error dynamics (continuous)::
 
 Covariance propagation runs once every ``config.eskf_covariance_decimation`` IMU samples
 (default 10 → 20 Hz at a 200 Hz IMU) over the summed interval ``T`` with the mean
-nav-frame specific force: ``Φ = I + F T + ½(F T)²``, ``Q = ∫ G Qc Gᵀ`` (isotropic white
-noise, so ``R n`` keeps its density: ``Q_vv = σ_a² T``, ``Q_pv = σ_a² T²/2``,
-``Q_pp = σ_a² T³/3``, ``Q_θθ = σ_g² T``, bias random walks ``σ_b² T``). Before any update
+nav-frame specific force: ``Φ = I + F T + ½(F T)²``, ``Q = ∫ Φ G Qc Gᵀ Φᵀ`` to its leading
+terms (isotropic white noise, so ``R n`` keeps its density: ``Q_vv = σ_a² T``,
+``Q_pv = σ_a² T²/2``, ``Q_pp = σ_a² T³/3``, ``Q_θθ = σ_g² T``, bias random walks
+``σ_b² T`` with ``Q_v,ba = −R σ_ba² T²/2``, ``Q_θ,bg = −R σ_bg² T²/2``); a test checks
+both against filterpy's Van Loan discretisation of the same F. Before any update
 the pending interval is propagated first, so updates always see ``P`` at the current
 sample. This keeps the per-sample cost to the nominal strapdown, written in plain floats
 (the hot loop; numpy on 3-vectors costs more in call overhead than in arithmetic).
@@ -362,17 +364,29 @@ class EskfEstimator(Estimator):
         F[TH_IDX:TH_IDX + 3, TH_IDX:TH_IDX + 3] = -w_ie
         return F
 
-    def _transition(self) -> tuple[np.ndarray, np.ndarray]:
-        """(Φ, Q) of the pending interval (see module doc)."""
+    def _dynamics(self) -> np.ndarray:
+        """Continuous error dynamics F over the pending interval (mean nav-frame specific force)."""
         T = self._T_pending
         R = self._rot()
         F = self._F_const.copy()
         F[V_IDX:V_IDX + 3, TH_IDX:TH_IDX + 3] = -_skew([d / T for d in self._dv_pending])
         F[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3] = -R
         F[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3] = -R
+        return F
+
+    def _transition(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ, Q) of the pending interval (see module doc)."""
+        T = self._T_pending
+        F = self._dynamics()
         FT = F * T
         Phi = self._I + FT + 0.5 * (FT @ FT)
         Q = np.zeros((N_ERR, N_ERR))
+        # bias random walks leak into velocity/attitude within the step: Q_v,ba = −R σ_ba² T²/2, Q_θ,bg alike
+        R = -F[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3]
+        Q[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3] = -R * (self._q_ba * T**2 / 2.0)
+        Q[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3] = -R * (self._q_bg * T**2 / 2.0)
+        Q[BA_IDX:BA_IDX + 3, V_IDX:V_IDX + 3] = Q[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3].T
+        Q[BG_IDX:BG_IDX + 3, TH_IDX:TH_IDX + 3] = Q[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3].T
         qa = self._q_acc
         for i in range(3):
             Q[P_IDX + i, P_IDX + i] = qa * T**3 / 3.0

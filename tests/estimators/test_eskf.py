@@ -196,3 +196,24 @@ def test_repeated_consistent_rejections_reset_the_position_to_the_fixes(turn_log
     assert [e.kind for e in est.events][:1] == ["reset_to_fixes"]
     assert est.reset_counter >= 1
     assert np.linalg.norm(est.estimate().p_ned[:2] - _truth_p(turn_log, est.estimate().t)[:2]) < 5.0
+
+
+def test_decimated_transition_matches_van_loan_discretization(turn_log):
+    """The closed-form Φ, Q of a covariance step equal filterpy's Van Loan discretisation of the same F, G."""
+    from filterpy.common import van_loan_discretization
+
+    cfg = EstimatorConfig()  # Earth rotation on, so F has its Coriolis and Earth-rate blocks
+    est = _filter(turn_log, cfg)
+    for t, f, w in zip(turn_log.imu["t"][1:9], turn_log.imu["f_b"][1:9], turn_log.imu["omega_b"][1:9]):
+        est.feed_imu(ImuSample(float(t), f, w))  # 8 samples: one pending, not yet propagated interval
+    Phi, Q = est._transition()
+    T = est._T_pending
+    F = est._dynamics()
+    n = cfg.imu
+    sigma = [0.0] * 3 + [n.accel_noise] * 3 + [n.gyro_noise] * 3 + [n.accel_bias_rw] * 3 + [n.gyro_bias_rw] * 3 + [
+        cfg.baro_bias_rw_m, cfg.heading_bias_rw_rad]
+    Phi_vl, Q_vl = van_loan_discretization(F, np.diag(sigma), T)
+    assert T == pytest.approx(8 / 200.0)
+    # Φ is expm(FT) to second order: the third-order terms are ≈ T³·|f|/6 ≈ 1e-4
+    assert np.abs(Phi - Phi_vl).max() < 2e-4
+    assert np.linalg.norm(Q - Q_vl) / np.linalg.norm(Q_vl) < 1e-3
