@@ -267,6 +267,9 @@ class EskfEstimator(Estimator):
         if fix.t < self._t - self.config.delay_window_s or (self._epochs and fix.t < self._epochs[0].t):
             self.counters["fix_stale"] += 1
             return self._log(rejected_input(fix.t, fix_aid.SOURCE, z_ne, "stale"))
+        if fix.t > self._t + MAX_IMU_DT:
+            self.counters["fix_ahead_of_imu"] += 1  # valid after the latest IMU sample: feed IMU first
+            return self._log(rejected_input(fix.t, fix_aid.SOURCE, z_ne, "ahead_of_imu"))
         alt = None if fix.alt_m is None else (float(fix.alt_m), float(fix.alt_var_m2), self.origin.h_m)
         payload = (z_ne, np.asarray(fix.cov_ne, dtype=float), float(fix.confidence), alt)
         if fix.t >= self._t:
