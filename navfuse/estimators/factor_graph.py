@@ -31,6 +31,9 @@ Graph
   belongs and the state streamed at "now" reflects it after the next keyframe update.
 * ``gtsam.IncrementalFixedLagSmoother`` with ``smoother_lag_s`` marginalises old
   keyframes, so cost and memory stay flat; single keys are read after each update.
+  Keys expire in 1 s batches (``MARGINALIZE_BATCH_S``; the window is 5–6 s): marginalising
+  at every update made the smoother re-order the tree so that, with the sensor-bias
+  keys, updates degraded from 0.4 ms to ~9 ms in stretches (see ``_expiry_stamp``).
 
 Covariance
 ----------
@@ -87,6 +90,8 @@ ISAM2_FACTORIZATION = "QR"
 #: Baro (m) and heading (rad) sensor biases: one scalar per segment of this length, s,
 #: chained by random-walk factors (``EstimatorConfig.*_bias_rw_*``).
 SENSOR_BIAS_SEGMENT_S = 1.0
+#: Keys leave the smoother window in batches of this many seconds (see ``_expiry_stamp``).
+MARGINALIZE_BATCH_S = 1.0
 SENSOR_BIAS_SYMBOL = {
     "baro": lambda segment: (ord("z") << 56) | segment,  # gtsam.Symbol("z", segment)
     "heading": lambda segment: (ord("h") << 56) | segment,
@@ -195,6 +200,7 @@ class FactorGraphEstimator(Estimator):
         isam_params.setRelinearizeThreshold(ISAM2_RELINEARIZE_THRESHOLD)
         isam_params.relinearizeSkip = ISAM2_RELINEARIZE_SKIP
         isam_params.setFactorization(ISAM2_FACTORIZATION)
+        isam_params.findUnusedFactorSlots = True  # reuse removed factors' slots: flat memory
         return gtsam.IncrementalFixedLagSmoother(self.config.smoother_lag_s, isam_params)
 
     @property
@@ -312,7 +318,8 @@ class FactorGraphEstimator(Estimator):
         values.insert(V(j), predicted.velocity())
         values.insert(B(j), self._bias_k)
         self._key_times[j] = t
-        timestamps = {X(j): t, V(j): t, B(j): t}
+        t_expiry = self._expiry_stamp(t)
+        timestamps = {X(j): t_expiry, V(j): t_expiry, B(j): t_expiry}
         self._extend_sensor_bias(j, t, graph, values, timestamps)
         self._add_pending_factors(graph, upto=j)
         last_good = (self._state_k, self._bias_k, self._cov_k, predicted)
@@ -329,6 +336,18 @@ class FactorGraphEstimator(Estimator):
             self._t_next_keyframe = t + self._keyframe_dt
         self.update_times_s.append(time.perf_counter() - start)
         self._check_bounds(last_good)
+
+    @staticmethod
+    def _expiry_stamp(t: float) -> float:
+        """Smoother timestamp of a key made at ``t``: rounded up to ``MARGINALIZE_BATCH_S``.
+
+        Keys then leave the window in batches, so most updates marginalise nothing and
+        iSAM2 keeps its own "new keys last" ordering; ``IncrementalFixedLagSmoother``
+        replaces that ordering whenever it marginalises, which with the sensor-bias keys
+        let the newest keyframe sink into the Bayes tree (measured on the analytic flight:
+        updates and marginals 0.4 → ~9 ms per update in stretches, constant factor count).
+        """
+        return float(np.ceil(t / MARGINALIZE_BATCH_S) * MARGINALIZE_BATCH_S)
 
     def _sensor_bias_model(self) -> dict[str, tuple[float, float]]:
         """(1σ at start, random walk per √s) of the baro (m) and heading (rad) biases."""
@@ -350,7 +369,7 @@ class FactorGraphEstimator(Estimator):
                 graph.add(gtsam.BetweenFactorDouble(symbol(previous), symbol(self._segment), 0.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
                 values.insert(symbol(self._segment), float(self._sensor_bias[kind][0]))
         for kind in SENSOR_BIAS_SYMBOL:
-            timestamps[SENSOR_BIAS_SYMBOL[kind](self._segment)] = t
+            timestamps[SENSOR_BIAS_SYMBOL[kind](self._segment)] = self._expiry_stamp(t)
         self._key_segment[j] = self._segment
 
     def _add_pending_factors(self, graph, upto: int) -> None:

@@ -19,9 +19,8 @@ def _horizontal_errors(est, log, every: int = 200):
     return errors, record
 
 
-def test_tracks_truth_within_half_metre_over_ten_minutes_on_ideal_imu(flight_tracking, make_estimator):
-    """On the suite's 240 s (see conftest.TRACKING_S); 600 s measured by hand: max 0.08 m."""
-    log = flight_tracking
+def test_tracks_truth_within_half_metre_over_ten_minutes_on_ideal_imu(flight_600s, make_estimator):
+    log = flight_600s
     duration_s = float(log.truth["t"][-1])
     est = make_estimator(log)
     initialize_from_truth(est, log)
