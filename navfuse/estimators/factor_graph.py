@@ -489,6 +489,13 @@ class FactorGraphEstimator(Estimator):
         cov[0:2, :] = 0.0
         cov[:, 0:2] = 0.0
         cov[0:2, 0:2] = cov_ne
+        # A position that needed a jump came with a velocity, attitude and accelerometer
+        # bias that drifted too: reopen them to at least the wide-prior floors, or the next
+        # fixes meet the same overconfident prediction again.
+        wide = widen_covariance(nav.cov)
+        cov[3:15, :] = 0.0
+        cov[:, 3:15] = 0.0
+        cov[3:15, 3:15] = wide[3:15, 3:15]
         state = self._gtsam.NavState(self._gtsam.Rot3.Quaternion(*nav.q_nb), p, nav.v_ned)
         bias = self._gtsam.imuBias.ConstantBias(nav.b_a, nav.b_g)
         self.reset_counter += 1
