@@ -46,11 +46,19 @@ pending preintegration's covariance and the ``δp += δv·Δt`` coupling since t
 Failures
 --------
 Bad inputs are counted in :attr:`~navfuse.estimators.base.Estimator.counters` and
-skipped. A GTSAM ``IndeterminantLinearSystem`` (or any solver error), a non-finite
-state or a position σ beyond ``max_position_sigma_m`` is a divergence: counted
-(``"divergence"``), the smoother is restarted from the last good estimate with a wide
-prior, and ``reset_counter`` increments. Repeated gate rejections with mutually
-consistent innovations trigger a position reset to the fixes (``ResetConfig``).
+skipped (the counter names of :mod:`navfuse.aiding`'s checks, as the ESKF). A GTSAM
+``IndeterminantLinearSystem`` (or any solver error) or a non-finite state is a
+divergence: counted (``"divergence"``), logged in ``events``, the smoother restarted
+from the last good estimate propagated to now with a wide prior (:data:`WIDE_PRIOR_SIGMA`),
+``reset_counter`` incremented. A horizontal σ beyond ``max_position_sigma_m`` is a
+divergence too; the next usable fix then resets the position whatever the gate says
+(``reason="recovery"``). Repeated gate rejections with mutually consistent innovations
+trigger a position reset to the fixes (``ResetConfig``, ``"reset_to_fixes"``), which
+also reopens velocity, attitude and bias covariances to the wide floors.
+
+Not modelled: IMU scale-factor and misalignment errors (the simulator's consumer grade
+has 5e-3 and 2 mrad), so with no odometry the covariance is overconfident after a 60 s
+fix dropout (measured on the acceptance study: error ≈ 2.5σ at the end of the dropout).
 """
 
 from __future__ import annotations
