@@ -82,3 +82,23 @@ def test_heading_sensor_bias_is_estimated_from_fixes(flight_120s, make_estimator
     assert np.degrees(sigma_rad) < 0.2
     i = int(np.searchsorted(log.truth["t"], 30.0))
     assert np.hypot(*(est.estimate().p_ned[:2] - log.truth["p_ned"][i][:2])) < 0.5
+
+
+def test_tracks_jsbsim_flight_with_ideal_imu_within_half_metre():
+    """The simulator's c172x loop (curved Earth, Earth rate, turbulence), ``ideal`` IMU, 1 Hz exact fixes."""
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.estimators.factor_graph import FactorGraphEstimator
+    from sim.flight.simulator import simulate
+    from sim.scenario import load_scenario
+
+    base = load_scenario(None)
+    data = base.model_dump()
+    data["duration_s"] = 120.0
+    data["sensors"]["imu"]["grade"] = "ideal"
+    log = simulate(type(base).model_validate(data))
+    est = FactorGraphEstimator(log.origin, EstimatorConfig(backend="gtsam"))
+    initialize_from_truth(est, log)
+    errors, record = _horizontal_errors(est, log)
+    replay(est, log, truth_fixes(log, every_s=1.0, sigma_m=1.0), aids=(), on_step=record)
+    assert len(errors) == 120
+    assert max(errors) < 0.5
