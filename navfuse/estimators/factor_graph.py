@@ -37,10 +37,9 @@ Graph
 
 Covariance
 ----------
-The smoother's per-key marginals of ``X`` (tangent ``[δθ_b, δt_b]``), ``V`` and ``B`` are
-mapped into NavEstimate's 15×15 order: ``δp_ned = R δt_b``, ``δθ_ned = R δθ_b``. Cross
-terms between ``X``, ``V`` and ``B`` are not available per key and are left at zero
-(block-diagonal across the three keys). :meth:`FactorGraphEstimator.estimate` adds the
+iSAM2's joint marginal of a keyframe's ``X`` (tangent ``[δθ_b, δt_b]``), ``V`` and ``B``
+(cross terms included) is mapped into NavEstimate's 15×15 order: ``δp_ned = R δt_b``,
+``δθ_ned = R δθ_b``. :meth:`FactorGraphEstimator.estimate` adds the
 pending preintegration's covariance and the ``δp += δv·Δt`` coupling since the keyframe.
 
 Failures
@@ -135,6 +134,18 @@ def ned_covariance_from_keys(R_nb: np.ndarray, cov_pose: np.ndarray, cov_v: np.n
     cov[6:9, 6:9] = pose_ned[3:6, 3:6]
     cov[3:6, 3:6] = cov_v
     cov[9:15, 9:15] = cov_b
+    return 0.5 * (cov + cov.T)
+
+
+def ned_covariance_from_joint(R_nb: np.ndarray, cov_tangent: np.ndarray) -> np.ndarray:
+    """15×15 NavEstimate covariance from the joint marginal of (X, V, B) in GTSAM's
+    tangent order ``[δθ_b, δt_b, δv, δb_a, δb_g]``: ``δp = R δt_b``, ``δθ_n = R δθ_b``."""
+    M = np.zeros((15, 15))
+    M[0:3, 3:6] = R_nb  # δp ← δt_b
+    M[3:6, 6:9] = np.eye(3)  # δv
+    M[6:9, 0:3] = R_nb  # δθ_n ← δθ_b
+    M[9:15, 9:15] = np.eye(6)
+    cov = M @ cov_tangent @ M.T
     return 0.5 * (cov + cov.T)
 
 
@@ -447,10 +458,14 @@ class FactorGraphEstimator(Estimator):
         return state.attitude().matrix().T @ delta
 
     def _key_covariance(self, k: int, R_nb: np.ndarray) -> np.ndarray:
+        """15×15 NED covariance of keyframe ``k``: iSAM2's joint marginal of X, V, B
+        (cross terms included), mapped by :func:`ned_covariance_from_joint`."""
         from gtsam.symbol_shorthand import B, V, X
 
-        s = self._smoother
-        return ned_covariance_from_keys(R_nb, s.marginalCovariance(X(k)), s.marginalCovariance(V(k)), s.marginalCovariance(B(k)))
+        keys = [X(k), V(k), B(k)]
+        joint = self._smoother.getISAM2().jointMarginalCovariance(keys)
+        tangent = np.block([[joint.at(a, b) for b in keys] for a in keys])
+        return ned_covariance_from_joint(R_nb, tangent)
 
     def _prune_key_times(self) -> None:
         oldest = self._t_imu - self.config.smoother_lag_s + self._keyframe_dt

@@ -69,3 +69,15 @@ def test_pose_covariance_maps_body_axes_into_ned():
     assert np.allclose(np.diag(cov)[6:9], [2e-4, 1e-4, 3e-4])
     assert np.allclose(np.diag(cov)[3:6], 0.25)
     assert np.allclose(pose_covariance_from_ned(R, cov), cov_pose)
+
+
+def test_joint_covariance_keeps_cross_terms_in_ned():
+    from navfuse.estimators.factor_graph import ned_covariance_from_joint
+
+    R = gtsam.Rot3.Yaw(np.pi / 2).matrix()  # body x → east
+    tangent = np.eye(15) * 1e-2
+    tangent[3, 6] = tangent[6, 3] = 0.005  # δt_b,x with δv_north
+    cov = ned_covariance_from_joint(R, tangent)
+    assert abs(cov[1, 3] - 0.005) < 1e-12  # δp_east with δv_north
+    assert abs(cov[0, 3]) < 1e-12
+    assert np.allclose(cov, cov.T)
