@@ -6,7 +6,8 @@ extrapolated by ``dt = fix.t − t_state`` with the velocity: ``h = p_ne + v_ne�
 ``H = [I₂ 0 | dt·I₂ 0 | 0 …]``.
 
 Covariance: the reported ``cov_ne`` inflated by confidence,
-``R = cov_ne · inflation^(1 − confidence)`` (:func:`fix_covariance_from_confidence`).
+``R = cov_ne · min(1 / confidence, inflation)`` (:func:`fix_covariance_from_confidence`: the
+confidence read as the probability that the fix is a good one, its EM weight).
 The χ² gate tests the innovation against the *reported* ``cov_ne`` so that a low
 confidence cannot widen the gate and let an outlier through; the inflation only lowers
 the weight of a fix that passed.

@@ -83,7 +83,7 @@ class EstimatorConfig(BaseModel):
     fix_gate: GateConfig = GateConfig()
     aid_gate: GateConfig = GateConfig(probability=0.999)
     reset: ResetConfig = ResetConfig()
-    #: Fix covariance inflation at zero confidence (see :func:`fix_covariance_from_confidence`).
+    #: Largest fix covariance inflation, reached as confidence → 0 (see :func:`fix_covariance_from_confidence`).
     fix_low_confidence_inflation: float = Field(25.0, ge=1.0)
     #: Divergence bound on the horizontal position 1σ, m.
     max_position_sigma_m: float = Field(1.0e4, gt=0)
@@ -111,15 +111,29 @@ def chi2_threshold(dof: int, probability: float) -> float:
 
 
 def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_confidence_inflation: float) -> np.ndarray:
-    """Inflate a fix's reported covariance by its confidence.
+    """The covariance a fix is fused with, from its reported covariance and its confidence.
 
-    ``R = cov_ne · k(c)`` with ``k(c) = inflation^(1 − c)``: a fix of confidence 1 is
-    used at its reported covariance, a fix of confidence 0 at ``inflation`` times it
-    (e.g. 25× in variance = 5× in σ), geometrically in between. Geometric so that equal
-    steps in confidence are equal factors in σ, and never below the reported covariance.
+    ``R = cov_ne · k(c)`` with ``k(c) = min(1 / c, low_confidence_inflation)``.
+
+    Why ``1/c``: the confidence says how likely the fix is a *good* one (its error drawn
+    from ``cov_ne``) rather than a wrong match — the parametric source draws inliers'
+    confidences from ``U(0.5 − o/2, 1)`` and outliers' from ``U(0, 0.5 + o/2)``, and the
+    error of a good fix does not depend on its confidence. Reading ``c`` as that
+    probability, the expected log-likelihood of the good-fix/wrong-match mixture (the
+    EM / iteratively-reweighted least-squares weight, the wrong-match branch carrying no
+    position information) gives the fix ``c`` times the information of ``cov_ne``, i.e.
+    ``R = cov_ne / c``. The gate (on ``cov_ne``) rejects the far outliers first, so this
+    only sets how much a fix that passed counts. ``low_confidence_inflation`` caps the
+    factor as ``c → 0`` (25 → ``c`` floored at 0.04). Never below the reported covariance.
+
+    Measured (ESKF, dev seeds 11–20 of the acceptance benchmark): the former mapping
+    ``25^(1 − c)`` inflated the parametric inliers' variance 3.1× on average (fix NIS
+    0.48 per axis instead of 1); ``1/c`` inflates them 1.5× and lowered the horizontal
+    RMSE mean from 2.65 m to 2.55 m.
     """
     c = float(np.clip(confidence, 0.0, 1.0))
-    return np.asarray(cov_ne, dtype=float) * low_confidence_inflation ** (1.0 - c)
+    k = low_confidence_inflation if c * low_confidence_inflation <= 1.0 else 1.0 / c
+    return np.asarray(cov_ne, dtype=float) * k
 
 
 @dataclass(frozen=True)

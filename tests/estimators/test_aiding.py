@@ -97,3 +97,14 @@ def test_gate_ratio_is_one_at_the_chi2_quantile():
     ratio, S, _ = gate_measurement(m, np.zeros((15, 15)), 0.99)
     assert abs(ratio - 1.0) < 1e-4
     assert np.allclose(S, np.eye(2) * s)
+
+
+def test_fix_covariance_is_divided_by_confidence_and_capped_at_the_inflation():
+    from navfuse.estimators.base import fix_covariance_from_confidence
+
+    cov = np.diag([25.0, 16.0])
+    assert np.allclose(fix_covariance_from_confidence(cov, 1.0, 25.0), cov)
+    assert np.allclose(fix_covariance_from_confidence(cov, 0.5, 25.0), cov * 2.0)
+    assert np.allclose(fix_covariance_from_confidence(cov, 0.4, 25.0), cov * 2.5)
+    assert np.allclose(fix_covariance_from_confidence(cov, 0.01, 25.0), cov * 25.0)
+    assert np.allclose(fix_covariance_from_confidence(cov, 0.0, 25.0), cov * 25.0)
