@@ -103,15 +103,16 @@ class OsmSource(ProceduralCity):
 
     # ---------------------------------------------------------------- loading
     def _to_local(self, geom):
-        from shapely.ops import transform
+        """(lon, lat) degrees → local (east, north) metres of the origin's tangent plane."""
+        import shapely
 
         o = self._origin
 
-        def project(lon, lat, z=None):
-            p = o.to_ned(np.asarray(lat), np.asarray(lon), np.zeros_like(np.asarray(lat, dtype=float)))
-            return p[..., 1], p[..., 0]  # (x=east, y=north)
+        def project(lonlat: np.ndarray) -> np.ndarray:
+            p = o.to_ned(lonlat[:, 1], lonlat[:, 0], np.zeros(len(lonlat)))
+            return np.stack([p[:, 1], p[:, 0]], axis=1)  # (x=east, y=north)
 
-        return transform(project, geom)
+        return shapely.transform(geom, project)
 
     def _load(self):
         import warnings
