@@ -115,6 +115,7 @@ def _run(model_cfg, cfg, split, out_dir, ckpt_path, depth_source, pretrained_fil
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         model = MGS2Net(model_cfg, pretrained_file)
+        model.set_grad_checkpointing(cfg.grad_checkpointing)
         optimizer = build_optimizer(model, cfg)
         steps_per_epoch = len(split.drone) // cfg.batch_size
         total_steps = steps_per_epoch * cfg.epochs
@@ -157,7 +158,8 @@ def _resume(path: Path, model: MGS2Net, optimizer, scheduler, cfg: TrainConfig) 
     payload = read_checkpoint(path)
     load_weights(model, payload, str(path))
     saved = TrainConfig.model_validate(payload["train_config"])
-    if saved.model_dump(exclude={"threads"}) != cfg.model_dump(exclude={"threads"}):
+    runtime_only = {"threads", "grad_checkpointing"}  # change speed/memory, not the result
+    if saved.model_dump(exclude=runtime_only) != cfg.model_dump(exclude=runtime_only):
         raise CheckpointError(f"{path} was trained with another TrainConfig: {saved} vs {cfg}")
     optimizer.load_state_dict(payload["optimizer"])
     scheduler.load_state_dict(payload["scheduler"])

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +36,13 @@ class ViTBackbone(nn.Module):
             ``.safetensors``/``.bin``); ``None`` → random init.
         arch_overrides: timm constructor overrides (``embed_dim``, ``depth``,
             ``num_heads`` …) for small configurations.
+
+    Memory in training: the frozen stem and blocks run under ``torch.no_grad()`` (they
+    keep no activations for backward). With ``grad_checkpointing`` on, each TRAINABLE
+    block is wrapped in ``torch.utils.checkpoint`` (non-reentrant, so a block whose input
+    comes from frozen blocks still gets its parameter gradients): only its input tokens
+    are kept and its activations are recomputed during backward. Same values and
+    gradients; one extra forward pass of the trainable blocks per step.
     """
 
     def __init__(
@@ -65,7 +73,12 @@ class ViTBackbone(nn.Module):
         self.patch_size = int(patch[0] if isinstance(patch, (tuple, list)) else patch)
         self.embed_dim = int(self.vit.embed_dim)
         self.num_prefix_tokens = int(self.vit.num_prefix_tokens)
+        self.grad_checkpointing = False
         self.freeze_all_but_last(trainable_blocks)
+
+    def set_grad_checkpointing(self, enabled: bool = True) -> None:
+        """Recompute the trainable blocks' activations in backward instead of storing them."""
+        self.grad_checkpointing = bool(enabled)
 
     def freeze_all_but_last(self, trainable_blocks: int) -> None:
         """Freeze everything except the last ``trainable_blocks`` blocks and the final norm."""
@@ -73,7 +86,11 @@ class ViTBackbone(nn.Module):
         if trainable_blocks < 0 or trainable_blocks >= n_blocks:
             for p in self.vit.parameters():
                 p.requires_grad_(True)
+            self.first_trainable_block = 0
+            self.stem_trainable = True
             return
+        self.first_trainable_block = n_blocks - trainable_blocks
+        self.stem_trainable = False
         for p in self.vit.parameters():
             p.requires_grad_(False)
         for block in list(self.vit.blocks)[n_blocks - trainable_blocks :]:
@@ -97,9 +114,24 @@ class ViTBackbone(nn.Module):
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         grid_h, grid_w = self.check_image(image)
-        tokens = self.vit.forward_features(image)  # [B, prefix + H*W, C], final norm applied
+        tokens = self._forward_tokens(image)  # [B, prefix + H*W, C], final norm applied
         cls_token = tokens[:, 0]
         patches = tokens[:, self.num_prefix_tokens :]
         b, n, c = patches.shape
         patch_map = patches.transpose(1, 2).reshape(b, c, grid_h, grid_w)
         return patch_map, cls_token
+
+    def _forward_tokens(self, image: torch.Tensor) -> torch.Tensor:
+        """timm's ``VisionTransformer.forward_features`` step by step (same operations, same
+        order), with the frozen part under ``no_grad`` and optional per-block checkpointing."""
+        vit = self.vit
+        with torch.set_grad_enabled(torch.is_grad_enabled() and self.stem_trainable):
+            x = vit.norm_pre(vit.patch_drop(vit._pos_embed(vit.patch_embed(image))))
+        blocks = list(vit.blocks)
+        with torch.no_grad():
+            for block in blocks[: self.first_trainable_block]:
+                x = block(x)
+        checkpointing = self.grad_checkpointing and torch.is_grad_enabled()
+        for block in blocks[self.first_trainable_block :]:
+            x = checkpoint(block, x, use_reentrant=False) if checkpointing else block(x)
+        return vit.norm(x)

@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 from torch import nn
 from torch.nn import functional as F
+from torch.utils.checkpoint import checkpoint
 
 from mgs2net.model.aggregation import DepthConditionedAggregation
 from mgs2net.model.backbone import ViTBackbone
@@ -80,6 +81,12 @@ class MGS2Net(nn.Module):
             config.salad_hidden, config.salad_dropout, config.sinkhorn_iterations,
         )
 
+    def set_grad_checkpointing(self, enabled: bool = True) -> None:
+        """Activation checkpointing in training (``TrainConfig.grad_checkpointing``): each
+        trainable backbone block and the head after the backbone (depth encoder … SALAD)
+        keep only their inputs and are recomputed in backward. Same values and gradients."""
+        self.backbone.set_grad_checkpointing(enabled)
+
     def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
         """Trainable parameters by learning-rate group: backbone / depth / aggregator."""
         depth_modules = [self.depth_encoder, self.concat_fusion, self.mgs_a, self.mgs_f]
@@ -93,24 +100,35 @@ class MGS2Net(nn.Module):
     def forward(self, image: torch.Tensor, depth: torch.Tensor | None = None) -> NetOutput:
         f_r, cls_token = self.backbone(image)
         if self.depth_encoder is None:
-            return NetOutput(self.salad(f_r, cls_token), None, None, None)
-        if depth is None:
-            raise ValueError(f"variant {self.config.variant!r} needs a depth map, got None")
-        if depth.ndim != 4 or depth.shape[1] != 1 or depth.shape[0] != image.shape[0]:
-            raise ValueError(f"depth must be [B={image.shape[0]}, 1, h, w], got {tuple(depth.shape)}")
+            head_input = (f_r, cls_token)
+        else:
+            if depth is None:
+                raise ValueError(f"variant {self.config.variant!r} needs a depth map, got None")
+            if depth.ndim != 4 or depth.shape[1] != 1 or depth.shape[0] != image.shape[0]:
+                raise ValueError(f"depth must be [B={image.shape[0]}, 1, h, w], got {tuple(depth.shape)}")
+            head_input = (f_r, cls_token, depth)
+        if self.backbone.grad_checkpointing and torch.is_grad_enabled():
+            # recomputed in backward; SALAD's dropout replays the same mask (RNG state kept)
+            return NetOutput(*checkpoint(self._head, *head_input, use_reentrant=False))
+        return NetOutput(*self._head(*head_input))
+
+    def _head(self, f_r: torch.Tensor, cls_token: torch.Tensor, depth: torch.Tensor | None = None) -> tuple:
+        """Everything after the backbone: ``(descriptor, F̃_A, M_geo, MGS-A weights)``."""
+        if self.depth_encoder is None:
+            return self.salad(f_r, cls_token), None, None, None
         grid = tuple(f_r.shape[-2:])
         depth_norm = normalise_depth(depth)
         f_d = self.depth_encoder(depth_norm, grid)
         if self.concat_fusion is not None:
-            return NetOutput(self.salad(self.concat_fusion(torch.cat([f_r, f_d], 1)), cls_token), None, None, None)
+            return self.salad(self.concat_fusion(torch.cat([f_r, f_d], 1)), cls_token), None, None, None
         f_a, weights = self.mgs_a(f_r, f_d)
         if self.mgs_f is None:
-            return NetOutput(self.salad(f_a, cls_token), None, None, weights)
+            return self.salad(f_a, cls_token), None, None, weights
         depth_grid = F.interpolate(depth, size=grid, mode="bilinear", align_corners=False)
         f_tilde_a, m_geo = self.mgs_f(f_a, depth_grid)
         depth_norm_grid = F.interpolate(depth_norm, size=grid, mode="bilinear", align_corners=False)
         f_agg = self.aggregation(f_tilde_a, f_d, depth_norm_grid)
-        return NetOutput(self.salad(f_agg, cls_token), f_tilde_a, m_geo, weights)
+        return self.salad(f_agg, cls_token), f_tilde_a, m_geo, weights
 
     @torch.no_grad()
     def describe(self, image: torch.Tensor, depth: torch.Tensor | None = None) -> torch.Tensor:

@@ -90,6 +90,12 @@ class TrainConfig(BaseModel):
     rotate_satellite: bool = False
     """Augmentation (not in the paper, off in its preset): rotate each training satellite
     tile (image + depth) by a random multiple of 90°, for drone views of any heading."""
+    grad_checkpointing: bool = False
+    """Memory/time trade-off, same values and gradients: recompute the trainable backbone
+    blocks' activations in backward instead of storing them (see ``ViTBackbone``). On in
+    the ``paper`` preset, where one 256-image step at 224 px would otherwise need more
+    than 19 GB; costs one extra forward pass of the trainable blocks per step. The whole
+    batch still goes through the loss at once (the Multi-Similarity miner needs it)."""
     threads: int = Field(2, gt=0)
     """torch intra-op threads. On a shared 2-core machine 1 can be ~10x faster than 2
     (OpenMP threads spinning against other processes)."""
@@ -100,7 +106,7 @@ def _paper() -> tuple[ModelConfig, TrainConfig]:
         preset="paper", backbone="vit_base_patch14_dinov2", patch_size=14,
         img_size_train=224, img_size_test=336, trainable_blocks=4,
     )
-    return model, TrainConfig(batch_size=128, epochs=10)
+    return model, TrainConfig(batch_size=128, epochs=10, grad_checkpointing=True)
 
 
 def _cpu() -> tuple[ModelConfig, TrainConfig]:
