@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+_BLOCK = 64  # rays per scheduling block of the parallel loops
+
 
 @njit(cache=True, inline="always")
 def _height(dsm, north, east, north_max, east_min, gsd):
@@ -45,75 +47,127 @@ def _cell_exit_dt(north, east, rn, re, north_max, east_min, gsd):
     return min(tx, ty) + 1e-3 / max(math.sqrt(rx * rx + ry * ry), 1e-9)
 
 
+@njit(cache=True, inline="always")
+def _cell_at(north, east, north_max, east_min, inv_gsd, h_px, w_px):
+    """Flat index of the (clamped) cell holding (north, east)."""
+    col = min(max(int(math.floor((east - east_min) * inv_gsd)), 0), w_px - 1)
+    row = min(max(int(math.floor((north_max - north) * inv_gsd)), 0), h_px - 1)
+    return row * w_px + col
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _cast_ray(c0, c1, c2, rn, re, rd, dsm_flat, h_px, w_px, inv_gsd, north_max, east_min, clearance, level_tops,
+              inv_cell_c, hc, wc, h_max, h_min, facade_tol, n_bisect):
+    """(t_hit, t_above, facade) of one ray: the march, bisection and flat-top crossing."""
+    if rd <= 1e-6:
+        return np.inf, np.inf, False
+    n_levels = level_tops.shape[0]
+    t = max(0.0, (-h_max - 0.01 - c2) / rd)
+    t_bot = (-h_min + 0.01 - c2) / rd
+    hz = max(math.sqrt(rn * rn + re * re), 1e-9)
+    inv_hz = 1.0 / hz
+    run_per_drop = hz / rd
+    # cell-exit terms of the ray, constant along it (cells per unit t; rows run south)
+    rx = re * inv_gsd
+    ry = -rn * inv_gsd
+    exit_eps = 1e-3 / max(math.sqrt(rx * rx + ry * ry), 1e-9)
+    ta = t
+    tb = t_bot
+    pn = c0 + t * rn
+    pe = c1 + t * re
+    h_here = dsm_flat[_cell_at(pn, pe, north_max, east_min, inv_gsd, h_px, w_px)]
+    for _ in range(200000):
+        h = -(c2 + t * rd)
+        col = min(max(int(math.floor((pe - east_min) * inv_cell_c)), 0), wc - 1)
+        row = min(max(int(math.floor((north_max - pn) * inv_cell_c)), 0), hc - 1)
+        cell = row * wc + col
+        # smallest over the bands of max(clearance, run until the ray drops below the band's
+        # top); from the band holding the ray upwards only that band's clearance counts, and
+        # the clearances grow with the band (fewer cells reach a higher band): stop there
+        run = 1e30
+        for lv in range(n_levels):
+            top = level_tops[lv]
+            clear = clearance[cell, lv]
+            if top >= h:
+                run = min(run, clear)
+                break
+            run = min(run, max(clear, (h - top) * run_per_drop))
+        run_dt = run * inv_hz
+        # step to just past the exit of the current DSM cell
+        x = (pe - east_min) * inv_gsd
+        y = (north_max - pn) * inv_gsd
+        fx = x - math.floor(x)
+        fy = y - math.floor(y)
+        tx = 1e9
+        ty = 1e9
+        if rx > 1e-12:
+            tx = (1.0 - fx) / rx
+        elif rx < -1e-12:
+            tx = fx / -rx
+        if ry > 1e-12:
+            ty = (1.0 - fy) / ry
+        elif ry < -1e-12:
+            ty = fy / -ry
+        exit_dt = min(tx, ty) + exit_eps
+        cell_step = exit_dt >= run_dt
+        tn = min(t + (exit_dt if cell_step else run_dt), t_bot)
+        hn = -(c2 + tn * rd)
+        pn_next = c0 + tn * rn
+        pe_next = c1 + tn * re
+        h_next = dsm_flat[_cell_at(pn_next, pe_next, north_max, east_min, inv_gsd, h_px, w_px)]
+        # below the next point's cell, or (a cell step) below the current cell's top at its exit
+        if hn <= h_next or (cell_step and hn <= h_here) or tn >= t_bot:
+            ta = t
+            tb = tn
+            break
+        t = tn
+        pn = pn_next
+        pe = pe_next
+        h_here = h_next
+    for _ in range(n_bisect):
+        tm = 0.5 * (ta + tb)
+        if -(c2 + tm * rd) <= dsm_flat[_cell_at(c0 + tm * rn, c1 + tm * re, north_max, east_min, inv_gsd, h_px, w_px)]:
+            tb = tm
+        else:
+            ta = tm
+    h_cell = dsm_flat[_cell_at(c0 + tb * rn, c1 + tb * re, north_max, east_min, inv_gsd, h_px, w_px)]
+    gap = h_cell + (c2 + tb * rd)
+    if gap > facade_tol:
+        return ta, ta, True
+    t_cross = (-h_cell - c2) / rd
+    if t_cross >= ta - 1e-4 and t_cross <= tb + 1e-4:
+        tb = t_cross
+    return tb, ta, False
+
+
 @njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def cast_kernel(c, rays, dsm, gsd, north_max, east_min, clearance, level_tops, coarse_factor, h_max, h_min,
-                facade_tol, n_bisect, t_hit, t_above, facade):
-    """Fill ``t_hit``, ``t_above`` (inf: no hit) and ``facade`` for every ray."""
+                facade_tol, n_bisect, t_hit, t_above, facade, n_lanes=1):
+    """Fill ``t_hit``, ``t_above`` (inf: no hit) and ``facade`` for every ray.
+
+    Rays are dealt to ``n_lanes`` (= the numba thread count) in interleaved blocks of
+    ``_BLOCK`` (lane k takes blocks k, k + n_lanes, …) so that the costly far rays of an oblique view (the top of the
+    image) are shared between the threads; a plain ``prange`` over the rays gives each
+    thread one contiguous half (static schedule).
+    """
     n = rays.shape[0]
     h_px, w_px = dsm.shape
+    dsm_flat = dsm.reshape(-1)
     hc = (h_px + coarse_factor - 1) // coarse_factor
     wc = (w_px + coarse_factor - 1) // coarse_factor
-    n_levels = level_tops.shape[0]
-    cell_c = coarse_factor * gsd
+    inv_gsd = 1.0 / gsd
+    inv_cell_c = 1.0 / (coarse_factor * gsd)
     c0, c1, c2 = c[0], c[1], c[2]
-    for i in prange(n):
-        rn = rays[i, 0]
-        re = rays[i, 1]
-        rd = rays[i, 2]
-        t_hit[i] = np.inf
-        t_above[i] = np.inf
-        facade[i] = False
-        if rd <= 1e-6:
-            continue
-        t = max(0.0, (-h_max - 0.01 - c2) / rd)
-        t_bot = (-h_min + 0.01 - c2) / rd
-        hz = max(math.sqrt(rn * rn + re * re), 1e-9)
-        run_per_drop = hz / rd
-        ta = t
-        tb = t_bot
-        for _ in range(200000):
-            pn = c0 + t * rn
-            pe = c1 + t * re
-            h = -(c2 + t * rd)
-            col = min(max(int(math.floor((pe - east_min) / cell_c)), 0), wc - 1)
-            row = min(max(int(math.floor((north_max - pn) / cell_c)), 0), hc - 1)
-            cell = row * wc + col
-            run = 1e30
-            for lv in range(n_levels):
-                above = max(h - level_tops[lv], 0.0) * run_per_drop
-                v = max(clearance[cell, lv], above)
-                if v < run:
-                    run = v
-            run_dt = run / hz
-            exit_dt = _cell_exit_dt(pn, pe, rn, re, north_max, east_min, gsd)
-            cell_step = exit_dt >= run_dt
-            tn = min(t + (exit_dt if cell_step else run_dt), t_bot)
-            hn = -(c2 + tn * rd)
-            below = hn <= _height(dsm, c0 + tn * rn, c1 + tn * re, north_max, east_min, gsd)
-            if cell_step and hn <= _height(dsm, pn, pe, north_max, east_min, gsd):
-                below = True
-            if below or tn >= t_bot:
-                ta = t
-                tb = tn
-                break
-            t = tn
-        for _ in range(n_bisect):
-            tm = 0.5 * (ta + tb)
-            if -(c2 + tm * rd) <= _height(dsm, c0 + tm * rn, c1 + tm * re, north_max, east_min, gsd):
-                tb = tm
-            else:
-                ta = tm
-        h_cell = _height(dsm, c0 + tb * rn, c1 + tb * re, north_max, east_min, gsd)
-        gap = h_cell + (c2 + tb * rd)
-        if gap > facade_tol:
-            facade[i] = True
-            t_hit[i] = ta
-        else:
-            t_cross = (-h_cell - c2) / rd
-            if t_cross >= ta - 1e-4 and t_cross <= tb + 1e-4:
-                tb = t_cross
-            t_hit[i] = tb
-        t_above[i] = ta
+    n_blocks = (n + _BLOCK - 1) // _BLOCK
+    for lane in prange(n_lanes):
+        for b in range(lane, n_blocks, n_lanes):
+            for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+                th, ta, fa = _cast_ray(c0, c1, c2, rays[i, 0], rays[i, 1], rays[i, 2], dsm_flat, h_px, w_px, inv_gsd,
+                                       north_max, east_min, clearance, level_tops, inv_cell_c, hc, wc, h_max, h_min,
+                                       facade_tol, n_bisect)
+                t_hit[i] = th
+                t_above[i] = ta
+                facade[i] = fa
 
 
 @njit(cache=True, inline="always")

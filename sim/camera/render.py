@@ -261,6 +261,8 @@ def cast_numba(terrain: Terrain, c, rays, bisection_steps: int = 7, facade_toler
 
 
 def _cast_numba_np(terrain: Terrain, c: np.ndarray, rays: np.ndarray, bisection_steps: int, facade_tolerance_m: float):
+    from numba import get_num_threads
+
     from sim.camera._cast_numba import cast_kernel
 
     n = rays.shape[0]
@@ -270,7 +272,7 @@ def _cast_numba_np(terrain: Terrain, c: np.ndarray, rays: np.ndarray, bisection_
     cast_kernel(
         c, np.ascontiguousarray(rays, dtype=np.float64), terrain.dsm_np, terrain.gsd, terrain.north_max,
         terrain.east_min, terrain.clearance_np, terrain.level_tops_np, terrain.coarse_factor, terrain.h_max,
-        terrain.h_min, float(facade_tolerance_m), int(bisection_steps), t_hit, t_above, facade,
+        terrain.h_min, float(facade_tolerance_m), int(bisection_steps), t_hit, t_above, facade, get_num_threads(),
     )
     return t_hit, facade, t_above
 

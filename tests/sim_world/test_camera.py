@@ -157,3 +157,52 @@ def test_numba_and_torch_renderers_give_the_same_frame(origin, make_tower_world)
     assert np.mean(a.facade == b.facade) > 0.999
     assert np.max(np.abs(a.depth_m - b.depth_m)) < 0.05  # m (float32 vs float64 rays)
     assert np.mean(np.abs(a.rgb.astype(float) - b.rgb.astype(float))) < 0.5  # DN
+
+
+@pytest.fixture(scope="module")
+def city_oblique_view():
+    """A 45° view at 200 m over the procedural city's centre (1 m DSM, 300 m range)."""
+    from navfuse.records import GeoOrigin
+    from sim.world.procedural import ProceduralCity, ProceduralCityConfig
+
+    origin = GeoOrigin(60.1699, 24.9384, 0.0)
+    city = ProceduralCity(origin, ProceduralCityConfig(seed=3))
+    k = intrinsics_from_fov(64, 64, np.radians(60))
+    pose = look_at_pose((0.0, 0.0), 200.0, np.radians(45), np.radians(30), k)
+    return Terrain(city.read(view_window(pose, origin, 1.0, max_range_m=300.0), "drone")), pose
+
+
+def test_compiled_renderer_matches_torch_reference_over_city(city_oblique_view):
+    """The compiled march + shading (the fast path) gives the torch path's frame: same
+    facade pixels and normals, depth within 1e-4 relative (float32 torch), RGB within 1 DN."""
+    import torch
+
+    torch.set_num_threads(1)
+    terrain, pose = city_oblique_view
+    fast = render(terrain, pose, backend="numba")
+    ref = render(terrain, pose, backend="torch")
+    assert fast.facade.mean() > 0.05  # the view does contain facades
+    assert np.array_equal(fast.facade, ref.facade)
+    assert np.array_equal(np.isfinite(fast.depth_m), np.isfinite(ref.depth_m))
+    hit = np.isfinite(ref.depth_m)
+    assert np.max(np.abs(fast.depth_m[hit] - ref.depth_m[hit]) / ref.depth_m[hit]) < 1e-4
+    assert np.max(np.abs(fast.normal_ned - ref.normal_ned)) < 1e-6
+    assert np.max(np.abs(fast.rgb.astype(int) - ref.rgb.astype(int))) <= 1
+
+
+def test_compiled_renderer_frame_does_not_depend_on_thread_count(city_oblique_view):
+    """Rays are dealt to the threads in interleaved blocks: 1 and 2 threads give the same bits."""
+    import numba
+
+    terrain, pose = city_oblique_view
+    before = numba.get_num_threads()
+    frames = []
+    try:
+        for n in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(n)
+            frames.append(render(terrain, pose, backend="numba"))
+    finally:
+        numba.set_num_threads(before)
+    a, b = frames
+    assert np.array_equal(a.depth_m, b.depth_m) and np.array_equal(a.rgb, b.rgb)
+    assert np.array_equal(a.normal_ned, b.normal_ned) and np.array_equal(a.facade, b.facade)
