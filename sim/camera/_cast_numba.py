@@ -140,15 +140,56 @@ def _cast_ray(c0, c1, c2, rn, re, rd, dsm_flat, h_px, w_px, inv_gsd, north_max, 
     return tb, ta, False
 
 
+@njit(cache=True, inline="always")
+def _safe_run(clearance, cell, level_tops, h, run_per_drop):
+    """Smallest over the bands of max(clearance, run until the ray drops below the band's
+    top) (m); from the band holding the ray upwards only that band's clearance counts, and
+    the clearances grow with the band (fewer cells reach a higher band): stop there."""
+    run = 1e30
+    for lv in range(level_tops.shape[0]):
+        top = level_tops[lv]
+        clear = clearance[cell, lv]
+        if top >= h:
+            run = min(run, clear)
+            break
+        run = min(run, max(clear, (h - top) * run_per_drop))
+    return run
+
+
+@njit(cache=True, inline="always")
+def _exit_dt(pn, pe, rx, ry, exit_eps, north_max, east_min, inv_gsd):
+    """Ray parameter from (pn, pe) to just past the exit of its DSM cell."""
+    x = (pe - east_min) * inv_gsd
+    y = (north_max - pn) * inv_gsd
+    fx = x - math.floor(x)
+    fy = y - math.floor(y)
+    tx = 1e9
+    ty = 1e9
+    if rx > 1e-12:
+        tx = (1.0 - fx) / rx
+    elif rx < -1e-12:
+        tx = fx / -rx
+    if ry > 1e-12:
+        ty = (1.0 - fy) / ry
+    elif ry < -1e-12:
+        ty = fy / -ry
+    return min(tx, ty) + exit_eps
+
+
 @njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def cast_kernel(c, rays, dsm, gsd, north_max, east_min, clearance, level_tops, coarse_factor, h_max, h_min,
                 facade_tol, n_bisect, t_hit, t_above, facade, n_lanes=1):
     """Fill ``t_hit``, ``t_above`` (inf: no hit) and ``facade`` for every ray.
 
     Rays are dealt to ``n_lanes`` (= the numba thread count) in interleaved blocks of
-    ``_BLOCK`` (lane k takes blocks k, k + n_lanes, …) so that the costly far rays of an oblique view (the top of the
-    image) are shared between the threads; a plain ``prange`` over the rays gives each
-    thread one contiguous half (static schedule).
+    ``_BLOCK`` (lane k takes blocks k, k + n_lanes, …) so that the costly far rays of an
+    oblique view (the top of the image) are shared between the threads; a plain ``prange``
+    over the rays gives each thread one contiguous half (static schedule).
+
+    Within a block the rays march together, one step of every live ray per pass (and the
+    bisection likewise): the steps of different rays are independent, so the CPU overlaps
+    them, where one ray's steps form a single chain of dependent floor/divide/load latencies.
+    Every ray takes exactly the steps of :func:`_cast_ray`.
     """
     n = rays.shape[0]
     h_px, w_px = dsm.shape
@@ -160,14 +201,119 @@ def cast_kernel(c, rays, dsm, gsd, north_max, east_min, clearance, level_tops, c
     c0, c1, c2 = c[0], c[1], c[2]
     n_blocks = (n + _BLOCK - 1) // _BLOCK
     for lane in prange(n_lanes):
+        # per-ray state of one block (reused across the lane's blocks)
+        s_t = np.empty(_BLOCK)
+        s_pn = np.empty(_BLOCK)
+        s_pe = np.empty(_BLOCK)
+        s_h = np.empty(_BLOCK)
+        s_bot = np.empty(_BLOCK)
+        s_ta = np.empty(_BLOCK)
+        s_tb = np.empty(_BLOCK)
+        s_hz = np.empty(_BLOCK)
+        s_rx = np.empty(_BLOCK)
+        s_ry = np.empty(_BLOCK)
+        s_eps = np.empty(_BLOCK)
+        live = np.empty(_BLOCK, np.int64)
         for b in range(lane, n_blocks, n_lanes):
-            for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
-                th, ta, fa = _cast_ray(c0, c1, c2, rays[i, 0], rays[i, 1], rays[i, 2], dsm_flat, h_px, w_px, inv_gsd,
-                                       north_max, east_min, clearance, level_tops, inv_cell_c, hc, wc, h_max, h_min,
-                                       facade_tol, n_bisect)
-                t_hit[i] = th
+            i0 = b * _BLOCK
+            m = min(n, i0 + _BLOCK) - i0
+            n_live = 0
+            for j in range(m):
+                i = i0 + j
+                rd = rays[i, 2]
+                t_hit[i] = np.inf
+                t_above[i] = np.inf
+                facade[i] = False
+                if rd <= 1e-6:
+                    continue
+                t = max(0.0, (-h_max - 0.01 - c2) / rd)
+                s_t[j] = t
+                s_bot[j] = (-h_min + 0.01 - c2) / rd
+                s_ta[j] = t
+                s_tb[j] = s_bot[j]
+                rn = rays[i, 0]
+                re = rays[i, 1]
+                s_hz[j] = max(math.sqrt(rn * rn + re * re), 1e-9)
+                rx = re * inv_gsd
+                ry = -rn * inv_gsd
+                s_rx[j] = rx
+                s_ry[j] = ry
+                s_eps[j] = 1e-3 / max(math.sqrt(rx * rx + ry * ry), 1e-9)
+                pn = c0 + t * rn
+                pe = c1 + t * re
+                s_pn[j] = pn
+                s_pe[j] = pe
+                s_h[j] = dsm_flat[_cell_at(pn, pe, north_max, east_min, inv_gsd, h_px, w_px)]
+                live[n_live] = j
+                n_live += 1
+            n_hit = n_live
+            hit_list = live.copy()
+            while n_live > 0:
+                k = 0
+                for a in range(n_live):
+                    j = live[a]
+                    i = i0 + j
+                    rn = rays[i, 0]
+                    re = rays[i, 1]
+                    rd = rays[i, 2]
+                    t = s_t[j]
+                    pn = s_pn[j]
+                    pe = s_pe[j]
+                    t_bot = s_bot[j]
+                    hz = s_hz[j]
+                    h = -(c2 + t * rd)
+                    col = min(max(int(math.floor((pe - east_min) * inv_cell_c)), 0), wc - 1)
+                    row = min(max(int(math.floor((north_max - pn) * inv_cell_c)), 0), hc - 1)
+                    run_dt = _safe_run(clearance, row * wc + col, level_tops, h, hz / rd) * (1.0 / hz)
+                    exit_dt = _exit_dt(pn, pe, s_rx[j], s_ry[j], s_eps[j], north_max, east_min, inv_gsd)
+                    cell_step = exit_dt >= run_dt
+                    tn = min(t + (exit_dt if cell_step else run_dt), t_bot)
+                    hn = -(c2 + tn * rd)
+                    pn_next = c0 + tn * rn
+                    pe_next = c1 + tn * re
+                    h_next = dsm_flat[_cell_at(pn_next, pe_next, north_max, east_min, inv_gsd, h_px, w_px)]
+                    # below the next point's cell, or (a cell step) below the current cell's top at its exit
+                    if hn <= h_next or (cell_step and hn <= s_h[j]) or tn >= t_bot:
+                        s_ta[j] = t
+                        s_tb[j] = tn
+                    else:
+                        s_t[j] = tn
+                        s_pn[j] = pn_next
+                        s_pe[j] = pe_next
+                        s_h[j] = h_next
+                        live[k] = j
+                        k += 1
+                n_live = k
+            for _ in range(n_bisect):
+                for a in range(n_hit):
+                    j = hit_list[a]
+                    i = i0 + j
+                    ta = s_ta[j]
+                    tb = s_tb[j]
+                    tm = 0.5 * (ta + tb)
+                    h_cell = dsm_flat[_cell_at(c0 + tm * rays[i, 0], c1 + tm * rays[i, 1], north_max, east_min, inv_gsd,
+                                               h_px, w_px)]
+                    if -(c2 + tm * rays[i, 2]) <= h_cell:
+                        s_tb[j] = tm
+                    else:
+                        s_ta[j] = tm
+            for a in range(n_hit):
+                j = hit_list[a]
+                i = i0 + j
+                rd = rays[i, 2]
+                ta = s_ta[j]
+                tb = s_tb[j]
+                h_cell = dsm_flat[_cell_at(c0 + tb * rays[i, 0], c1 + tb * rays[i, 1], north_max, east_min, inv_gsd,
+                                           h_px, w_px)]
                 t_above[i] = ta
-                facade[i] = fa
+                if h_cell + (c2 + tb * rd) > facade_tol:
+                    facade[i] = True
+                    t_hit[i] = ta
+                else:
+                    t_cross = (-h_cell - c2) / rd
+                    if t_cross >= ta - 1e-4 and t_cross <= tb + 1e-4:
+                        tb = t_cross
+                    t_hit[i] = tb
 
 
 @njit(cache=True, inline="always")

@@ -206,3 +206,28 @@ def test_compiled_renderer_frame_does_not_depend_on_thread_count(city_oblique_vi
     a, b = frames
     assert np.array_equal(a.depth_m, b.depth_m) and np.array_equal(a.rgb, b.rgb)
     assert np.array_equal(a.normal_ned, b.normal_ned) and np.array_equal(a.facade, b.facade)
+
+
+def test_block_march_takes_the_one_ray_march_steps(city_oblique_view):
+    """The block-interleaved kernel gives every ray the hit of the plain one-ray loop
+    (``_cast_ray``, the reference): same facade flags, t within 1e-9 m."""
+    from sim.camera._cast_numba import _cast_ray
+
+    terrain, pose = city_oblique_view
+    rays = np.ascontiguousarray(pixel_rays_ned(pose).reshape(-1, 3))
+    c = pose.p_ned.astype(np.float64)
+    from sim.camera.render import _cast_numba_np
+
+    t_hit, facade, t_above = _cast_numba_np(terrain, c, rays, 7, 0.3)
+    f = terrain.coarse_factor
+    hc, wc = terrain.coarse_shape
+    ref = np.array([_cast_ray(c[0], c[1], c[2], r[0], r[1], r[2], terrain.dsm_np.reshape(-1), terrain.height_px,
+                              terrain.width_px, 1.0 / terrain.gsd, terrain.north_max, terrain.east_min,
+                              terrain.clearance_np, terrain.level_tops_np, 1.0 / (f * terrain.gsd), hc, wc,
+                              terrain.h_max, terrain.h_min, 0.3, 7) for r in rays])
+    assert np.array_equal(facade, ref[:, 2].astype(bool))
+    assert np.array_equal(np.isfinite(t_hit), np.isfinite(ref[:, 0]))
+    hit = np.isfinite(t_hit)
+    assert hit.mean() > 0.99
+    assert np.max(np.abs(t_hit[hit] - ref[hit, 0])) < 1e-9
+    assert np.max(np.abs(t_above[hit] - ref[hit, 1])) < 1e-9
