@@ -11,7 +11,11 @@ Speed (ESKF): IMU samples per second of ``feed_imu`` over the whole flight's IMU
 (no aiding, covariance propagated every ``eskf_covariance_decimation`` samples), with a
 baseline measured in the same run: the same filter propagating its covariance at every
 sample (decimation 1). Factor graph: median keyframe update time from
-``FactorGraphEstimator.update_times_s`` (the 1-hour flatness is ``benchmarks/gtsam_cost.py``).
+``FactorGraphEstimator.update_times_s``; flat cost: ``benchmarks/gtsam_cost.py``'s
+``measure_update_cost`` over a ``--gtsam-cost-duration-s`` flight (default 1 hour, seed
+= the first seed; 0 skips it) gives ``gtsam_update_ms_median_first_10min`` and
+``gtsam_update_ms_median_last_10min`` (their ratio must stay within 1.5) and its whole
+report under ``gtsam_cost``.
 
     python benchmarks/fusion.py --seeds 1 2 3 4 5 --backends eskf gtsam --out fusion.json
 
@@ -53,7 +57,17 @@ def _summary(per_seed: list[dict], key: str, worst: str) -> dict[str, float]:
     return {"mean": float(np.mean(vals)), "worst": float(np.max(vals) if worst == "max" else np.min(vals))}
 
 
-def run(seeds: list[int], backends: list[str], progress: bool) -> dict:
+def _gtsam_flat_cost(duration_s: float, seed: int, progress: bool) -> dict:
+    """``benchmarks/gtsam_cost.py``'s measurement (imported from the file next to this one)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("gtsam_cost", Path(__file__).with_name("gtsam_cost.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.measure_update_cost(duration_s, seed, progress=progress)
+
+
+def run(seeds: list[int], backends: list[str], progress: bool, gtsam_cost_duration_s: float = 3600.0) -> dict:
     from navfuse.estimators.base import EstimatorConfig
     from navfuse.metrics import study_metrics
     from navfuse.runner import StudyConfig, load_flight, run_study
@@ -106,6 +120,13 @@ def run(seeds: list[int], backends: list[str], progress: bool) -> dict:
         med = [p["update_ms_median"] for p in out["backends"]["gtsam"]["per_seed"] if "update_ms_median" in p]
         if med:
             out["gtsam_update_ms_median"] = float(np.median(med))
+        if gtsam_cost_duration_s > 0:
+            cost = _gtsam_flat_cost(gtsam_cost_duration_s, seeds[0], progress)
+            out["gtsam_cost"] = cost
+            for key in ("gtsam_update_ms_median_first_10min", "gtsam_update_ms_median_last_10min",
+                        "gtsam_update_cost_ratio_last_vs_first_10min"):
+                out[key] = cost[key]
+            out["gtsam_cost_flight_s"] = cost["duration_s"]
     return out
 
 
@@ -115,8 +136,10 @@ def main() -> None:
     ap.add_argument("--backends", nargs="+", default=["eskf", "gtsam"], choices=["eskf", "gtsam"])
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--gtsam-cost-duration-s", type=float, default=3600.0,
+                    help="flight length of the gtsam flat-cost measurement, s (0 skips it)")
     args = ap.parse_args()
-    result = run(args.seeds, args.backends, args.progress)
+    result = run(args.seeds, args.backends, args.progress, args.gtsam_cost_duration_s)
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:
