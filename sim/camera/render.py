@@ -27,11 +27,12 @@ to a roof cell does not tilt the roof's normal).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
-from navfuse.records import CameraPose
+from navfuse.records import CameraIntrinsics, CameraPose
 from sim.world.base import OrthoRaster
 
 FLOOR_HEIGHT_M = 3.2
@@ -184,10 +185,9 @@ def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, 
     ``backend`` picks the march (see :func:`cast`)."""
     import torch
 
-    from sim.camera.model import pixel_rays_ned
-
     k = pose.intrinsics
-    rays_np = np.ascontiguousarray(pixel_rays_ned(pose).reshape(-1, 3))
+    rays_c = _camera_rays(k.width, k.height, k.fx, k.fy, k.cx, k.cy)  # the pixel grid is per camera, not per frame
+    rays_np = np.ascontiguousarray((rays_c @ pose.R_nc.T).reshape(-1, 3))  # = pixel_rays_ned(pose)
     c_np = np.asarray(pose.p_ned, dtype=np.float64)
     if backend == "auto":
         backend = "numba" if _numba_available() else "torch"
@@ -198,6 +198,17 @@ def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, 
     c = torch.from_numpy(c_np.astype(np.float32))
     t_hit, facade, ta = cast(terrain, c, rays, bisection_steps, facade_tolerance_m, backend)
     return _shade(terrain, c, rays, t_hit, facade, ta, k, sky_rgb)
+
+
+@functools.lru_cache(maxsize=8)
+def _camera_rays(width: int, height: int, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """Camera-frame rays (unit z) of every pixel centre, ``[H, W, 3]`` (read-only, cached):
+    the grid :func:`sim.camera.model.pixel_rays_ned` rotates to NED."""
+    from sim.camera.model import pixel_rays_ned
+
+    rays_c = pixel_rays_ned(CameraPose(0.0, np.zeros(3), np.eye(3), CameraIntrinsics(width, height, fx, fy, cx, cy)))
+    rays_c.flags.writeable = False
+    return rays_c
 
 
 def _shade_numba(terrain: Terrain, c, rays, t_hit, facade, k, sky_rgb) -> RenderResult:
