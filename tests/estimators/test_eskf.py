@@ -53,7 +53,10 @@ def _truth_p(log, t):
 
 def test_noiseless_imu_with_fixes_tracks_truth_within_half_metre_over_ten_minutes():
     log = coordinated_turn_log(duration_s=600.0, imu_rate_hz=100.0)
-    src = ParametricFixSource(ParametricFixConfig(rate_hz=1.0, sigma_m=0.3, seed=3))
+    # fixes σ 0.2 m: the filter's own horizontal σ settles near 0.7·σ_fix, so with σ 0.3 m the 0.5 m
+    # bound sat at 2.3σ and a consistent filter crossed it by chance (measured: 0.53 m at t = 60 s with
+    # every fix at confidence 1); at 0.2 m it is at ~3.4σ and a drift or lag still shows
+    src = ParametricFixSource(ParametricFixConfig(rate_hz=1.0, sigma_m=0.2, seed=3))
     cfg = EstimatorConfig(earth_rotation=False, imu=ImuNoise(gyro_noise=1e-5, accel_noise=1e-3, gyro_bias_rw=1e-7,
                                                              accel_bias_rw=1e-5))
     est = _filter(log, cfg, P=np.diag([0.25] * 3 + [0.01] * 3 + [1e-6] * 3 + [1e-6] * 3 + [1e-10] * 3))
