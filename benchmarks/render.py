@@ -56,6 +56,10 @@ def main() -> None:
     # the march runs in numba threads; torch (shading) on one thread — a second torch
     # thread only adds contention on a shared 2-core machine (measured: 60× slower shading)
     torch.set_num_threads(1)
+    # the renderer picks its numba threading layer on import (see sim.camera._cast_numba);
+    # numba.set_num_threads launches the layer, so the import must come first
+    import sim.camera._cast_numba  # noqa: F401
+
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
 
     from navfuse.records import GeoOrigin
@@ -102,6 +106,7 @@ def main() -> None:
     result["gallery"] = {"tiles": len(index["tiles"]), "tile_size_m": 200.0, "image_px": 256, "tiles_per_s": round(len(index["tiles"]) / dt, 3)}
     result["frames_per_s"] = {v: result["views"][v]["frames_per_s"] for v in result["views"]}
     result["tiles_per_s"] = result["gallery"]["tiles_per_s"]
+    result["numba_threading_layer"] = numba.threading_layer()
     result["load_average_after"] = os.getloadavg()
     text = json.dumps(result, indent=2)
     print(text)

@@ -9,9 +9,20 @@ loop stops each ray as soon as it hits, which a lock-step vectorised march canno
 from __future__ import annotations
 
 import math
+import os
 
+import numba
 import numpy as np
 from numba import njit, prange
+
+# Threading layer: numba's own work queue unless the user chose one (NUMBA_THREADING_LAYER).
+# The OpenMP layer's workers spin after every parallel loop; on a busy 2-core machine that
+# spinning cost ~10 ms of CPU per 256² frame (measured: 0.032 → 0.021 CPU s per nadir
+# frame) and competes with the thread that does the next step. The work queue does not
+# spin; it must not run parallel kernels from several Python threads at once (render
+# from one thread per process). Only takes effect before the first parallel launch.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
 
 _BLOCK = 64  # rays per scheduling block of the parallel loops
 
