@@ -51,14 +51,15 @@ followed by the IMU samples and aiding updates applied after it. A fix valid at
 fuses the fix there, and replays the rest to now. Replayed aiding updates keep their
 original fused/rejected decision and are not logged twice.
 
-What limits the accuracy (measured on the acceptance study, dev seeds 11–15, horizontal
-RMSE mean 2.43 m): the odometry's white noise (σ 1 m/s per axis at 200 m AGL, 10 Hz, a
-position random walk of 0.1 m²/s that no IMU removes) sets both the fix-phase error
-(1.97 m RMSE) and the drift in the two 60 s dropouts (3.59 m RMSE; 22 % of the time, 48 %
-of the squared error); halving it in the simulator gives 1.68 m. An ideal IMU gives 2.11 m;
-the consumer IMU's scale factor and misalignment, not modelled here, make the roll/pitch
-error 1.3–1.9× its σ but change the RMSE by < 1 % with odometry (25.8 → 20.7 m without it);
-a zero gyro-bias random walk changes it by < 1 %.
+What limits the accuracy (measured on the acceptance study, dev seeds 11–15: horizontal
+RMSE mean 2.43 m; 1.97 m while fixes arrive, 3.59 m in the two 60 s dropouts, which are
+22 % of the time and 48 % of the squared error): the odometry's white noise (σ 1 m/s per
+axis at 200 m AGL, 10 Hz: a position random walk of 0.1 m²/s that no IMU removes) sets
+both; halving it in the simulator gave 2.49 → 1.68 m, an ideal IMU 2.11 m, a zero
+gyro-bias random walk 2.47 m (these three with the former 25^(1−c) fix weighting). The
+consumer IMU's scale factor and misalignment, not modelled here, make the roll/pitch error
+1.3–1.9× its σ; removing them changes the RMSE by < 1 % with odometry (2.43 → 2.42 m) and
+by 20 % without it (25.8 → 20.7 m).
 """
 
 from __future__ import annotations
