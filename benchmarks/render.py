@@ -53,8 +53,8 @@ def main() -> None:
     import numba
     import torch
 
-    # the march runs in numba threads; torch (shading) on one thread — a second torch
-    # thread only adds contention on a shared 2-core machine (measured: 60× slower shading)
+    # the numba path (march + shading) runs in numba threads; torch (the baseline backend)
+    # on one thread — a second torch thread only adds contention on a shared 2-core machine
     torch.set_num_threads(1)
     # the renderer picks its numba threading layer on import (see sim.camera._cast_numba);
     # numba.set_num_threads launches the layer, so the import must come first

@@ -1,9 +1,11 @@
-"""The ray caster's march as a compiled per-ray loop (numba, parallel over rays).
+"""The ray caster's march and shading as compiled loops (numba, parallel over rays).
 
 Same algorithm, same results as :func:`sim.camera.render.cast_torch` (safe runs from the
 clearance maps, never less than to the exit of the current DSM cell, a hit when the ray is
-below the cell's top at its exit, bisection, exact crossing of flat cell tops); a per-ray
-loop stops each ray as soon as it hits, which a lock-step vectorised march cannot.
+below the cell's top at its exit, bisection, exact crossing of flat cell tops); each ray
+stops as soon as it hits, which the torch lock-step march over all rays cannot.
+:func:`_cast_ray` is the plain one-ray loop; :func:`cast_kernel` takes the same steps for
+blocks of rays at once (see there) and is what :func:`sim.camera.render.render` runs.
 """
 
 from __future__ import annotations
