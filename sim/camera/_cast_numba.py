@@ -336,8 +336,11 @@ def _frac(x):
 
 @njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def shade_kernel(c, rays, t_hit, facade, dsm, rgb, facade_rgb, has_facade, normals, gsd, north_max, east_min, sun_ned,
-                 sky, floor_h, bay_w, out_rgb, out_normal):
-    """Colour and normal of every ray's hit — the same rules as ``render._shade`` (torch)."""
+                 sky, floor_h, bay_w, out_rgb, out_normal, unit):
+    """Colour and normal of every ray's hit — the same rules as ``render._shade`` (torch).
+
+    ``rgb``/``facade_rgb`` are the uint8 rasters and ``unit`` the float32 table of
+    ``DN / 255`` (the values of the float rasters, at a quarter of their memory traffic)."""
     n = rays.shape[0]
     h_px, w_px = dsm.shape
     for i in prange(n):
@@ -365,8 +368,8 @@ def shade_kernel(c, rays, t_hit, facade, dsm, rgb, facade_rgb, has_facade, norma
             ya = min(max(y0, 0), h_px - 1)
             yb = min(max(y0 + 1, 0), h_px - 1)
             for k in range(3):
-                top = rgb[ya, xa, k] * (1 - fx) + rgb[ya, xb, k] * fx
-                bottom = rgb[yb, xa, k] * (1 - fx) + rgb[yb, xb, k] * fx
+                top = unit[rgb[ya, xa, k]] * (1 - fx) + unit[rgb[ya, xb, k]] * fx
+                bottom = unit[rgb[yb, xa, k]] * (1 - fx) + unit[rgb[yb, xb, k]] * fx
                 out_rgb[i, k] = top * (1 - fy) + bottom * fy
             col = min(max(int(math.floor((pe - east_min) / gsd)), 0), w_px - 1)
             row = min(max(int(math.floor((north_max - pn) / gsd)), 0), h_px - 1)
@@ -401,6 +404,6 @@ def shade_kernel(c, rays, t_hit, facade, dsm, rgb, facade_rgb, has_facade, norma
         gain = 0.55 + 0.6 * lambert
         glass = (0.22, 0.27, 0.33)
         for k in range(3):
-            base = facade_rgb[row_b, col_b, k] if walled else rgb[row_b, col_b, k]
+            base = unit[facade_rgb[row_b, col_b, k]] if walled else unit[rgb[row_b, col_b, k]]
             colour = 0.75 * glass[k] + 0.25 * base if window else base
             out_rgb[i, k] = colour * gain

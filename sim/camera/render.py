@@ -36,6 +36,7 @@ from navfuse.records import CameraIntrinsics, CameraPose
 from sim.world.base import OrthoRaster
 
 FLOOR_HEIGHT_M = 3.2
+_DN_TO_UNIT = np.arange(256, dtype=np.float32) / 255.0  # DN → [0, 1], as uint8.astype(float32) / 255
 BAY_WIDTH_M = 2.6
 
 
@@ -69,10 +70,12 @@ class Terrain:
         self.dsm_flat = self.dsm.reshape(-1)
         self.h_max = float(dsm.max())
         self.h_min = float(dsm.min())
-        self.rgb_np = raster.rgb.astype(np.float32) / 255.0
+        self.rgb_u8 = np.ascontiguousarray(raster.rgb, dtype=np.uint8)  # the compiled shader reads DN
+        self.rgb_np = self.rgb_u8.astype(np.float32) / 255.0
         self.rgb_flat = torch.from_numpy(self.rgb_np.reshape(-1, 3))
         facade = raster.facade_rgb if raster.facade_rgb is not None else np.zeros_like(raster.rgb)
-        self.facade_np = facade.astype(np.float32) / 255.0
+        self.facade_u8 = np.ascontiguousarray(facade, dtype=np.uint8)
+        self.facade_np = self.facade_u8.astype(np.float32) / 255.0
         self.facade_flat = torch.from_numpy(self.facade_np.reshape(-1, 3))
         self.has_facade_np = facade.max(axis=2) > 0
         self.has_facade = torch.from_numpy(self.has_facade_np.reshape(-1))
@@ -221,9 +224,9 @@ def _shade_numba(terrain: Terrain, c, rays, t_hit, facade, k, sky_rgb) -> Render
     facade = np.asarray(facade)
     shade_kernel(
         c, rays, t_np, facade, terrain.dsm_np,
-        terrain.rgb_np, terrain.facade_np, terrain.has_facade_np, terrain.normal_np, terrain.gsd, terrain.north_max,
+        terrain.rgb_u8, terrain.facade_u8, terrain.has_facade_np, terrain.normal_np, terrain.gsd, terrain.north_max,
         terrain.east_min, terrain.sun_ned.numpy().astype(np.float64), np.asarray(sky_rgb, np.float64), FLOOR_HEIGHT_M,
-        BAY_WIDTH_M, out_rgb, out_normal,
+        BAY_WIDTH_M, out_rgb, out_normal, _DN_TO_UNIT,
     )
     h, w = k.height, k.width
     return RenderResult(
