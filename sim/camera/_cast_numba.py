@@ -20,9 +20,13 @@ from numba import njit, prange
 # Threading layer: numba's own work queue unless the user chose one (NUMBA_THREADING_LAYER).
 # The OpenMP layer's workers spin after every parallel loop; on a busy 2-core machine that
 # spinning cost ~10 ms of CPU per 256² frame (measured: 0.032 → 0.021 CPU s per nadir
-# frame) and competes with the thread that does the next step. The work queue does not
-# spin; it must not run parallel kernels from several Python threads at once (render
-# from one thread per process). Only takes effect before the first parallel launch.
+# frame) and competes with the thread that does the next step and with other processes.
+# Measured trade-off (benchmarks/render.py, 2 shared cores): at load ≈ 2 the work queue
+# gave 45° frames at a steady ~25/s where OpenMP gave 12–21/s; at load ≈ 1 OpenMP's
+# spinning workers were up to ~1.5× faster in wall time. Set NUMBA_THREADING_LAYER=omp on
+# a machine of your own. The work queue must not run parallel kernels from several Python
+# threads at once (render from one thread per process). Only takes effect before the
+# first parallel launch (numba.set_num_threads launches it).
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "workqueue"
 
