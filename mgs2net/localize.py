@@ -2,8 +2,10 @@
 georeferenced satellite tiles, report the best tile's centre.
 
 Covariance: the true position lies somewhere in the retrieved tile's footprint; with a
-uniform prior over a W×H m tile, σ²_N = H²/12, σ²_E = W²/12 (m²), divided by the
-confidence (floored) so that ambiguous retrievals carry a wider covariance.
+uniform prior over a W×H m tile, σ²_N = H²/12, σ²_E = W²/12 (m²). The confidence is
+reported beside it, not folded in: the estimator owns the confidence → covariance
+mapping (``navfuse.estimators.base.fix_covariance_from_confidence``), so folding it in
+here as well would count it twice.
 Confidence: ``clip((s₁ − s₂) / margin_ref, 0, 1)`` from the top-1/top-2 cosine
 similarities — a monotone score, *not* a calibrated probability; ``margin_ref`` should
 be set from a validation split (default 0.1).
@@ -46,8 +48,7 @@ class TileGeoref:
 class CvglLocalizer:
     """Model + gallery index + tile georeferences → fixes."""
 
-    def __init__(self, model, index: GalleryIndex, tiles: dict[str, TileGeoref], margin_ref: float = 0.1,
-                 min_confidence: float = 0.05) -> None:
+    def __init__(self, model, index: GalleryIndex, tiles: dict[str, TileGeoref], margin_ref: float = 0.1) -> None:
         missing = [k for k in index.keys if k not in tiles]
         if missing:
             raise ValueError(f"{len(missing)} gallery keys have no georeference, e.g. {missing[:3]}")
@@ -55,7 +56,6 @@ class CvglLocalizer:
         self.index = index
         self.tiles = tiles
         self.margin_ref = margin_ref
-        self.min_confidence = min_confidence
 
     def localize(self, image, depth, t: float, t_arrival: float | None = None) -> Fix:
         """One frame (``image`` [3,S,S] normalised, ``depth`` [1,S,S] or None) → :class:`Fix`."""
@@ -65,8 +65,7 @@ class CvglLocalizer:
         s2 = float(sims[0, 1]) if sims.shape[1] > 1 else -1.0
         tile = self.tiles[keys[0][0]]
         confidence = float(np.clip((s1 - s2) / self.margin_ref, 0.0, 1.0))
-        inflate = 1.0 / max(confidence, self.min_confidence)
-        cov_ne = np.diag([tile.height_m**2 / 12.0, tile.width_m**2 / 12.0]) * inflate
+        cov_ne = np.diag([tile.height_m**2 / 12.0, tile.width_m**2 / 12.0])
         return Fix(
             t=t, t_arrival=t if t_arrival is None else t_arrival, lat_deg=tile.lat_deg, lon_deg=tile.lon_deg,
             cov_ne=cov_ne, confidence=confidence,

@@ -126,8 +126,8 @@ def test_localizer_reports_best_tile_centre_with_footprint_covariance():
     assert fix.provenance.tile_id == "b" and (fix.lat_deg, fix.lon_deg) == (60.2, 24.9)
     assert fix.provenance.top1_similarity == pytest.approx(1.0, abs=1e-5)
     assert 0.0 <= fix.confidence <= 1.0
-    inflate = 1 / max(fix.confidence, 0.05)
-    assert fix.cov_ne[0, 0] == pytest.approx(100.0**2 / 12 * inflate) and fix.cov_ne[1, 1] == pytest.approx(200.0**2 / 12 * inflate)
+    # the tile footprint's uniform-prior variance; the confidence is not folded in (the estimator maps it)
+    assert fix.cov_ne[0, 0] == pytest.approx(100.0**2 / 12) and fix.cov_ne[1, 1] == pytest.approx(200.0**2 / 12)
 
 
 def test_backbone_loads_weights_from_a_local_file_only(tmp_path):
