@@ -9,6 +9,7 @@ orthophoto, nearest for the DSM). Without a DSM the ground is flat at the origin
 
 from __future__ import annotations
 
+import abc
 import sqlite3
 from pathlib import Path
 
@@ -193,11 +194,13 @@ class _WebMercatorTiles(TileSource):
     def lonlat_to_native_pixel(self, lon, lat):
         return lonlat_to_global_pixel(lon, lat, self.zoom, self.tile_px)
 
-    def _load_tile(self, x: int, y: int) -> np.ndarray | None:  # RGB uint8 or None if absent
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _load_tile(self, x: int, y: int) -> np.ndarray | None:
+        """Tile (x, y) at ``self.zoom`` as RGB uint8, or None where the source has no tile."""
 
+    @abc.abstractmethod
     def _tile_name(self, x: int, y: int) -> str:
-        raise NotImplementedError
+        """How the tile is named in error messages (a path, or an MBTiles row)."""
 
     def read(self, window: GroundWindow, variant: str = "satellite") -> OrthoRaster:
         self._check_variant(variant)
