@@ -52,6 +52,7 @@ class ViTBackbone(nn.Module):
         trainable_blocks: int = 4,
         pretrained_file: str | None = None,
         arch_overrides: dict | None = None,
+        weights_from_checkpoint: bool = False,
     ) -> None:
         super().__init__()
         import timm
@@ -67,8 +68,11 @@ class ViTBackbone(nn.Module):
             self.weights_source = str(path)
         else:
             self.vit = timm.create_model(model_name, pretrained=False, **kwargs)
-            self.weights_source = "random-init"
-            log.warning("backbone %s: no pretrained weights file given, random initialisation", model_name)
+            if weights_from_checkpoint:  # the caller loads a checkpoint next: no warning
+                self.weights_source = "checkpoint"
+            else:
+                self.weights_source = "random-init"
+                log.warning("backbone %s: no pretrained weights file given, random initialisation", model_name)
         patch = self.vit.patch_embed.patch_size
         self.patch_size = int(patch[0] if isinstance(patch, (tuple, list)) else patch)
         self.embed_dim = int(self.vit.embed_dim)

@@ -58,11 +58,13 @@ class NetOutput:
 
 
 class MGS2Net(nn.Module):
-    def __init__(self, config: ModelConfig, pretrained_file: str | None = None) -> None:
+    def __init__(self, config: ModelConfig, pretrained_file: str | None = None, *,
+                 weights_from_checkpoint: bool = False) -> None:
         super().__init__()
         self.config = config
         self.backbone = ViTBackbone(
-            config.backbone, config.img_size_train, config.trainable_blocks, pretrained_file, config.arch_overrides
+            config.backbone, config.img_size_train, config.trainable_blocks, pretrained_file, config.arch_overrides,
+            weights_from_checkpoint=weights_from_checkpoint,
         )
         if self.backbone.patch_size != config.patch_size:
             raise ValueError(
@@ -174,7 +176,7 @@ def load_model(path: str | Path, expected_preset: str | None = None, expected_va
         raise CheckpointError(f"checkpoint {path} is of preset {config.preset!r}, expected {expected_preset!r}")
     if expected_variant is not None and config.variant != expected_variant:
         raise CheckpointError(f"checkpoint {path} is of variant {config.variant!r}, expected {expected_variant!r}")
-    model = MGS2Net(config)
+    model = MGS2Net(config, weights_from_checkpoint=True)
     load_weights(model, payload, str(path))
     return model
 
