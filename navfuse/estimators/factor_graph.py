@@ -585,10 +585,8 @@ class FactorGraphEstimator(Estimator):
         """χ² gate ``m`` against ``P``; queue its factor for the next update when it passes."""
         test_ratio, S, _ = gate_measurement(m, P, probability)
         fused = bool(test_ratio <= 1.0)
-        if fused:
+        if fused:  # a gate rejection is an aiding decision (aid_log), not a bad input (counters)
             self._pending.append(_Pending(index, m.source, m.t, factor_measurement, noise_model))
-        else:
-            self.counters[f"{m.source}_rejected"] += 1
         return self._log(nominal_status(m, S, test_ratio, fused, "" if fused else "gate"))
 
     def feed_fix(self, fix: Fix) -> AidStatus:

@@ -32,7 +32,7 @@ def test_single_200m_outlier_is_rejected_and_does_not_move_the_estimate(flight_1
     assert sum(s.fused for s in statuses) == len(statuses) - 1
     i = int(np.searchsorted(log.truth["t"], 40.0))
     assert np.hypot(*(est.estimate().p_ned[:2] - log.truth["p_ned"][i][:2])) < 0.5
-    assert est.counters["fix_rejected"] == 1
+    assert sum(est.counters.values()) == 0  # gated out, not a bad input (same bookkeeping as the ESKF)
 
 
 def test_fix_status_reports_innovation_its_variance_and_test_ratio(flight_120s, make_estimator):
