@@ -74,6 +74,7 @@ from navfuse.aiding import baro as baro_aid
 from navfuse.aiding import fix as fix_aid
 from navfuse.aiding import heading as heading_aid
 from navfuse.aiding import odometry as odo_aid
+from navfuse.aiding.reset import FixResetRule
 from navfuse.aiding.gate import BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.aiding.gate import N_ERR as N_NAV
 from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, fix_covariance_from_confidence
@@ -220,7 +221,7 @@ class EskfEstimator(Estimator):
         self._dv_pending = [0.0, 0.0, 0.0]
         self._epochs: deque[_Epoch] = deque()
         self._replaying = False
-        self._recent_rejections: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._reset_rule = FixResetRule(self.config.reset)
 
     # ------------------------------------------------------------------ interface
 
@@ -643,43 +644,16 @@ class EskfEstimator(Estimator):
         return P
 
     def _track_rejections(self, status: AidStatus, m: Measurement) -> None:
-        """Reset-to-fixes rule (:class:`~navfuse.estimators.base.ResetConfig`).
-
-        Consecutive gate rejections are remembered with their innovations. When
-        ``after_rejections`` of them span ``min_span_s`` and their innovations agree
-        within ``consistency_m`` of their mean (the estimate, not the fixes, is off), the
-        horizontal position shifts by the mean innovation and its covariance becomes the
-        mean fix covariance.
-        """
+        """Apply the reset-to-fixes rule (:mod:`navfuse.aiding.reset`) after a fix's gate decision."""
         if self._replaying:
             return
-        if status.fused:
-            self._recent_rejections.clear()
+        reset = self._reset_rule.observe(status, m.t, m.y, m.R)
+        if reset is None:
             return
-        if status.reason != "gate":
-            return
-        rc = self.config.reset
-        self._recent_rejections.append((m.t, np.array(m.y[:2]), m.R[:2, :2]))
-        self._recent_rejections = self._recent_rejections[-rc.after_rejections:]
-        if len(self._recent_rejections) < rc.after_rejections:
-            return
-        times = [r[0] for r in self._recent_rejections]
-        if times[-1] - times[0] < rc.min_span_s:
-            return
-        innovations = np.array([r[1] for r in self._recent_rejections])
-        mean = innovations.mean(axis=0)
-        if np.max(np.linalg.norm(innovations - mean, axis=1)) > rc.consistency_m:
-            return
-        R_mean = np.mean([r[2] for r in self._recent_rejections], axis=0)
-        self._shift_position(mean, R_mean)
-        self._epochs[-1].events.append(("reset", m.t, (mean, R_mean), True))
+        self._shift_position(reset.shift_ne, reset.R_ne)
+        self._epochs[-1].events.append(("reset", m.t, (reset.shift_ne, reset.R_ne), True))
         self.reset_counter += 1
-        self.events.append(EstimatorEvent(
-            float(m.t), "reset_to_fixes",
-            f"{rc.after_rejections} fixes rejected over {times[-1] - times[0]:.1f} s agreed; "
-            f"shifted {float(np.hypot(*mean)):.1f} m",
-        ))
-        self._recent_rejections.clear()
+        self.events.append(EstimatorEvent(float(m.t), "reset_to_fixes", reset.detail))
 
     def _shift_position(self, shift_ne: np.ndarray, R_ne: np.ndarray) -> None:
         self._x[0] += float(shift_ne[0])

@@ -64,7 +64,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +72,7 @@ from navfuse.aiding import baro as baro_aid
 from navfuse.aiding import fix as fix_aid
 from navfuse.aiding import heading as heading_aid
 from navfuse.aiding import odometry as odo_aid
+from navfuse.aiding.reset import FixResetRule
 from navfuse.aiding.gate import Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.estimators import factor_graph_factors as ff
 from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, fix_covariance_from_confidence
@@ -194,7 +194,7 @@ class FactorGraphEstimator(Estimator):
         self._pim_params = self._make_pim_params()
         self._initialized = False
         self._diverged = False
-        self._rejected_fix_innovations: deque = deque(maxlen=self.config.reset.after_rejections)
+        self._reset_rule = FixResetRule(self.config.reset)
 
     # ----------------------------------------------------------------------------------
     # setup
@@ -297,7 +297,7 @@ class FactorGraphEstimator(Estimator):
         self._state_k, self._bias_k, self._cov_k = state, bias, 0.5 * (cov_ned + cov_ned.T)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._gravity_correction_b = self._gravity_correction(state)
-        self._rejected_fix_innovations.clear()
+        self._reset_rule.clear()
 
     # ----------------------------------------------------------------------------------
     # IMU and keyframes
@@ -616,32 +616,10 @@ class FactorGraphEstimator(Estimator):
         return status
 
     def _track_rejections(self, status: AidStatus, m: Measurement) -> None:
-        """Reset-to-fixes rule (:class:`~navfuse.estimators.base.ResetConfig`), as in the ESKF.
-
-        ``after_rejections`` consecutive gate rejections spanning ``min_span_s`` whose
-        innovations agree within ``consistency_m`` of their mean (the estimate, not the
-        fixes, is off) shift the position by the mean innovation.
-        """
-        if status.fused:
-            self._rejected_fix_innovations.clear()
-            return
-        rule = self.config.reset
-        self._rejected_fix_innovations.append((m.t, np.array(m.y), m.R))
-        if len(self._rejected_fix_innovations) < rule.after_rejections:
-            return
-        times = [item[0] for item in self._rejected_fix_innovations]
-        if times[-1] - times[0] < rule.min_span_s:
-            return
-        innovations = np.array([item[1] for item in self._rejected_fix_innovations])
-        mean = innovations.mean(axis=0)
-        if np.max(np.linalg.norm(innovations - mean, axis=1)) > rule.consistency_m:
-            return
-        R_mean = np.mean([item[2] for item in self._rejected_fix_innovations], axis=0)
-        detail = (
-            f"{rule.after_rejections} fixes rejected over {times[-1] - times[0]:.1f} s agreed; "
-            f"shifted {float(np.hypot(*mean)):.1f} m"
-        )
-        self._reset_position(mean, R_mean, "reset_to_fixes", detail)
+        """Apply the reset-to-fixes rule (:mod:`navfuse.aiding.reset`), as the ESKF does."""
+        reset = self._reset_rule.observe(status, m.t, m.y, m.R)
+        if reset is not None:
+            self._reset_position(reset.shift_ne, reset.R_ne, "reset_to_fixes", reset.detail)
 
     def feed_baro(self, t: float, alt_m: float, sigma_m: float) -> AidStatus:
         """Altitude (m, positive up, same datum as ``origin.h_m``) with 1σ ``sigma_m``."""
