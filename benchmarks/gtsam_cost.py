@@ -54,16 +54,6 @@ def _events(flight, fixes) -> list[tuple[float, int, str, object]]:
     return events
 
 
-def _feed(est, kind: str, item) -> None:
-    if kind == "fix":
-        est.feed_fix(item)
-    elif kind == "baro":
-        est.feed_baro(float(item["t"]), float(item["alt_m"]), float(item["sigma_m"]))
-    elif kind == "heading":
-        est.feed_heading(float(item["t"]), float(item["yaw_rad"]), float(item["sigma_rad"]))
-    else:
-        est.feed_odometry(float(item["t"]), item["v_b"], item["sigma_mps"])
-
 
 def _window_stats(times_ms: np.ndarray) -> dict[str, float]:
     return {
@@ -79,6 +69,7 @@ def measure_update_cost(duration_s: float = 3600.0, seed: int = 1, progress: boo
     from navfuse.estimators.base import EstimatorConfig
     from navfuse.estimators.factor_graph import FactorGraphEstimator
     from navfuse.fixsources.parametric import ParametricFixSource
+    from navfuse.runner import feed_log_row
     from navfuse.records import ImuSample
     from navfuse.runner import acceptance_fixes, imu_noise_for_grade, initial_covariance, InitSigma
 
@@ -112,7 +103,7 @@ def measure_update_cost(duration_s: float = 3600.0, seed: int = 1, progress: boo
         t = t_list[i]
         est.feed_imu(ImuSample(t, f_list[i], w_list[i]))
         while e < len(events) and events[e][0] <= t:
-            _feed(est, events[e][2], events[e][3])
+            feed_log_row(est, events[e][2], events[e][3])
             e += 1
         if i % 200 == 0:
             errors_m.append(float(np.hypot(*(est.estimate().p_ned[:2] - truth_p[i][:2]))))

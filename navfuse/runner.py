@@ -191,6 +191,21 @@ def _feed(est: Estimator, kind: str, payload) -> None:
         est.feed_odometry(*payload)
 
 
+def feed_log_row(est: Estimator, kind: str, item) -> None:
+    """Feed one aiding sample to ``est``: a :class:`~navfuse.records.Fix` (``kind="fix"``) or a
+    row of a FlightLog stream (``"baro"``, ``"heading"``, ``"odometry"``; dtypes in records.py)."""
+    if kind == "fix":
+        est.feed_fix(item)
+    elif kind == "baro":
+        est.feed_baro(float(item["t"]), float(item["alt_m"]), float(item["sigma_m"]))
+    elif kind == "heading":
+        est.feed_heading(float(item["t"]), float(item["yaw_rad"]), float(item["sigma_rad"]))
+    elif kind == "odometry":
+        est.feed_odometry(float(item["t"]), item["v_b"], item["sigma_mps"])
+    else:
+        raise ValueError(f"unknown aiding stream {kind!r} (expected fix, baro, heading or odometry)")
+
+
 class _Recorder:
     def __init__(self, n_max: int) -> None:
         self.t = np.full(n_max, np.nan)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from navfuse.records import Fix, FixProvenance, FlightLog, ImuSample
+from navfuse.runner import feed_log_row
 
 
 def truth_fixes(log: FlightLog, *, every_s: float = 1.0, sigma_m: float = 1.0, latency_s: float = 0.0,
@@ -50,14 +51,7 @@ def replay(est, log: FlightLog, fixes: list[Fix] = (), *, aids: tuple[str, ...] 
         est.feed_imu(ImuSample(t, imu["f_b"][i], imu["omega_b"][i]))
         while q < len(queue) and queue[q][0] <= t + 1e-9:
             _, kind, item = queue[q]
-            if kind == "fix":
-                est.feed_fix(item)
-            elif kind == "baro":
-                est.feed_baro(float(item["t"]), float(item["alt_m"]), float(item["sigma_m"]))
-            elif kind == "heading":
-                est.feed_heading(float(item["t"]), float(item["yaw_rad"]), float(item["sigma_rad"]))
-            elif kind == "odometry":
-                est.feed_odometry(float(item["t"]), item["v_b"], item["sigma_mps"])
+            feed_log_row(est, kind, item)
             q += 1
         if on_step is not None:
             on_step(i)
