@@ -241,6 +241,7 @@ def _initialize(est: Estimator, flight: FlightLog, config: StudyConfig, est_cfg:
         return float(t0_row["t"])
     # first fix with a large prior: horizontal position from the fix, height from the baro, attitude
     # level with the first heading, velocity from the first odometry sample — no truth
+    from navfuse.aiding.altitude import LocalVertical
     from navfuse.aiding.fix import fix_position_ne
     from navfuse.estimators.eskf import quat_to_rot
 
@@ -249,7 +250,9 @@ def _initialize(est: Estimator, flight: FlightLog, config: StudyConfig, est_cfg:
     q = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
     alt = _first_after(flight.baro, t, "alt_m", flight.origin.h_m)
     v_b = _first_after(flight.odometry, t, "v_b", np.zeros(3))
-    p = np.r_[fix_position_ne(first_fix, flight.origin), flight.origin.h_m - alt]
+    p_ne = fix_position_ne(first_fix, flight.origin)
+    vertical = LocalVertical.of(flight.origin)  # p_d whose geodetic height is the baro's
+    p = np.r_[p_ne, vertical.height(np.r_[p_ne, 0.0]) - alt]
     wide = InitSigma(position_m=1.0, velocity_mps=5.0, roll_pitch_rad=np.radians(15.0), yaw_rad=np.radians(10.0))
     P0 = initial_covariance(wide, est_cfg.imu)
     P0[0:2, 0:2] = np.asarray(first_fix.cov_ne) * 4.0

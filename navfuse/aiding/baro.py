@@ -1,6 +1,9 @@
-"""Barometric altitude: ``alt = h0 − p_d`` (m, positive up, datum of the origin's ``h_m``).
+"""Barometric altitude (m, positive up, datum of the origin's ``h_m``): the geodetic height
+of the position extrapolated to the sample time, ``alt = h(p + v·dt)`` with
+:class:`~navfuse.aiding.altitude.LocalVertical` (``h0 − p_d`` plus the Earth-curvature term).
 
-``H = [0 0 −1 | v: 0 0 −dt | 0 …]`` (state taken ``dt`` s before the sample).
+``H = [∂h/∂p | v: ∂h/∂p·dt | 0 …]`` with ``∂h/∂p = [p_n/R, p_e/R, −1]`` (state taken ``dt`` s
+before the sample).
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ import math
 
 import numpy as np
 
+from navfuse.aiding.altitude import LocalVertical
 from navfuse.aiding.gate import N_ERR, P_IDX, V_IDX, Measurement
 
 SOURCE = "baro"
@@ -23,9 +27,13 @@ def check_baro(t: float, alt_m: float, sigma_m: float) -> str | None:
     return None
 
 
-def baro_measurement(t: float, alt_m: float, sigma_m: float, h0_m: float, p_ned: np.ndarray, v_ned: np.ndarray, dt: float) -> Measurement:
+def baro_measurement(t: float, alt_m: float, sigma_m: float, vertical: LocalVertical, p_ned: np.ndarray, v_ned: np.ndarray,
+                     dt: float) -> Measurement:
+    """``vertical``: the origin's height model with ``h0`` including the baro bias estimate."""
+    p = np.asarray(p_ned, dtype=float) + np.asarray(v_ned, dtype=float) * dt
+    grad = vertical.gradient(p)
     H = np.zeros((1, N_ERR))
-    H[0, P_IDX + 2] = -1.0
-    H[0, V_IDX + 2] = -dt
-    h = np.array([h0_m - (p_ned[2] + v_ned[2] * dt)])
+    H[0, P_IDX:P_IDX + 3] = grad
+    H[0, V_IDX:V_IDX + 3] = grad * dt
+    h = np.array([vertical.height(p)])
     return Measurement(SOURCE, t, np.array([alt_m]), np.array([[sigma_m**2]]), h, H)

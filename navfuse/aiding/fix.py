@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from navfuse.aiding.altitude import LocalVertical
 from navfuse.aiding.gate import N_ERR, P_IDX, V_IDX, Measurement
 from navfuse.records import Fix, GeoOrigin
 
@@ -71,11 +72,12 @@ def is_valid_covariance(cov, dim: int) -> bool:
 def fix_measurement(
     t: float, z_ne: np.ndarray, R_fused: np.ndarray, R_reported: np.ndarray,
     p_ned: np.ndarray, v_ned: np.ndarray, dt: float,
-    alt: tuple[float, float, float] | None = None,
+    alt: tuple[float, float, LocalVertical] | None = None,
 ) -> Measurement:
     """Linearised fix measurement at the state ``(p_ned, v_ned)`` taken ``dt`` s before the fix.
 
-    ``alt = (alt_m, alt_var_m2, h0_m)`` adds a third row, ``alt = h0 − p_d`` (GNSS-like fixes).
+    ``alt = (alt_m, alt_var_m2, vertical)`` adds a third row, the geodetic height
+    ``alt = vertical.height(p + v·dt)`` (GNSS-like fixes; see :mod:`navfuse.aiding.altitude`).
     """
     k = 2 if alt is None else 3
     H = np.zeros((k, N_ERR))
@@ -84,9 +86,11 @@ def fix_measurement(
     h = p_ned[:2] + v_ned[:2] * dt
     if alt is None:
         return Measurement(SOURCE, t, z_ne, R_fused, h, H, R_gate=R_reported)
-    alt_m, alt_var, h0 = alt
-    H[2, P_IDX + 2], H[2, V_IDX + 2] = -1.0, -dt
-    h = np.append(h, h0 - (p_ned[2] + v_ned[2] * dt))
+    alt_m, alt_var, vertical = alt
+    p = np.asarray(p_ned, dtype=float) + np.asarray(v_ned, dtype=float) * dt
+    grad = vertical.gradient(p)
+    H[2, P_IDX:P_IDX + 3], H[2, V_IDX:V_IDX + 3] = grad, grad * dt
+    h = np.append(h, vertical.height(p))
 
     def widen(R2):
         R3 = np.zeros((3, 3))

@@ -27,6 +27,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.stats import chi2
 
+from navfuse.aiding.altitude import LocalVertical
 from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
 
 
@@ -156,6 +157,8 @@ class Estimator(ABC):
 
     def __init__(self, origin: GeoOrigin, config: EstimatorConfig) -> None:
         self.origin = origin
+        #: Geodetic height of local NED points (baro and GNSS altitudes are heights above the ellipsoid).
+        self.vertical = LocalVertical.of(origin)
         self.config = config
         self.aid_log: list[AidStatus] = []
         self.counters = InputCounters()

@@ -281,7 +281,7 @@ class EskfEstimator(Estimator):
         if fix.t > self._t + MAX_IMU_DT:
             self.counters["fix_ahead_of_imu"] += 1  # valid after the latest IMU sample: feed IMU first
             return self._log(rejected_input(fix.t, fix_aid.SOURCE, z_ne, "ahead_of_imu"))
-        alt = None if fix.alt_m is None else (float(fix.alt_m), float(fix.alt_var_m2), self.origin.h_m)
+        alt = None if fix.alt_m is None else (float(fix.alt_m), float(fix.alt_var_m2), self.vertical)
         payload = (z_ne, np.asarray(fix.cov_ne, dtype=float), float(fix.confidence), alt)
         if fix.t >= self._t:
             return self._apply_aid(("fix", fix.t, payload, None))
@@ -516,7 +516,7 @@ class EskfEstimator(Estimator):
             R_fused = fix_covariance_from_confidence(cov_ne, confidence, self.config.fix_low_confidence_inflation)
             return _pad(fix_aid.fix_measurement(t, z_ne, R_fused, cov_ne, p, v, dt, alt))
         if kind == "baro":
-            m = baro_aid.baro_measurement(t, payload[0], payload[1], self.origin.h_m, p, v, dt)
+            m = baro_aid.baro_measurement(t, payload[0], payload[1], self.vertical, p, v, dt)
             return _pad(m, BARO_IDX, x[16])
         if kind == "heading":
             m = heading_aid.heading_measurement(t, payload[0], payload[1], self._rot())

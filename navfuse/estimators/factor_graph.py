@@ -424,7 +424,7 @@ class FactorGraphEstimator(Estimator):
         keys = [X(key_index), V(key_index)]
         if kind in SENSOR_BIAS_SYMBOL:
             keys.append(SENSOR_BIAS_SYMBOL[kind](self._key_segment[key_index]))
-        graph.add(ff.make_factor(kind, keys, t - self._key_times[key_index], measurement, noise_model))
+        graph.add(ff.make_factor(kind, keys, t - self._key_times[key_index], measurement, noise_model, self.vertical.radius_m))
 
     def _read_newest(self) -> None:
         from gtsam.symbol_shorthand import B, V, X
@@ -581,12 +581,13 @@ class FactorGraphEstimator(Estimator):
             return None, self._log(rejected_input(t, kind, observation, "outside_window"))
         return index, None
 
-    def _gate_and_queue(self, m: Measurement, P: np.ndarray, index: int, probability: float, factor_measurement, noise_model):
-        """χ² gate ``m`` against ``P``; queue its factor for the next update when it passes."""
+    def _gate_and_queue(self, m: Measurement, P: np.ndarray, index: int, probability: float, factor_measurement, noise_model,
+                        kind: str | None = None):
+        """χ² gate ``m`` against ``P``; queue its factor (``kind``, default ``m.source``) for the next update when it passes."""
         test_ratio, S, _ = gate_measurement(m, P, probability)
         fused = bool(test_ratio <= 1.0)
         if fused:  # a gate rejection is an aiding decision (aid_log), not a bad input (counters)
-            self._pending.append(_Pending(index, m.source, m.t, factor_measurement, noise_model))
+            self._pending.append(_Pending(index, kind or m.source, m.t, factor_measurement, noise_model))
         return self._log(nominal_status(m, S, test_ratio, fused, "" if fused else "gate"))
 
     def feed_fix(self, fix: Fix) -> AidStatus:
@@ -604,14 +605,19 @@ class FactorGraphEstimator(Estimator):
         cov_reported = np.asarray(fix.cov_ne, dtype=float)
         R_fix = fix_covariance_from_confidence(cov_reported, fix.confidence, self.config.fix_low_confidence_inflation)
         R_nb, p_ned, v_ned, P, dt = self._state_for(index, fix.t)
-        m = fix_aid.fix_measurement(fix.t, z_ne, R_fix, cov_reported, p_ned, v_ned, dt)
+        alt = None if fix.alt_m is None else (float(fix.alt_m), float(fix.alt_var_m2), self.vertical)
+        m = fix_aid.fix_measurement(fix.t, z_ne, R_fix, cov_reported, p_ned, v_ned, dt, alt=alt)
         if self._diverged:  # recovery: the next usable fix resets the position, whatever the gate says
-            self._reset_position(m.y, R_fix, "recovery", "position reset to fix after divergence")
-            return self._log(nominal_status(m, P[0:2, 0:2] + R_fix, 0.0, True, "recovery"))
+            m2 = fix_aid.fix_measurement(fix.t, z_ne, R_fix, cov_reported, p_ned, v_ned, dt)
+            self._reset_position(m2.y, R_fix, "recovery", "position reset to fix after divergence")
+            return self._log(nominal_status(m2, P[0:2, 0:2] + R_fix, 0.0, True, "recovery"))
+        # a GNSS-like fix with altitude is one 3-D factor (its altitude calibrates the baro bias, as in the ESKF)
+        z = np.asarray(z_ne, float) if alt is None else np.append(np.asarray(z_ne, float), alt[0] - self.vertical.h0_m)
         noise = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gtsam.noiseModel.Gaussian.Covariance(R_fix)
+            gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gtsam.noiseModel.Gaussian.Covariance(m.R)
         )
-        status = self._gate_and_queue(m, P, index, self.config.fix_gate.probability, np.asarray(z_ne, float), noise)
+        status = self._gate_and_queue(m, P, index, self.config.fix_gate.probability, z, noise,
+                                      kind="fix" if alt is None else "fix_altitude")
         self._track_rejections(status, m)
         return status
 
@@ -628,7 +634,7 @@ class FactorGraphEstimator(Estimator):
             return rejection
         _, p_ned, v_ned, P, dt = self._state_for(index, t)
         bias, bias_var = self._sensor_bias["baro"]
-        m = baro_aid.baro_measurement(t, float(alt_m), float(sigma_m), self.origin.h_m + bias, p_ned, v_ned, dt)
+        m = baro_aid.baro_measurement(t, float(alt_m), float(sigma_m), self.vertical.shifted(bias), p_ned, v_ned, dt)
         m = dataclasses.replace(m, R_gate=m.R + bias_var)
         noise = self._gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_m))
         return self._gate_and_queue(m, P, index, self.config.aid_gate.probability, float(alt_m) - self.origin.h_m, noise)

@@ -47,14 +47,32 @@ def horizontal_position_error(
 
 
 def altitude_error(
-    R_nb: np.ndarray, p_ned: np.ndarray, v_ned: np.ndarray, dt_s: float, z_up_m: float
+    R_nb: np.ndarray, p_ned: np.ndarray, v_ned: np.ndarray, dt_s: float, z_up_m: float, radius_m: float = np.inf
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Altitude residual ``−(p_d + v_d·dt) − z_up`` (m, ``z_up`` relative to the origin height)."""
-    residual = np.array([-(p_ned[2] + v_ned[2] * dt_s) - z_up_m])
+    """Altitude residual ``h(p + v·dt) − h0 − z_up`` (m, ``z_up`` relative to the origin height).
+
+    ``h − h0 = −p_d + (p_n² + p_e²)/(2R)`` (:mod:`navfuse.aiding.altitude`; ``radius_m`` =
+    ∞ drops the Earth-curvature term), ``∂h/∂p = g = [p_n/R, p_e/R, −1]``, so
+    ``∂r/∂δt_b = gᵀR_nb`` and ``∂r/∂v = gᵀ·dt``.
+    """
+    p = p_ned + v_ned * dt_s
+    grad = np.array([p[0] / radius_m, p[1] / radius_m, -1.0])
+    residual = np.array([-p[2] + (p[0] * p[0] + p[1] * p[1]) / (2.0 * radius_m) - z_up_m])
     H_pose = np.zeros((1, 6))
-    H_pose[0, 3:6] = -R_nb[2, :]
-    H_vel = np.array([[0.0, 0.0, -dt_s]])
+    H_pose[0, 3:6] = grad @ R_nb
+    H_vel = (grad * dt_s)[None, :]
     return residual, H_pose, H_vel
+
+
+def position_error(
+    R_nb: np.ndarray, p_ned: np.ndarray, v_ned: np.ndarray, dt_s: float, z_neu: np.ndarray, radius_m: float = np.inf
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fix-with-altitude residual (GNSS-like fixes): the horizontal rows of
+    :func:`horizontal_position_error` over the altitude row of :func:`altitude_error`;
+    ``z_neu = (north, east, up)``, m, ``up`` relative to the origin height."""
+    r_h, Hp_h, Hv_h = horizontal_position_error(R_nb, p_ned, v_ned, dt_s, np.asarray(z_neu[:2], dtype=float))
+    r_v, Hp_v, Hv_v = altitude_error(R_nb, p_ned, v_ned, dt_s, float(z_neu[2]), radius_m)
+    return np.concatenate([r_h, r_v]), np.vstack([Hp_h, Hp_v]), np.vstack([Hv_h, Hv_v])
 
 
 def body_velocity_error(
@@ -118,16 +136,23 @@ def _custom_error(residual_fn, dt_s, measurement, wrap, this, values, jacobians)
 
 RESIDUALS = {
     "fix": horizontal_position_error,
+    "fix_altitude": position_error,
     "baro": altitude_error,
     "odometry": body_velocity_error,
     "heading": yaw_error,
 }
 
 
-def make_factor(kind: str, keys: list[int], dt_s: float, measurement, noise_model):
-    """A ``gtsam.CustomFactor`` of ``kind`` (``fix``/``baro``/``odometry``/``heading``) on
-    ``keys = [X, V]`` or ``[X, V, b]`` with ``b`` a scalar additive sensor bias (``z = h(x) + b``)."""
+#: Residuals that take the Earth radius of the origin (geodetic height, :mod:`navfuse.aiding.altitude`).
+HEIGHT_KINDS = ("fix_altitude", "baro")
+
+
+def make_factor(kind: str, keys: list[int], dt_s: float, measurement, noise_model, radius_m: float = np.inf):
+    """A ``gtsam.CustomFactor`` of ``kind`` (``fix``/``fix_altitude``/``baro``/``odometry``/``heading``) on
+    ``keys = [X, V]`` or ``[X, V, b]`` with ``b`` a scalar additive sensor bias (``z = h(x) + b``);
+    ``radius_m``: the origin's Gaussian Earth radius for the height kinds."""
     import gtsam
 
-    error_fn = partial(_custom_error, RESIDUALS[kind], float(dt_s), measurement, kind == "heading")
+    residual_fn = partial(RESIDUALS[kind], radius_m=float(radius_m)) if kind in HEIGHT_KINDS else RESIDUALS[kind]
+    error_fn = partial(_custom_error, residual_fn, float(dt_s), measurement, kind == "heading")
     return gtsam.CustomFactor(noise_model, list(keys), error_fn)

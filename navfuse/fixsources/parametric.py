@@ -111,7 +111,7 @@ class ParametricFixSource:
         if cfg.fixed_confidence is not None:
             confidence[:] = cfg.fixed_confidence
         truth_ne = np.stack([np.interp(times, truth["t"], truth["p_ned"][:, i]) for i in range(2)], axis=1)
-        truth_d = np.interp(times, truth["t"], truth["p_ned"][:, 2])
+        truth_h = np.interp(times, truth["t"], truth["alt_m"])  # geodetic height, what a GNSS reports
         bias = np.asarray(cfg.bias_ne_m) + np.outer(times - t_start, cfg.bias_rate_ne_mps)
         offset = np.where(is_outlier[:, None], dist[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1), bias + noise)
         p_ne = truth_ne + offset
@@ -121,7 +121,7 @@ class ParametricFixSource:
         for k in range(n):
             alt = alt_var = None
             if cfg.altitude_sigma_m is not None:
-                alt = float(origin.h_m - truth_d[k] + cfg.altitude_sigma_m * alt_noise[k])
+                alt = float(truth_h[k] + cfg.altitude_sigma_m * alt_noise[k])
                 alt_var = cfg.altitude_sigma_m**2
             out.append(Fix(
                 t=float(times[k]), t_arrival=float(times[k] + latency[k]),

@@ -6,7 +6,9 @@ import math
 
 import numpy as np
 
-from navfuse.aiding.fix import check_fix, fix_position_ne, is_valid_covariance
+from navfuse.aiding.altitude import LocalVertical
+from navfuse.aiding.baro import baro_measurement
+from navfuse.aiding.fix import check_fix, fix_measurement, fix_position_ne, is_valid_covariance
 from navfuse.aiding.gate import Measurement, gate_measurement
 from navfuse.aiding.heading import heading_measurement, wrap_angle, yaw_of
 from navfuse.aiding.odometry import odometry_measurement, skew
@@ -108,3 +110,35 @@ def test_fix_covariance_is_divided_by_confidence_and_capped_at_the_inflation():
     assert np.allclose(fix_covariance_from_confidence(cov, 0.4, 25.0), cov * 2.5)
     assert np.allclose(fix_covariance_from_confidence(cov, 0.01, 25.0), cov * 25.0)
     assert np.allclose(fix_covariance_from_confidence(cov, 0.0, 25.0), cov * 25.0)
+
+
+def test_geodetic_height_of_ned_points_matches_pymap3d_within_2_cm_up_to_10_km():
+    """Baro and GNSS report height above the ellipsoid; the tangent plane rises 0.7 m above
+    it 3 km from the origin and 7.8 m at 10 km, which ``h0 − p_d`` misses."""
+    vertical = LocalVertical.of(ORIGIN)
+    worst = 0.0
+    for r_m in (500.0, 3000.0, 10_000.0):
+        for bearing in np.radians([0.0, 45.0, 90.0, 200.0, 300.0]):
+            p = np.array([r_m * math.cos(bearing), r_m * math.sin(bearing), -200.0])
+            _, _, h = ORIGIN.to_geodetic(p)
+            worst = max(worst, abs(vertical.height(p) - float(h)))
+    assert worst < 0.02
+    flat_error_at_3km = vertical.height([3000.0, 0.0, -200.0]) - (ORIGIN.h_m + 200.0)
+    assert 0.65 < flat_error_at_3km < 0.75
+
+
+def test_baro_and_fix_altitude_jacobians_match_finite_differences():
+    vertical = LocalVertical(20.0, 5.0e3)  # small radius: the curvature term matters
+    p, v, dt = np.array([1200.0, -800.0, -200.0]), np.array([30.0, 10.0, -1.0]), 0.03
+    models = {
+        "baro": lambda p_, v_: baro_measurement(0.0, 200.0, 0.5, vertical, p_, v_, dt),
+        "fix": lambda p_, v_: fix_measurement(0.0, np.zeros(2), np.eye(2), np.eye(2), p_, v_, dt, alt=(200.0, 9.0, vertical)),
+    }
+    for name, model in models.items():
+        m0 = model(p, v)
+        eps = 1e-5
+        for k in range(3):
+            d = np.zeros(3)
+            d[k] = eps
+            assert np.allclose((model(p + d, v).h - m0.h) / eps, m0.H[:, k], atol=1e-5), (name, "p", k)
+            assert np.allclose((model(p, v + d).h - m0.h) / eps, m0.H[:, 3 + k], atol=1e-5), (name, "v", k)

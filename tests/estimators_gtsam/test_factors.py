@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import gtsam
 import numpy as np
 import pytest
@@ -11,6 +13,7 @@ from navfuse.estimators.factor_graph import ned_covariance_from_keys, pose_covar
 
 MEASUREMENTS = {
     "fix": np.array([12.0, -7.0]),
+    "fix_altitude": np.array([12.0, -7.0, 201.0]),
     "baro": 201.0,
     "odometry": np.array([40.0, 1.0, -0.5]),
     "heading": 0.8,
@@ -26,7 +29,8 @@ def _state():
 def test_factor_jacobians_match_numerical_derivatives(kind):
     pose, v = _state()
     dt = 0.04
-    fn = ff.RESIDUALS[kind]
+    # a small Earth radius makes the curvature term of the height kinds large enough to check
+    fn = partial(ff.RESIDUALS[kind], radius_m=5.0e3) if kind in ff.HEIGHT_KINDS else ff.RESIDUALS[kind]
     z = MEASUREMENTS[kind]
     r0, H_pose, H_vel = fn(pose.rotation().matrix(), pose.translation(), v, dt, z)
     eps = 1e-6
