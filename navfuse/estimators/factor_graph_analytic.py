@@ -103,7 +103,7 @@ def analytic_flight(
     step = max(1, int(round(imu_rate_hz / aid_rate_hz)))
     idx = np.arange(0, n, step)
     baro = np.zeros(len(idx), BARO_DTYPE)
-    baro["t"], baro["alt_m"], baro["sigma_m"] = t[idx], origin.h_m - p[idx, 2], 0.5
+    baro["t"], baro["alt_m"], baro["sigma_m"] = t[idx], np.asarray(alt)[idx], 0.5  # geodetic height, as a baro
     heading = np.zeros(len(idx), HEADING_DTYPE)
     heading["t"], heading["yaw_rad"], heading["sigma_rad"] = t[idx], rot[idx].as_euler("ZYX")[:, 0], np.radians(1.0)
     odometry = np.zeros(len(idx), ODOMETRY_DTYPE)

@@ -109,3 +109,27 @@ def test_gtsam_indeterminant_system_is_caught_counted_and_recovered(flight_120s,
     initialize_from_truth(healthy, log)
     replay(healthy, log, until_s=3.0)
     assert healthy.counters["divergence"] == 0
+
+
+def test_slow_30m_fix_bias_shows_in_the_innovations(flight_120s, make_estimator):
+    """Fixes whose north error grows to 30 m over 120 s (σ 2 m): after 60 s the normalised
+    north innovation is biased, test ratios double, and the gate starts refusing fixes —
+    against the same fixes without the bias (same draws)."""
+    from navfuse.fixsources.parametric import ParametricFixConfig, ParametricFixSource
+
+    log = flight_120s
+
+    def innovation_stats(bias_rate_mps):
+        est = make_estimator(log)
+        initialize_from_truth(est, log)
+        cfg = ParametricFixConfig(rate_hz=1.0, sigma_m=2.0, bias_rate_ne_mps=(bias_rate_mps, 0.0), seed=9)
+        replay(est, log, ParametricFixSource(cfg).fixes(log.truth, log.origin, 1.0, 120.0))
+        late = [s for s in est.aid_log if s.source == "fix" and s.t > 60.0]
+        normalized_north = np.mean([s.innovation[0] / np.sqrt(s.innovation_variance[0]) for s in late])
+        return normalized_north, np.mean([s.test_ratio for s in late]), sum(not s.fused for s in late)
+
+    n0, ratio0, rejected0 = innovation_stats(0.0)
+    n1, ratio1, rejected1 = innovation_stats(30.0 / 120.0)
+    assert abs(n0) < 0.3 and n1 > 0.6  # measured −0.18 and 0.90
+    assert ratio1 > 2.0 * ratio0
+    assert rejected0 <= 2 and rejected1 >= 5
