@@ -16,7 +16,10 @@ Graph
   robust model (``HUBER_K``) — after a χ² pre-gate on the innovation against the
   smoother's marginal covariance (gate on the *reported* covariance, as the ESKF). A partial (2-D) factor rather than a 3-D ``GPSFactor``
   with a huge vertical σ: no artificial information, and the fix's NE cross-covariance
-  is kept exactly.
+  is kept exactly. A GNSS-like fix that carries an altitude becomes one 3-D factor
+  (``fix_altitude``: the geodetic height of :mod:`navfuse.aiding.altitude`), as in the
+  ESKF — without it the baro bias kept its 2 m prior and the vertical σ was 1.9 m for
+  0.5 m of error (3-D NEES below the band 11 % of the time on dev seed 11).
 * Baro: altitude factor (1-D), odometry: body-frame velocity factor (3-D), heading:
   yaw factor (1-D); each χ²-gated at ``aid_gate`` (checks and linearised measurement
   models from :mod:`navfuse.aiding`, shared with the ESKF). Baro and heading carry an
@@ -56,8 +59,18 @@ trigger a position reset to the fixes (``ResetConfig``, ``"reset_to_fixes"``), w
 also reopens velocity, attitude and bias covariances to the wide floors.
 
 Not modelled: IMU scale-factor and misalignment errors (the simulator's consumer grade
-has 5e-3 and 2 mrad), so with no odometry the covariance is overconfident after a 60 s
-fix dropout (measured on the acceptance study: error ≈ 2.5σ at the end of the dropout).
+has 5e-3 and 2 mrad).
+
+Known weakness, without odometry: during a 60 s fix dropout with only IMU, baro and
+heading the smoother's tilt σ *shrinks* in wings-level flight (dev seed 11, 234–260 s:
+6.2 → 4.8 mrad while the ESKF's grows 8.3 → 11.5 mrad on the same data), and the
+position error ends at ~2σ; without the baro both backends agree to 2 %. Spurious
+information in weakly observable directions is the known inconsistency of fixed-lag
+smoothers that relinearise variables tied to a marginal prior frozen at older
+linearisation points (first-estimate Jacobians are the textbook cure; not available
+through the Python ``IncrementalFixedLagSmoother``). The relinearisation threshold moves
+it without removing it (no-odometry RMSE, dev seeds 11–15, mean: 0.5 → 36.7 m,
+2 → 30.2 m, 5 → 34.0 m; ESKF 25.7 m). With odometry both backends agree within a few cm.
 """
 
 from __future__ import annotations
