@@ -90,6 +90,7 @@ def run(seeds: list[int], backends: list[str], progress: bool, gtsam_cost_durati
                 "seed": seed,
                 "horizontal_rmse_m": m["fused"]["horizontal_rmse_m"],
                 "horizontal_max_m": m["fused"]["horizontal_max_m"],
+                "predicted_horizontal_rms_m": m["consistency"]["predicted_horizontal_rms_m"],
                 "imu_only_horizontal_rmse_m": m["imu_only"]["horizontal_rmse_m"],
                 "raw_fix_horizontal_rmse_m": m["fixes"]["horizontal_rmse_m"],
                 "outlier_rejection_rate": m["gating"]["outlier_rejection_rate"],

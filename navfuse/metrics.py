@@ -8,6 +8,7 @@ part of a study (``t ≥ gnss_denied_from_s``) unless a function says otherwise:
   raw fixes (each fix against the truth at its time of validity);
 * error after N s without an accepted fix (the worst over all such moments);
 * drift: final horizontal error as % of the horizontal distance flown since the denial;
+* the horizontal RMS the estimator expected, ``√mean(σ_n² + σ_e²)`` of its covariance;
 * NEES of the 3-D position, ``e ᵀ P_pp⁻¹ e``, at 1 Hz, with the two-sided 95 % band of
   χ²₃ and the fraction of samples inside it;
 * ATE (absolute translation error, no alignment — the frames are shared) and RPE
@@ -192,7 +193,10 @@ def study_metrics(result: "StudyResult") -> dict[str, Any]:
         "fixes": fixes,
         "gating": gating_scores(result.fixes, result.aid_log),
         "consistency": {"nees_dof": NEES_DOF, "nees_band": [lo, hi], "nees_in_band_fraction": in_band,
-                        "nees_mean": float(np.mean(nees[1])) if len(nees[1]) else float("nan")},
+                        "nees_mean": float(np.mean(nees[1])) if len(nees[1]) else float("nan"),
+                        # what the filter expected: √mean(σ_n² + σ_e²), to set against horizontal_rmse_m
+                        "predicted_horizontal_rms_m": float(np.sqrt(np.mean(f.cov[m, 0, 0] + f.cov[m, 1, 1])))
+                        if np.any(m) else float("nan")},
         "estimator": {"counters": dict(result.counters), "reset_counter": int(result.reset_counter),
                       "events": [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in result.events]},
     }

@@ -41,6 +41,14 @@ def test_study_records_estimates_at_10_hz_and_fused_beats_raw_fixes(study):
     assert m["gating"]["outlier_rejection_rate"] == 1.0
 
 
+def test_predicted_horizontal_rms_is_the_covariance_over_the_denied_part(study):
+    m = study_metrics(study)
+    keep = study.fused.t >= study.denied_from_s
+    expected = np.sqrt(np.mean(study.fused.cov[keep, 0, 0] + study.fused.cov[keep, 1, 1]))
+    assert m["consistency"]["predicted_horizontal_rms_m"] == pytest.approx(expected)
+    assert expected > 0.1  # fixes at 5 m cannot pin the estimate to decimetres
+
+
 def test_gnss_fixes_stop_at_the_denial_and_post_denial_fixes_start_there(study):
     assert max(f.t for f in study.gnss_fixes) < 30.0
     assert min(f.t for f in study.fixes) >= 30.0
