@@ -197,3 +197,18 @@ class Estimator(ABC):
     @abstractmethod
     def estimate(self) -> NavEstimate:
         """The state at the latest IMU time, with its covariance."""
+
+    @abstractmethod
+    def estimate_at(self, t: float) -> NavEstimate:
+        """The state at a recent time ``t`` (s) — e.g. a camera frame's exposure, whose
+        orthorectification needs the attitude and height *then* — with its covariance.
+
+        ``t`` may lie anywhere in the estimator's buffer: at least the last
+        ``delay_window_s`` seconds (the ESKF's replay buffer; the factor graph keeps its
+        smoother lag). ``t`` at or after the latest IMU sample gives :meth:`estimate`.
+        Raises ``ValueError`` for a ``t`` before the buffer, after the latest IMU sample or
+        not finite, ``RuntimeError`` before initialisation. What "the state at ``t``" is
+        depends on the backend: the ESKF's *filtered* state (measurements valid up to
+        ``t``, delayed ones included), the factor graph's *smoothed* one (measurements up
+        to now, within the lag).
+        """

@@ -64,6 +64,8 @@ by 20 % without it (25.8 → 20.7 m).
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -77,7 +79,7 @@ from navfuse.aiding import odometry as odo_aid
 from navfuse.aiding.reset import FixResetRule
 from navfuse.aiding.gate import BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.aiding.gate import N_ERR as N_NAV
-from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, fix_covariance_from_confidence
+from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, InputCounters, fix_covariance_from_confidence
 from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
 
 #: WGS-84 Earth rotation rate, rad/s; semi-major axis, m.
@@ -313,6 +315,38 @@ class EskfEstimator(Estimator):
             reset_counter=self.reset_counter,
             omega_b=np.array(self._omega_b),
         )
+
+    def estimate_at(self, t: float) -> NavEstimate:
+        """Filtered state at ``t`` (see :meth:`Estimator.estimate_at`): the epoch snapshot before
+        ``t`` replayed, on a scratch copy, with the buffered IMU samples and aiding updates
+        up to ``t`` (decisions kept), then the last fraction of an IMU interval extrapolated."""
+        if not self._initialized:
+            raise RuntimeError("EskfEstimator.estimate_at() called before initialize()")
+        t = float(t)
+        if not math.isfinite(t) or t > self._t + 1e-9:
+            raise ValueError(f"estimate_at: t={t} is not a time up to the latest IMU sample ({self._t:.6f} s)")
+        if t >= self._t:
+            return self.estimate()
+        if t < self._epochs[0].t:
+            raise ValueError(f"estimate_at: t={t:.6f} s is before the buffer, which starts at {self._epochs[0].t:.6f} s "
+                             f"(delay_window_s={self.config.delay_window_s})")
+        idx = max(i for i, ep in enumerate(self._epochs) if ep.t <= t)
+        start = self._epochs[idx]
+        scratch = copy.copy(self)  # shares config and constants; every mutable part replaced below
+        scratch._x, scratch._P, scratch._t, scratch._diverged = list(start.x), start.P.copy(), start.t, start.diverged
+        scratch._clear_pending()
+        scratch._epochs = deque([_Epoch(start.t, list(start.x), start.P.copy(), start.diverged)])
+        scratch.aid_log, scratch.counters, scratch.events = [], InputCounters(), []
+        scratch._reset_rule = FixResetRule(self.config.reset)
+        scratch._last_healthy = (list(start.x), start.P.copy())
+        scratch._replaying = True
+        for ev in (ev for ep in list(self._epochs)[idx:] for ev in ep.events):
+            if ev[1] > t:
+                break
+            scratch._replay_event(ev)
+        est = scratch.estimate()
+        dt = t - est.t  # < one IMU interval
+        return dataclasses.replace(est, t=t, p_ned=est.p_ned + est.v_ned * dt, reset_counter=self.reset_counter)
 
     @property
     def diverged(self) -> bool:

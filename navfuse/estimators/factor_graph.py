@@ -710,6 +710,45 @@ class FactorGraphEstimator(Estimator):
             omega_b=self._omega_b - np.asarray(self._bias_k.gyroscope(), dtype=float),
         )
 
+    def estimate_at(self, t: float) -> NavEstimate:
+        """Smoothed state at ``t`` (see :meth:`Estimator.estimate_at`), from the two states that
+        bracket it — keyframes inside the lag, or the newest keyframe and :meth:`estimate` —
+        interpolated over the ≤ 0.1 s between them: position cubic Hermite with the
+        velocities, velocity linear, attitude along the geodesic (``R₀·Exp(s·Log(R₀ᵀR₁))``),
+        covariance linear, biases of the earlier state."""
+        if not self._initialized:
+            raise RuntimeError("FactorGraphEstimator.estimate_at() called before initialize()")
+        t = float(t)
+        if not np.isfinite(t) or t > self._t_imu + 1e-9:
+            raise ValueError(f"estimate_at: t={t} is not a time up to the latest IMU sample ({self._t_imu:.6f} s)")
+        if t >= self._t_imu:
+            return self.estimate()
+        times = sorted(self._key_times.items(), key=lambda kv: kv[1])
+        if t < times[0][1]:
+            raise ValueError(f"estimate_at: t={t:.6f} s is before the smoother's oldest keyframe ({times[0][1]:.6f} s; "
+                             f"smoother_lag_s={self.config.smoother_lag_s})")
+        before = max(i for i, (_, tk) in enumerate(times) if tk <= t)
+        first = self._key_estimate(times[before][0], times[before][1])
+        second = self._key_estimate(*times[before + 1]) if before + 1 < len(times) else self.estimate()
+        return _interpolate(first, second, t, self.reset_counter)
+
+    def _key_estimate(self, k: int, t_k: float) -> NavEstimate:
+        from gtsam.symbol_shorthand import B, V, X
+
+        if k == self._key_index:
+            R, p, v, bias, cov = self._state_k.attitude(), self._state_k.position(), self._state_k.velocity(), self._bias_k, self._cov_k
+        else:
+            pose = self._smoother.calculateEstimatePose3(X(k))
+            R, p, v = pose.rotation(), pose.translation(), self._smoother.calculateEstimateVector(V(k))
+            bias = self._smoother.calculateEstimateConstantBias(B(k))
+            cov = self._key_covariance(k, R.matrix())
+        q = R.toQuaternion()
+        return NavEstimate(
+            t=float(t_k), origin=self.origin, p_ned=np.asarray(p, dtype=float), v_ned=np.asarray(v, dtype=float),
+            q_nb=np.array([q.w(), q.x(), q.y(), q.z()]), b_a=np.asarray(bias.accelerometer(), dtype=float),
+            b_g=np.asarray(bias.gyroscope(), dtype=float), cov=np.asarray(cov, dtype=float), reset_counter=self.reset_counter,
+        )
+
     def _preintegration_cov_ned(self, R_k: np.ndarray) -> np.ndarray:
         """Pending preintegration covariance ([δθ, δp, δv, δb_a, δb_g] in keyframe body axes) in NED order."""
         if self._pim.deltaTij() <= 0.0:
@@ -721,6 +760,25 @@ class FactorGraphEstimator(Estimator):
         for s in (slice(0, 3), slice(3, 6), slice(6, 9)):
             T[s, s] = R_k
         return T @ Q @ T.T
+
+
+def _interpolate(a: NavEstimate, b: NavEstimate, t: float, reset_counter: int) -> NavEstimate:
+    """The state at ``t ∈ [a.t, b.t]`` between two nearby estimates (see ``estimate_at``)."""
+    import gtsam
+
+    h = b.t - a.t
+    if h <= 0.0:
+        return dataclasses.replace(a, t=t, reset_counter=reset_counter)
+    s = (t - a.t) / h
+    h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+    p = h00 * a.p_ned + h10 * h * a.v_ned + h01 * b.p_ned + h11 * h * b.v_ned
+    Ra = gtsam.Rot3.Quaternion(*a.q_nb)
+    R = Ra.compose(gtsam.Rot3.Expmap(s * gtsam.Rot3.Logmap(Ra.between(gtsam.Rot3.Quaternion(*b.q_nb)))))
+    q = R.toQuaternion()
+    return NavEstimate(
+        t=t, origin=a.origin, p_ned=p, v_ned=(1.0 - s) * a.v_ned + s * b.v_ned, q_nb=np.array([q.w(), q.x(), q.y(), q.z()]),
+        b_a=a.b_a, b_g=a.b_g, cov=(1.0 - s) * a.cov + s * b.cov, reset_counter=reset_counter, omega_b=b.omega_b,
+    )
 
 
 def widen_covariance(cov_ned: np.ndarray) -> np.ndarray:

@@ -220,3 +220,43 @@ def test_decimated_transition_matches_van_loan_discretization(turn_log):
     # Φ is expm(FT) to second order: the third-order terms are ≈ T³·|f|/6 ≈ 1e-4
     assert np.abs(Phi - Phi_vl).max() < 2e-4
     assert np.linalg.norm(Q - Q_vl) / np.linalg.norm(Q_vl) < 1e-3
+
+
+def test_estimate_at_a_past_time_replays_the_buffer_to_that_time(turn_log):
+    """The filtered state at a past IMU time equals the one the filter reported then (no
+    later measurement valid before it), a fix valid before ``t`` that arrives later moves
+    it, and times outside the buffer are refused."""
+    est = _filter(turn_log)
+    fixes = _good_fixes(turn_log, 1.0, 30.0)
+    live = {}
+    k = 0
+    for t, f, w in zip(turn_log.imu["t"][1:], turn_log.imu["f_b"][1:], turn_log.imu["omega_b"][1:]):
+        if t > 30.0:
+            break
+        while k < len(fixes) and fixes[k].t_arrival <= t:
+            est.feed_fix(fixes[k])
+            k += 1
+        est.feed_imu(ImuSample(float(t), f, w))
+        if t > 29.0:
+            live[round(float(t), 6)] = est.estimate()
+    now = est.estimate().t
+    for back_s in (0.005, 0.23, 0.5, 0.98):
+        t_past = min(live, key=lambda x: abs(x - (now - back_s)))
+        at = est.estimate_at(t_past)
+        assert at.t == pytest.approx(t_past)
+        assert np.allclose(at.p_ned, live[t_past].p_ned, atol=1e-6)
+        assert np.allclose(at.q_nb, live[t_past].q_nb, atol=1e-9)
+        assert np.allclose(at.cov, live[t_past].cov, rtol=1e-6, atol=1e-12)
+        # the state *then* (fixes σ 2 m), not the state now, 30 m/s × back_s further on
+        assert np.linalg.norm(at.p_ned - _truth_p(turn_log, t_past)) < 4.0
+        if back_s > 0.2:
+            assert np.linalg.norm(est.estimate().p_ned - _truth_p(turn_log, t_past)) > 6.0
+    assert np.allclose(est.estimate_at(now).p_ned, est.estimate().p_ned)
+    t_half = min(live, key=lambda x: abs(x - (now - 0.5)))
+    est.feed_fix(_offset_fix(turn_log, now - 0.7, (4.0, 0.0)))  # valid before t_half, arrives now
+    moved = est.estimate_at(t_half).p_ned - live[t_half].p_ned
+    assert moved[0] > 0.3
+    with pytest.raises(ValueError, match="before the buffer"):
+        est.estimate_at(now - 10.0)
+    with pytest.raises(ValueError, match="latest IMU sample"):
+        est.estimate_at(now + 1.0)

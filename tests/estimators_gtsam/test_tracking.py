@@ -102,3 +102,34 @@ def test_tracks_jsbsim_flight_with_ideal_imu_within_half_metre():
     replay(est, log, truth_fixes(log, every_s=1.0, sigma_m=1.0), aids=(), on_step=record)
     assert len(errors) == 120
     assert max(errors) < 0.5
+
+
+def test_estimate_at_a_past_time_is_the_state_then(flight_120s, make_estimator):
+    """Between keyframes inside the lag and between the newest keyframe and now: within
+    0.1 m and 0.1 mrad of the truth at ``t`` (the estimate *now* is 30 m/s × Δt away); at
+    now it is ``estimate()``; before the lag or after now it is refused."""
+    import pytest
+    from scipy.spatial.transform import Rotation
+
+    log = flight_120s
+    est = make_estimator(log)
+    initialize_from_truth(est, log)
+    replay(est, log, truth_fixes(log), until_s=40.03)
+    now = est.estimate().t
+    t_truth = log.truth["t"]
+    for back_s in (0.015, 0.05, 0.137, 0.5, 1.26, 3.0):
+        i = int(np.searchsorted(t_truth, now - back_s))
+        at = est.estimate_at(float(t_truth[i]))
+        assert at.t == float(t_truth[i])
+        assert np.linalg.norm(at.p_ned - log.truth["p_ned"][i]) < 0.1  # measured 0.04
+        q_at, q_true = at.q_nb, log.truth["q_nb"][i]
+        angle = (Rotation.from_quat(np.r_[q_at[1:], q_at[0]]).inv() * Rotation.from_quat(np.r_[q_true[1:], q_true[0]])).magnitude()
+        assert angle < 1e-4  # measured 6e-6 rad
+        assert np.all(np.linalg.eigvalsh(at.cov) > 0)
+        if back_s > 0.1:
+            assert np.linalg.norm(est.estimate().p_ned - log.truth["p_ned"][i]) > 2.5
+    assert np.allclose(est.estimate_at(now).p_ned, est.estimate().p_ned)
+    with pytest.raises(ValueError, match="oldest keyframe"):
+        est.estimate_at(now - 30.0)
+    with pytest.raises(ValueError, match="latest IMU sample"):
+        est.estimate_at(now + 0.5)
