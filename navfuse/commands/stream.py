@@ -130,7 +130,8 @@ def stream(
     }
     if pairer is not None:
         result["frames"] = [
-            {"source": p.frame.source, "t": p.frame.t, "t_estimate": p.t_estimate, "lat_deg": p.lat_deg, "lon_deg": p.lon_deg}
+            {"source": p.frame.source, "t": p.frame.t, "t_estimate": p.t_estimate, "lat_deg": p.lat_deg, "lon_deg": p.lon_deg,
+             "alt_m": p.alt_m, "q_nb": list(p.q_nb), "sigma_h_m": p.sigma_h_m}
             for p in pairer.paired
         ]
     _write_outputs(result, session, cfgs["output"], report, plot)

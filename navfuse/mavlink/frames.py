@@ -1,7 +1,9 @@
 """Camera frames from a folder or a video, with their times on the scenario clock.
 
-Frames are listed and paired with the stream (the estimate at or right after each
-frame's time); turning a frame into a fix is the CVGL pipeline's job
+Frames are listed and paired with the stream: each with the navigation state at its own
+time (``Estimator.estimate_at``; the first estimate after it when the estimator's buffer
+no longer reaches back that far) — position, attitude and horizontal σ, what
+orthorectifying the frame needs; turning a frame into a fix is the CVGL pipeline's job
 (:mod:`mgs2net`), not done here.
 
 A folder's frame times come from ``timestamps.csv`` in it (``filename,t_s`` per line,
@@ -15,6 +17,8 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mkv", ".mov", ".webm"}
@@ -88,13 +92,18 @@ def list_frames(path: str | Path, t0: float = 0.0, fps: float | None = None) -> 
 
 @dataclass(frozen=True)
 class PairedFrame:
-    """A frame and the estimate time it was paired with (first estimate at or after the frame)."""
+    """A frame and the navigation state at its exposure: ``t_estimate`` is the frame's own
+    time when the estimator could answer for it (:meth:`Estimator.estimate_at`), else the
+    first estimate after the frame; ``q_nb`` (w, x, y, z) and ``sigma_h_m`` (horizontal 1σ,
+    m) are what orthorectifying the frame needs."""
 
     frame: FrameRef
     t_estimate: float
     lat_deg: float
     lon_deg: float
     alt_m: float
+    q_nb: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    sigma_h_m: float = float("nan")
 
 
 class FramePairer:
@@ -108,13 +117,20 @@ class FramePairer:
     def due(self, t: float) -> bool:
         return self._next < len(self.frames) and self.frames[self._next].t <= t
 
-    def pair(self, est) -> None:
-        """Pair every frame up to ``est.t`` with ``est``."""
-        if not self.due(est.t):
-            return
-        lat, lon, h = est.geodetic()
+    def pair(self, est, estimator=None) -> None:
+        """Pair every frame up to ``est.t``: with ``estimator.estimate_at(frame.t)`` when an
+        estimator is given and its buffer still holds that time, else with ``est``."""
         while self.due(est.t):
-            self.paired.append(PairedFrame(self.frames[self._next], est.t, lat, lon, h))
+            frame = self.frames[self._next]
+            at = est
+            if estimator is not None:
+                try:
+                    at = estimator.estimate_at(frame.t)
+                except ValueError:  # older than the estimator's buffer (or a frame ahead of the IMU)
+                    at = est
+            lat, lon, h = at.geodetic()
+            sigma_h = float(np.sqrt(at.cov[0, 0] + at.cov[1, 1]))
+            self.paired.append(PairedFrame(frame, at.t, lat, lon, h, tuple(float(c) for c in at.q_nb), sigma_h))
             self._next += 1
 
     @property

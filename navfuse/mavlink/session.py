@@ -168,7 +168,7 @@ class VehicleSession:
             a = derived.accuracy
             self.accuracy_log.append((est.t, a.horizontal_m, a.vertical_m, a.speed_mps, derived.fix_type))
         if frame_due:
-            self.pairer.pair(est)
+            self.pairer.pair(est, self.estimator)
 
     def report(self, decoder: VehicleDecoder, wall_s: float) -> SessionReport:
         rep = SessionReport(

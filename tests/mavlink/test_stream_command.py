@@ -70,7 +70,9 @@ def test_frames_in_a_folder_are_listed_and_paired_with_the_stream(tmp_path, rece
             "--frames", str(frames), "--report", str(report))
     data = json.loads(report.read_text())
     assert [f["t"] for f in data["frames"]] == [0.5, 1.25, 2.0]
-    assert all(0.0 <= f["t_estimate"] - f["t"] < 0.011 for f in data["frames"])  # next 100 Hz IMU step
+    # the state at each frame's own time (estimate_at), with what orthorectification needs
+    assert all(f["t_estimate"] == pytest.approx(f["t"], abs=1e-9) for f in data["frames"])
+    assert all(abs(np.linalg.norm(f["q_nb"]) - 1.0) < 1e-9 and 0.0 < f["sigma_h_m"] < 50.0 for f in data["frames"])
     assert data["frames_unpaired"] == 1  # the 9 s frame is after the 3 s recording
 
 
