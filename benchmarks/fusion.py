@@ -17,7 +17,10 @@ sample (decimation 1). Factor graph: median keyframe update time from
 ``gtsam_update_ms_median_last_10min`` (their ratio must stay within 1.5) and its whole
 report under ``gtsam_cost``.
 
-    python benchmarks/fusion.py --seeds 1 2 3 4 5 --backends eskf gtsam --out fusion.json
+    python benchmarks/fusion.py --seeds 1 2 3 4 5 --backends eskf gtsam --out fusion.json --plot fusion.png
+
+``--plot`` draws every seed's horizontal error over time for each backend with the
+estimator's own 1σ envelope (``predicted_horizontal_rms_m`` is its RMS).
 
 Prints JSON (seeds included). Not part of the test suite.
 """
@@ -67,7 +70,41 @@ def _gtsam_flat_cost(duration_s: float, seed: int, progress: bool) -> dict:
     return module.measure_update_cost(duration_s, seed, progress=progress)
 
 
-def run(seeds: list[int], backends: list[str], progress: bool, gtsam_cost_duration_s: float = 3600.0) -> dict:
+def plot_seeds(curves: dict, dropouts, denied_from_s: float, path: Path) -> Path:
+    """Horizontal error over time of every seed (rows) and backend (colours), with the
+    estimator's own 1σ horizontal envelope dashed and the fix dropouts shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    seeds = sorted({seed for _, seed in curves})
+    fig, axes = plt.subplots(len(seeds), 1, figsize=(10, 1.9 * len(seeds) + 0.6), sharex=True, squeeze=False)
+    colours = {"eskf": "tab:blue", "gtsam": "tab:red"}
+    for ax, seed in zip(axes[:, 0], seeds):
+        for a, b in dropouts:
+            ax.axvspan(a, b, color="tab:orange", alpha=0.15)
+        for (backend, s), (t, err, sigma, rmse) in sorted(curves.items()):
+            if s != seed:
+                continue
+            c = colours.get(backend, "k")
+            ax.plot(t, err, "-", c=c, lw=0.9, label=f"{backend} error (RMSE {rmse:.2f} m)")
+            ax.plot(t, sigma, "--", c=c, lw=0.7, alpha=0.8, label=f"{backend} 1σ")
+        ax.set_xlim(denied_from_s, None)
+        ax.set_ylabel(f"seed {seed}\nm")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=7, ncol=4)
+    axes[-1, 0].set_xlabel("time (s); GNSS denied from %.0f s, fix dropouts shaded" % denied_from_s)
+    fig.suptitle("Horizontal error on the acceptance study, per seed", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run(seeds: list[int], backends: list[str], progress: bool, gtsam_cost_duration_s: float = 3600.0,
+        plot: Path | None = None) -> dict:
     from navfuse.estimators.base import EstimatorConfig
     from navfuse.metrics import study_metrics
     from navfuse.runner import StudyConfig, load_flight, run_study
@@ -75,7 +112,7 @@ def run(seeds: list[int], backends: list[str], progress: bool, gtsam_cost_durati
     out: dict = {"seeds": seeds, "machine": f"{platform.processor() or platform.machine()}, python {platform.python_version()}",
                  "settings": "default scenario; GNSS denied from 60 s; fixes 1 Hz σ 5 m, 10% outliers 50-300 m, "
                              "0.3 s latency, dropouts [200,260) and [400,460) s", "backends": {}}
-    flights = {}
+    flights, curves, dropouts, denied_from_s = {}, {}, [], 60.0
     for seed in seeds:
         flights[seed] = load_flight(StudyConfig(seed=seed), progress=progress)
     for backend in backends:
@@ -84,6 +121,11 @@ def run(seeds: list[int], backends: list[str], progress: bool, gtsam_cost_durati
             cfg = StudyConfig(seed=seed, estimator=EstimatorConfig(backend=backend))
             res = run_study(cfg, flight_log=flights[seed], progress=progress)
             m = study_metrics(res)
+            keep = res.fused.t >= res.denied_from_s
+            err = np.hypot(*(res.fused.p_ned[keep, :2] - res.truth.p_ned[keep, :2]).T)
+            sigma = np.sqrt(res.fused.cov[keep, 0, 0] + res.fused.cov[keep, 1, 1])
+            curves[(backend, seed)] = (res.fused.t[keep], err, sigma, m["fused"]["horizontal_rmse_m"])
+            dropouts, denied_from_s = cfg.fixes.dropouts, res.denied_from_s
             no_odo = study_metrics(run_study(cfg.model_copy(update={"use_odometry": False}), flight_log=flights[seed],
                                              progress=progress))
             row = {
@@ -128,6 +170,8 @@ def run(seeds: list[int], backends: list[str], progress: bool, gtsam_cost_durati
                         "gtsam_update_cost_ratio_last_vs_first_10min"):
                 out[key] = cost[key]
             out["gtsam_cost_flight_s"] = cost["duration_s"]
+    if plot is not None:
+        out["plot"] = str(plot_seeds(curves, dropouts, denied_from_s, plot))
     return out
 
 
@@ -137,10 +181,11 @@ def main() -> None:
     ap.add_argument("--backends", nargs="+", default=["eskf", "gtsam"], choices=["eskf", "gtsam"])
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--plot", type=Path, default=None, help="write the per-seed error-over-time figure (PNG) here")
     ap.add_argument("--gtsam-cost-duration-s", type=float, default=3600.0,
                     help="flight length of the gtsam flat-cost measurement, s (0 skips it)")
     args = ap.parse_args()
-    result = run(args.seeds, args.backends, args.progress, args.gtsam_cost_duration_s)
+    result = run(args.seeds, args.backends, args.progress, args.gtsam_cost_duration_s, args.plot)
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:
