@@ -18,6 +18,7 @@ covariance, order δp, δv, δθ_ned, δb_a, δb_g).
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections import Counter
 from dataclasses import dataclass
@@ -212,3 +213,12 @@ class Estimator(ABC):
         ``t``, delayed ones included), the factor graph's *smoothed* one (measurements up
         to now, within the lag).
         """
+
+    def _estimate_time(self, t: float, latest_s: float) -> float:
+        """``t`` as a float after :meth:`estimate_at`'s checks against the latest IMU time."""
+        if not self.initialized:
+            raise RuntimeError(f"{type(self).__name__}.estimate_at() called before initialize()")
+        t = float(t)
+        if not math.isfinite(t) or t > latest_s + 1e-9:
+            raise ValueError(f"estimate_at: t={t} is not a time up to the latest IMU sample ({latest_s:.6f} s)")
+        return t

@@ -320,11 +320,7 @@ class EskfEstimator(Estimator):
         """Filtered state at ``t`` (see :meth:`Estimator.estimate_at`): the epoch snapshot before
         ``t`` replayed, on a scratch copy, with the buffered IMU samples and aiding updates
         up to ``t`` (decisions kept), then the last fraction of an IMU interval extrapolated."""
-        if not self._initialized:
-            raise RuntimeError("EskfEstimator.estimate_at() called before initialize()")
-        t = float(t)
-        if not math.isfinite(t) or t > self._t + 1e-9:
-            raise ValueError(f"estimate_at: t={t} is not a time up to the latest IMU sample ({self._t:.6f} s)")
+        t = self._estimate_time(t, self._t)
         if t >= self._t:
             return self.estimate()
         if t < self._epochs[0].t:

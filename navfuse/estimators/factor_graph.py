@@ -716,11 +716,7 @@ class FactorGraphEstimator(Estimator):
         interpolated over the ≤ 0.1 s between them: position cubic Hermite with the
         velocities, velocity linear, attitude along the geodesic (``R₀·Exp(s·Log(R₀ᵀR₁))``),
         covariance linear, biases of the earlier state."""
-        if not self._initialized:
-            raise RuntimeError("FactorGraphEstimator.estimate_at() called before initialize()")
-        t = float(t)
-        if not np.isfinite(t) or t > self._t_imu + 1e-9:
-            raise ValueError(f"estimate_at: t={t} is not a time up to the latest IMU sample ({self._t_imu:.6f} s)")
+        t = self._estimate_time(t, self._t_imu)
         if t >= self._t_imu:
             return self.estimate()
         times = sorted(self._key_times.items(), key=lambda kv: kv[1])
