@@ -716,7 +716,7 @@ class FactorGraphEstimator(Estimator):
         interpolated over the ≤ 0.1 s between them: position cubic Hermite with the
         velocities, velocity linear, attitude along the geodesic (``R₀·Exp(s·Log(R₀ᵀR₁))``),
         covariance linear, biases of the earlier state."""
-        t = self._estimate_time(t, self._t_imu)
+        t = self._estimate_time(t, getattr(self, "_t_imu", float("nan")))
         if t >= self._t_imu:
             return self.estimate()
         times = sorted(self._key_times.items(), key=lambda kv: kv[1])

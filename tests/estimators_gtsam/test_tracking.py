@@ -113,6 +113,8 @@ def test_estimate_at_a_past_time_is_the_state_then(flight_120s, make_estimator):
 
     log = flight_120s
     est = make_estimator(log)
+    with pytest.raises(RuntimeError, match="before initialize"):
+        est.estimate_at(0.0)
     initialize_from_truth(est, log)
     replay(est, log, truth_fixes(log), until_s=40.03)
     now = est.estimate().t
