@@ -60,6 +60,17 @@ gyro-bias random walk 2.47 m (these three with the former 25^(1−c) fix weighti
 consumer IMU's scale factor and misalignment, not modelled here, make the roll/pitch error
 1.3–1.9× its σ; removing them changes the RMSE by < 1 % with odometry (2.43 → 2.42 m) and
 by 20 % without it (25.8 → 20.7 m).
+
+How far from the best possible: ``benchmarks/fusion_bound.py`` runs the same sensors
+through an *ideal* linear filter (attitude and heading known exactly, no gyro, the model
+known): expected horizontal RMSE 2.14 m, run-to-run spread σ 0.32 m. This filter's own
+covariance expects 2.55 m on the acceptance seeds (``predicted_horizontal_rms_m``; the
+difference is tilt, yaw and gyro-bias uncertainty the ideal filter does not have) and
+its errors match it (NEES in band ≥ 0.93); scaling any IMU noise term ×0.5 or ×2 moves the
+dev-seed mean by ≤ 0.05 m (a flat optimum). With a per-run spread of ~15 %, a worst of
+five seeds ≤ 3.0 m is a coin toss at this sensor set: seed 1 reaches 3.05 m, and the
+factor graph's 2.97 m there differs by a single inlier 16 m off (test ratio 1.007 here,
+0.998 there) at the 99 % gate.
 """
 
 from __future__ import annotations
