@@ -23,11 +23,7 @@ def create(origin: "GeoOrigin", config: "EstimatorConfig | None" = None) -> "Est
 
         return EskfEstimator(origin, config)
     if config.backend == "gtsam":
-        from navfuse.estimators import factor_graph
+        from navfuse.estimators.factor_graph import FactorGraphEstimator
 
-        for name in ("FactorGraphEstimator", "GtsamEstimator"):
-            cls = getattr(factor_graph, name, None)
-            if cls is not None:
-                return cls(origin, config)
-        raise RuntimeError("navfuse.estimators.factor_graph defines no FactorGraphEstimator class")
+        return FactorGraphEstimator(origin, config)
     raise ValueError(f"EstimatorConfig.backend={config.backend!r}: expected 'eskf' or 'gtsam'")
