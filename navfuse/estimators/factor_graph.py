@@ -61,16 +61,17 @@ also reopens velocity, attitude and bias covariances to the wide floors.
 Not modelled: IMU scale-factor and misalignment errors (the simulator's consumer grade
 has 5e-3 and 2 mrad).
 
-Known weakness, without odometry: during a 60 s fix dropout with only IMU, baro and
-heading the smoother's tilt σ *shrinks* in wings-level flight (dev seed 11, 234–260 s:
-6.2 → 4.8 mrad while the ESKF's grows 8.3 → 11.5 mrad on the same data), and the
-position error ends at ~2σ; without the baro both backends agree to 2 %. Spurious
-information in weakly observable directions is the known inconsistency of fixed-lag
-smoothers that relinearise variables tied to a marginal prior frozen at older
-linearisation points (first-estimate Jacobians are the textbook cure; not available
-through the Python ``IncrementalFixedLagSmoother``). The relinearisation threshold moves
-it without removing it (no-odometry RMSE, dev seeds 11–15, mean: 0.5 → 36.7 m,
-2 → 30.2 m, 5 → 34.0 m; ESKF 25.7 m). With odometry both backends agree within a few cm.
+Without odometry (IMU, baro and heading through a 60 s fix dropout) the smoother used to
+gain tilt information from the baro in wings-level flight (dev seed 11, 234–260 s: tilt σ
+6.2 → 4.8 mrad while the ESKF's grew 8.3 → 11.5 mrad on the same data; without the baro
+the two agreed to 2 %): the known inconsistency of fixed-lag smoothers that relinearise
+variables tied to a marginal prior frozen at older linearisation points. Per-type
+relinearisation thresholds (:data:`ISAM2_RELINEARIZE_THRESHOLDS`) keep position and
+velocity linearised where they were unless a large correction comes; the no-odometry
+error is now close to the ESKF's (dev seeds 11–20: 25.4 vs 23.5 m RMSE mean) instead of
+36.7 m with one divergence. First-estimate Jacobians would be the full cure; the Python
+``IncrementalFixedLagSmoother`` does not offer them. With odometry both backends agree
+within a few cm.
 """
 
 from __future__ import annotations
@@ -101,8 +102,23 @@ EARTH_RADIUS_M = 6_371_000.0
 #: low k would down-weight the good fixes that pull the state back after a dropout
 #: (measured on the acceptance study: 3.15 m RMSE at 1.345, 3.05 m at 3.0).
 HUBER_K = 3.0
-#: iSAM2 relinearisation: threshold on the tangent-space delta, and every how many updates.
-ISAM2_RELINEARIZE_THRESHOLD = 0.5
+#: iSAM2 relinearisation thresholds on the tangent-space delta, per key type, and every how
+#: many updates. Attitude relinearises at 0.01 rad: the IMU factor's Jacobians depend on it.
+#: Position and velocity only at 5 m and 5 m/s: the factors are (nearly) linear in them, and
+#: relinearising them at every 0.5 m moves their linearisation points away from the
+#: marginal prior's, which the fixed lag keeps frozen — the inconsistency that let the
+#: smoother gain tilt information from the baro in wings-level flight without odometry.
+#: Measured on the acceptance study without odometry, dev seeds 11–20 (the ESKF: 23.5 m):
+#: one threshold 0.5 for all gave RMSE mean 36.7 m on 11–15 and diverged to 10.8 km on
+#: seed 19; these thresholds 25.4 m over 11–20, no divergence; with odometry unchanged
+#: (2.47 → 2.43 m mean on 11–15).
+ISAM2_RELINEARIZE_THRESHOLDS = {
+    "x": (0.01, 0.01, 0.01, 5.0, 5.0, 5.0),  # Pose3 tangent [δθ (rad), δt (m)]
+    "v": (5.0, 5.0, 5.0),  # m/s
+    "b": (0.1, 0.1, 0.1, 0.1, 0.1, 0.1),  # accelerometer m/s², gyro rad/s
+    "z": (0.5,),  # baro bias, m
+    "h": (0.05,),  # heading bias, rad
+}
 ISAM2_RELINEARIZE_SKIP = 1
 #: QR, not GTSAM's default Cholesky: with consumer-IMU gyro-bias random walks (σ ~ 1e-5 rad/s
 #: per keyframe) Cholesky throws IndeterminantLinearSystem at the first keyframe (measured).
@@ -229,7 +245,10 @@ class FactorGraphEstimator(Estimator):
     def _new_smoother(self):
         gtsam = self._gtsam
         isam_params = gtsam.ISAM2Params()
-        isam_params.setRelinearizeThreshold(ISAM2_RELINEARIZE_THRESHOLD)
+        thresholds = gtsam.ISAM2ThresholdMap()
+        for key_type, values in ISAM2_RELINEARIZE_THRESHOLDS.items():
+            thresholds.insert((key_type, np.asarray(values, dtype=float)))
+        isam_params.setRelinearizeThreshold(thresholds)
         isam_params.relinearizeSkip = ISAM2_RELINEARIZE_SKIP
         isam_params.setFactorization(ISAM2_FACTORIZATION)
         isam_params.findUnusedFactorSlots = True  # reuse removed factors' slots: flat memory
