@@ -69,7 +69,7 @@ variables tied to a marginal prior frozen at older linearisation points. Per-typ
 relinearisation thresholds (:data:`ISAM2_RELINEARIZE_THRESHOLDS`) keep position and
 velocity linearised where they were unless a large correction comes; the no-odometry
 error is now close to the ESKF's (dev seeds 11–20: 25.4 vs 23.5 m RMSE mean) instead of
-36.7 m with one divergence. First-estimate Jacobians would be the full cure; the Python
+36.9 m with one divergence. First-estimate Jacobians would be the full cure; the Python
 ``IncrementalFixedLagSmoother`` does not offer them. With odometry both backends agree
 within a few cm.
 """
@@ -109,7 +109,7 @@ HUBER_K = 3.0
 #: marginal prior's, which the fixed lag keeps frozen — the inconsistency that let the
 #: smoother gain tilt information from the baro in wings-level flight without odometry.
 #: Measured on the acceptance study without odometry, dev seeds 11–20 (the ESKF: 23.5 m):
-#: one threshold 0.5 for all gave RMSE mean 36.7 m on 11–15 and diverged to 10.8 km on
+#: one threshold 0.5 for all gave RMSE mean 36.9 m on 11–15 and diverged to 10.8 km on
 #: seed 19; these thresholds 25.4 m over 11–20, no divergence; with odometry unchanged
 #: (2.47 → 2.43 m mean on 11–15).
 ISAM2_RELINEARIZE_THRESHOLDS = {
