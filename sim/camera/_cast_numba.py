@@ -32,6 +32,12 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 
 _BLOCK = 64  # rays per scheduling block of the parallel loops
 
+#: LLVM fast-math flags of the kernels: every flag but ``nnan``/``ninf``. Rays that meet no
+#: surface carry ``t = inf``; with the full ``fastmath=FASTMATH`` the compiler may assume no
+#: infinities and drop ``isfinite`` tests — sky pixels then came out NaN (cast to garbage
+#: uint8) instead of the sky colour (found with a frame tilted 80° from nadir).
+FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
 
 @njit(cache=True, inline="always")
 def _height(dsm, north, east, north_max, east_min, gsd):
@@ -72,7 +78,7 @@ def _cell_at(north, east, north_max, east_min, inv_gsd, h_px, w_px):
     return row * w_px + col
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _cast_ray(c0, c1, c2, rn, re, rd, dsm_flat, h_px, w_px, inv_gsd, north_max, east_min, clearance, level_tops,
               inv_cell_c, hc, wc, h_max, h_min, facade_tol, n_bisect):
     """(t_hit, t_above, facade) of one ray: the march, bisection and flat-top crossing."""
@@ -193,7 +199,7 @@ def _exit_dt(pn, pe, rx, ry, exit_eps, north_max, east_min, inv_gsd):
     return min(tx, ty) + exit_eps
 
 
-@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+@njit(parallel=True, cache=True, fastmath=FASTMATH, error_model="numpy")
 def cast_kernel(c, rays, dsm, gsd, north_max, east_min, clearance, level_tops, coarse_factor, h_max, h_min,
                 facade_tol, n_bisect, t_hit, t_above, facade, n_lanes=1):
     """Fill ``t_hit``, ``t_above`` (inf: no hit) and ``facade`` for every ray.
@@ -338,7 +344,7 @@ def _frac(x):
     return x - math.floor(x)
 
 
-@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+@njit(parallel=True, cache=True, fastmath=FASTMATH, error_model="numpy")
 def shade_kernel(c, rays, t_hit, facade, dsm, rgb, facade_rgb, has_facade, normals, gsd, north_max, east_min, sun_ned,
                  sky, floor_h, bay_w, out_rgb, out_normal, unit):
     """Colour and normal of every ray's hit — the same rules as ``render._shade`` (torch).

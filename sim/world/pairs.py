@@ -7,7 +7,7 @@ Each class gets ``frames_per_class`` drone frames from the ``"drone"`` capture (
 AGL, pitch from nadir to 45°, any heading, optical axis on the class centre ± jitter)
 and one ``"satellite"`` tile. Beside every image ``X.ext``: ``X.depth.npy`` and ``X.json``
 (camera pose, or the tile's georeference). Drone depth is metric along the optical axis
-(0 where a ray met no surface); tile depth is ``H_ref − DSM``.
+(the farthest depth in view where a ray met no surface); tile depth is ``H_ref − DSM``.
 
 Layout (the contract with the mgs2net dataset loaders)::
 
@@ -134,11 +134,18 @@ def drone_poses(cls: PairClass, config: PairConfig, rng: np.random.Generator):
 
 
 def render_drone_frame(source, pose, config: PairConfig):
-    """(rgb, depth with 0 where no surface) of one drone frame from the ``drone`` capture."""
+    """(rgb, depth) of one drone frame from the ``drone`` capture.
+
+    Where a ray meets no surface within the march (sky, beyond ``max_range_m``) the depth
+    is the farthest anything in view can be, ``max(max_range_m, deepest hit)``: every depth
+    map stays finite and positive, which the (MGS)²-Net loaders require (a monocular depth
+    model likewise puts the sky far away, not at zero)."""
     from sim.camera.render import render_view
 
     frame = render_view(source, pose, "drone", gsd_m=config.terrain_gsd_m, max_range_m=config.max_range_m)
-    depth = np.where(np.isfinite(frame.depth_m), frame.depth_m, 0.0).astype(np.float32)
+    hit = np.isfinite(frame.depth_m)
+    far = max(float(config.max_range_m), float(frame.depth_m[hit].max()) if hit.any() else 0.0)
+    depth = np.where(hit, frame.depth_m, far).astype(np.float32)
     return frame.rgb, depth
 
 
@@ -173,7 +180,7 @@ def write_pairs(source, config: PairConfig, root: str | Path, progress=None) -> 
                     rgb_d, meta["exposure"] = _expose(rgb_d, pose, config, frame_rng)
                 lat, lon, _ = source.origin.to_geodetic(np.array([target[0], target[1], 0.0]))
                 meta.update({"class_id": cls.class_id, "target_ne_m": list(target), "target_lat_deg": float(lat), "target_lon_deg": float(lon),
-                             "depth": "metric depth along the optical axis (m); 0 where no surface"})
+                             "depth": "metric depth along the optical axis (m); where no surface, the farthest depth in view"})
                 path = _write_sample(root / drone_dirs[0] / cls.class_id / f"image-{f + 1:02d}.jpeg", rgb_d, depth_d, meta, config.jpeg_quality)
                 for d in drone_dirs[1:]:
                     _copy_sample(path, root / d / cls.class_id)
@@ -188,7 +195,7 @@ def write_pairs(source, config: PairConfig, root: str | Path, progress=None) -> 
         "regions_bearing_deg": REGIONS_DEG,
         "h_ref_m": config.h_ref_m,
         "satellite_depth": "H_ref - DSM (m)",
-        "drone_depth": "metric depth along the optical axis (m); 0 where no surface",
+        "drone_depth": "metric depth along the optical axis (m); where no surface, the farthest depth in view",
         "classes": [{"class_id": c.class_id, "split": c.split, "centre_ne_m": list(c.centre_ne), "has_drone": c.has_drone} for c in classes],
     }
     root.mkdir(parents=True, exist_ok=True)

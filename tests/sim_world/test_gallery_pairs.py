@@ -126,3 +126,37 @@ def test_split_regions_are_disjoint(pair_root):
             for de in (-half, half):
                 b = np.degrees(np.arctan2(e + de, n + dn)) % 360
                 assert lo <= b < hi
+
+
+def test_drone_depth_is_positive_where_rays_meet_no_surface_so_the_cvgl_loader_takes_it(origin):
+    """A frame tilted 80° from nadir sees the sky: those pixels get the farthest depth in
+    view, not 0 or inf, and mgs2net's depth check accepts the map."""
+    from mgs2net.data.common import check_depth
+    from sim.camera.model import look_at_pose
+    from sim.world.pairs import render_drone_frame
+
+    cfg = PairConfig(image_px=48, terrain_gsd_m=2.0, max_range_m=400.0)
+    pose = look_at_pose((0.0, 0.0), 150.0, np.radians(80.0), 0.3, _intrinsics(48, cfg.hfov_deg))
+    import warnings
+
+    from sim.camera.render import render_view
+
+    source = _checker_source(origin, 3600.0, 2.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a NaN colour cast to uint8 warns
+        frame = render_view(source, pose, "drone", gsd_m=cfg.terrain_gsd_m, max_range_m=cfg.max_range_m)
+        _, depth = render_drone_frame(source, pose, cfg)
+    sky = ~np.isfinite(frame.depth_m)
+    assert 0.05 < sky.mean() < 0.95  # part sky, part ground
+    assert np.all(np.isfinite(depth)) and depth.min() > 0.0
+    assert np.all(depth[sky] == max(cfg.max_range_m, float(depth[~sky].max())))
+    check_depth(depth, "80° frame")
+    # the sky pixels have the sky colour (0.62, 0.72, 0.85), not NaN cast to garbage
+    assert np.abs(frame.rgb[sky].astype(float) - [158.0, 184.0, 217.0]).max() <= 1.0
+
+
+def _intrinsics(px: int, hfov_deg: float):
+    from navfuse.records import CameraIntrinsics
+
+    f = 0.5 * px / np.tan(0.5 * np.radians(hfov_deg))
+    return CameraIntrinsics(px, px, f, f, 0.5 * px, 0.5 * px)
