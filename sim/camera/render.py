@@ -437,8 +437,12 @@ def _bilinear_rgb(terrain: Terrain, north, east):
     return top * (1 - fy) + bottom * fy
 
 
+#: Margin (m) of :func:`view_window` around what a frame sees.
+VIEW_MARGIN_M = 10.0
+
+
 def view_window(pose: CameraPose, origin, gsd_m: float, ground_h_m: float = 0.0, top_h_m: float = 120.0,
-                max_range_m: float = 1500.0, margin_m: float = 10.0):
+                max_range_m: float = 1500.0, margin_m: float = VIEW_MARGIN_M):
     """The north-up :class:`GroundWindow` a frame from ``pose`` can see (m).
 
     The image border rays are cut with the planes at heights ``ground_h_m`` and
@@ -467,12 +471,29 @@ def view_window(pose: CameraPose, origin, gsd_m: float, ground_h_m: float = 0.0,
 
 
 def render_view(source, pose: CameraPose, variant: str = "drone", gsd_m: float = 0.5, max_range_m: float = 1500.0) -> RenderResult:
-    """Read the terrain a frame sees from ``source`` and render it (convenience)."""
+    """Read the terrain a frame sees from ``source`` and render it (convenience).
+
+    Pixels whose ray meets the ground farther than ``max_range_m`` (horizontal) are sky:
+    the terrain read ends there, and beyond its edge the caster would march over the
+    clamped border cells and report hits kilometres away (near-horizon rays of a frame
+    tilted 80° from nadir "hit" at 19 km)."""
+    from sim.camera.model import pixel_rays_ned
     from sim.world.appearance import CAPTURES
 
     window = view_window(pose, source.origin, gsd_m, max_range_m=max_range_m)
+    sky_rgb = (0.62, 0.72, 0.85)
     terrain = Terrain(source.read(window, variant), sun_ned=sun_vector_ned(CAPTURES[variant]))
-    return render(terrain, pose)
+    frame = render(terrain, pose, sky_rgb=sky_rgb)
+    rays = pixel_rays_ned(pose)
+    with np.errstate(invalid="ignore"):
+        reach = np.hypot(rays[..., 0], rays[..., 1]) * frame.depth_m
+    beyond = np.isfinite(frame.depth_m) & (reach > max_range_m + VIEW_MARGIN_M)
+    if beyond.any():
+        frame.depth_m[beyond] = np.inf
+        frame.rgb[beyond] = (np.asarray(sky_rgb) * 255.0 + 0.5).astype(np.uint8)
+        frame.normal_ned[beyond] = 0.0
+        frame.facade[beyond] = False
+    return frame
 
 
 def sun_vector_ned(style) -> np.ndarray:

@@ -129,8 +129,8 @@ def test_split_regions_are_disjoint(pair_root):
 
 
 def test_drone_depth_is_positive_where_rays_meet_no_surface_so_the_cvgl_loader_takes_it(origin):
-    """A frame tilted 80° from nadir sees the sky: those pixels get the farthest depth in
-    view, not 0 or inf, and mgs2net's depth check accepts the map."""
+    """A frame tilted 80° from nadir sees the sky (and ground beyond the range read): those
+    pixels get the farthest depth in view, not 0 or inf, and mgs2net's depth check accepts the map."""
     from mgs2net.data.common import check_depth
     from sim.camera.model import look_at_pose
     from sim.world.pairs import render_drone_frame
@@ -148,6 +148,13 @@ def test_drone_depth_is_positive_where_rays_meet_no_surface_so_the_cvgl_loader_t
         _, depth = render_drone_frame(source, pose, cfg)
     sky = ~np.isfinite(frame.depth_m)
     assert 0.05 < sky.mean() < 0.95  # part sky, part ground
+    # no hit beyond the range the terrain was read for (the caster would report km-far "hits" on its clamped edge)
+    from sim.camera.model import pixel_rays_ned
+    from sim.camera.render import VIEW_MARGIN_M
+
+    rays = pixel_rays_ned(pose)
+    reach = np.hypot(rays[..., 0], rays[..., 1])[~sky] * frame.depth_m[~sky]
+    assert reach.max() <= cfg.max_range_m + VIEW_MARGIN_M
     assert np.all(np.isfinite(depth)) and depth.min() > 0.0
     assert np.all(depth[sky] == max(cfg.max_range_m, float(depth[~sky].max())))
     check_depth(depth, "80° frame")
