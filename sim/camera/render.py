@@ -185,7 +185,10 @@ def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, 
            sky_rgb=(0.62, 0.72, 0.85), backend: str = "auto") -> RenderResult:
     """Render ``pose`` over ``terrain`` (see module doc). Pure computation, no I/O.
 
-    ``backend`` picks the march (see :func:`cast`)."""
+    ``backend`` picks the march (see :func:`cast`). Beyond the terrain window the march
+    sees the window's border cells extended, so the window must cover what the frame sees
+    (:func:`render_view` sizes it with :func:`view_window` and turns hits beyond its range
+    into sky)."""
     import torch
 
     k = pose.intrinsics
