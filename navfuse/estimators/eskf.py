@@ -691,17 +691,27 @@ class EskfEstimator(Estimator):
         reset = self._reset_rule.observe(status, m.t, m.y, m.R)
         if reset is None:
             return
-        self._shift_position(reset.shift_ne, reset.R_ne)
-        self._epochs[-1].events.append(("reset", m.t, (reset.shift_ne, reset.R_ne), True))
+        payload = (reset.position_shift_at(self._t), reset.R_ne, reset.shift_v_ne, reset.R_v_ne)
+        self._shift_position(*payload)
+        self._epochs[-1].events.append(("reset", m.t, payload, True))
         self.reset_counter += 1
         self.events.append(EstimatorEvent(float(m.t), "reset_to_fixes", reset.detail))
 
-    def _shift_position(self, shift_ne: np.ndarray, R_ne: np.ndarray) -> None:
+    def _shift_position(self, shift_ne: np.ndarray, R_ne: np.ndarray, shift_v_ne=None, R_v_ne=None) -> None:
+        """Reset-to-fixes: position (and, when the fixes drifted, horizontal velocity) shifted,
+        their rows and columns of ``P`` replaced by the reset's covariance."""
         self._x[0] += float(shift_ne[0])
         self._x[1] += float(shift_ne[1])
         self._P[0:2, :] = 0.0
         self._P[:, 0:2] = 0.0
         self._P[0:2, 0:2] = R_ne
+        if R_v_ne is not None:
+            self._x[3] += float(shift_v_ne[0])
+            self._x[4] += float(shift_v_ne[1])
+            P_v = np.maximum(np.diag(self._P)[3:5], np.diag(R_v_ne))
+            self._P[3:5, :] = 0.0
+            self._P[:, 3:5] = 0.0
+            self._P[3:5, 3:5] = np.diag(P_v)
 
     def _log(self, status: AidStatus) -> AidStatus:
         self.aid_log.append(status)

@@ -534,7 +534,8 @@ class FactorGraphEstimator(Estimator):
         sensor_bias = self._sensor_bias if np.all(np.isfinite(list(self._sensor_bias.values()))) else None
         self._restart(self._t_imu, state, bias_k, widen_covariance(cov_k), sensor_bias)
 
-    def _reset_position(self, delta_ne: np.ndarray, cov_ne: np.ndarray, kind: str, detail: str) -> None:
+    def _reset_position(self, delta_ne: np.ndarray, cov_ne: np.ndarray, kind: str, detail: str,
+                        delta_v_ne: np.ndarray | None = None, cov_v_ne: np.ndarray | None = None) -> None:
         """Shift the horizontal position at "now" by ``delta_ne`` (m), give it ``cov_ne``
         (m², no cross terms) and restart the smoother there; ``kind`` is the event logged.
         After a divergence the other blocks restart from the wide-prior floors
@@ -553,7 +554,11 @@ class FactorGraphEstimator(Estimator):
         cov[3:15, :] = 0.0
         cov[:, 3:15] = 0.0
         cov[3:15, 3:15] = wide[3:15, 3:15]
-        state = self._gtsam.NavState(self._gtsam.Rot3.Quaternion(*nav.q_nb), p, nav.v_ned)
+        v = nav.v_ned.copy()
+        if cov_v_ne is not None:  # the rejected fixes drifted: the velocity was off too (see aiding.reset)
+            v[:2] += delta_v_ne
+            cov[3:5, 3:5] = np.diag(np.maximum(np.diag(cov)[3:5], np.diag(cov_v_ne)))
+        state = self._gtsam.NavState(self._gtsam.Rot3.Quaternion(*nav.q_nb), p, v)
         bias = self._gtsam.imuBias.ConstantBias(nav.b_a, nav.b_g)
         self.reset_counter += 1
         self._diverged = False
@@ -659,7 +664,8 @@ class FactorGraphEstimator(Estimator):
         """Apply the reset-to-fixes rule (:mod:`navfuse.aiding.reset`), as the ESKF does."""
         reset = self._reset_rule.observe(status, m.t, m.y, m.R)
         if reset is not None:
-            self._reset_position(reset.shift_ne, reset.R_ne, "reset_to_fixes", reset.detail)
+            self._reset_position(reset.position_shift_at(self._t_imu), reset.R_ne, "reset_to_fixes", reset.detail,
+                                 reset.shift_v_ne, reset.R_v_ne)
 
     def feed_baro(self, t: float, alt_m: float, sigma_m: float) -> AidStatus:
         """Altitude (m, positive up, same datum as ``origin.h_m``) with 1σ ``sigma_m``."""

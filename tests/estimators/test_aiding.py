@@ -142,3 +142,39 @@ def test_baro_and_fix_altitude_jacobians_match_finite_differences():
             d[k] = eps
             assert np.allclose((model(p + d, v).h - m0.h) / eps, m0.H[:, k], atol=1e-5), (name, "p", k)
             assert np.allclose((model(p, v + d).h - m0.h) / eps, m0.H[:, 3 + k], atol=1e-5), (name, "v", k)
+
+
+def _rejected(t):
+    from navfuse.records import AidStatus
+
+    return AidStatus(t=t, source="fix", observation=np.zeros(2), observation_variance=np.ones(2), innovation=np.zeros(2),
+                     innovation_variance=np.ones(2), test_ratio=5.0, fused=False, reason="gate")
+
+
+def test_reset_rule_shifts_position_for_constant_innovations_and_velocity_for_drifting_ones():
+    """Five rejected fixes over 4 s: a constant 120 m offset (± 3 m) resets the position only;
+    innovations drifting at 20 m/s (which never agree as a constant) reset the velocity by the
+    drift too, and the position by the line's value at the backend's time."""
+    from navfuse.aiding.reset import FixResetRule
+    from navfuse.estimators.base import ResetConfig
+
+    rng = np.random.default_rng(4)
+    times = [10.0, 11.0, 12.0, 13.0, 14.0]
+    rule = FixResetRule(ResetConfig())
+    resets = [rule.observe(_rejected(t), t, np.array([120.0, 0.0]) + rng.normal(0, 3.0, 2), np.eye(2) * 25.0) for t in times]
+    assert all(r is None for r in resets[:-1]) and resets[-1] is not None
+    assert np.allclose(resets[-1].shift_ne, [120.0, 0.0], atol=5.0)
+    assert resets[-1].R_v_ne is None and np.allclose(resets[-1].position_shift_at(20.0), resets[-1].shift_ne)
+
+    rule = FixResetRule(ResetConfig())
+    drift = [rule.observe(_rejected(t), t, np.array([100.0 + 20.0 * (t - 14.0), -50.0]) + rng.normal(0, 3.0, 2), np.eye(2) * 25.0)
+             for t in times]
+    reset = drift[-1]
+    assert reset is not None and reset.R_v_ne is not None
+    assert np.allclose(reset.shift_v_ne, [20.0, 0.0], atol=3.0)
+    assert np.allclose(reset.position_shift_at(15.0), [120.0, -50.0], atol=6.0)
+    assert np.all(np.diag(reset.R_v_ne) > 0)
+
+    rule = FixResetRule(ResetConfig())  # scattered innovations (outliers): no reset at all
+    scattered = [rule.observe(_rejected(t), t, rng.uniform(-300, 300, 2), np.eye(2) * 25.0) for t in times]
+    assert all(r is None for r in scattered)
