@@ -70,10 +70,12 @@ relinearisation thresholds (:data:`ISAM2_RELINEARIZE_THRESHOLDS`) keep position 
 velocity linearised where they were unless a large correction comes; the no-odometry
 error is now close to the ESKF's (dev seeds 11–20: 25.4 vs 23.5 m RMSE mean) instead of
 36.9 m with one divergence. First-estimate Jacobians would be the full cure; the Python
-``IncrementalFixedLagSmoother`` does not offer them. Still open: on seeds 16–35 the
-smoother ends a no-odometry dropout overconfident on 2 of 20 (27, 34: error ≈ 3σ), refuses
-the returning fixes, resets to them and then loses the track (RMSE 8–11 km; the ESKF's
-worst there is 67.8 m). With odometry both backends agree within a few cm.
+``IncrementalFixedLagSmoother`` does not offer them. On seeds 16–35 the smoother still ends
+some no-odometry dropouts overconfident (27, 34: error ≈ 3σ) and refuses the returning
+fixes; it used to reset with its drifted velocity and lose the track (8–11 km), until the
+reset rule learned to correct the velocity from the drift of the rejected innovations
+(:mod:`navfuse.aiding.reset`): 50 and 55 m now, mean 36.2 m over 16–35 (ESKF 29.9 m).
+With odometry both backends agree within a few cm.
 """
 
 from __future__ import annotations
