@@ -62,9 +62,8 @@ class ViTBackbone(nn.Module):
             path = Path(pretrained_file)
             if not path.is_file():
                 raise FileNotFoundError(f"backbone weights file not found: {path}")
-            self.vit = timm.create_model(
-                model_name, pretrained=True, pretrained_cfg_overlay=dict(file=str(path)), **kwargs
-            )
+            self.vit = timm.create_model(model_name, pretrained=False, **kwargs)
+            load_local_weights(self.vit, path)
             self.weights_source = str(path)
         else:
             self.vit = timm.create_model(model_name, pretrained=False, **kwargs)
@@ -139,3 +138,20 @@ class ViTBackbone(nn.Module):
         for block in blocks[self.first_trainable_block :]:
             x = checkpoint(block, x, use_reentrant=False) if checkpointing else block(x)
         return vit.norm(x)
+
+
+def load_local_weights(vit, path: Path) -> None:
+    """Load a ViT's weights from the local file ``path`` — never from a hub or URL.
+
+    timm's own conversion is applied (``vision_transformer.checkpoint_filter_fn``: official
+    DINOv2 checkpoints are renamed and their position grid resampled to this model's image
+    size); classifier weights are dropped (the backbone has no head); then a strict load.
+    """
+    from timm.models import load_state_dict
+    from timm.models.vision_transformer import VisionTransformer, checkpoint_filter_fn
+
+    if not isinstance(vit, VisionTransformer):
+        raise TypeError(f"backbone {type(vit).__name__}: local weights are supported for timm ViTs only")
+    state = checkpoint_filter_fn(load_state_dict(str(path)), vit)
+    state = {k: v for k, v in state.items() if not k.startswith("head.")}
+    vit.load_state_dict(state, strict=True)
