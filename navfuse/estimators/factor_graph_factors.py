@@ -18,6 +18,8 @@ from functools import partial
 
 import numpy as np
 
+from navfuse.aiding.altitude import LocalVertical
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     """[v]×: the cross-product matrix, ``skew(a) @ b == cross(a, b)``."""
@@ -55,9 +57,10 @@ def altitude_error(
     ∞ drops the Earth-curvature term), ``∂h/∂p = g = [p_n/R, p_e/R, −1]``, so
     ``∂r/∂δt_b = gᵀR_nb`` and ``∂r/∂v = gᵀ·dt``.
     """
+    vertical = LocalVertical(0.0, radius_m)  # heights relative to the origin's
     p = p_ned + v_ned * dt_s
-    grad = np.array([p[0] / radius_m, p[1] / radius_m, -1.0])
-    residual = np.array([-p[2] + (p[0] * p[0] + p[1] * p[1]) / (2.0 * radius_m) - z_up_m])
+    grad = vertical.gradient(p)
+    residual = np.array([vertical.height(p) - z_up_m])
     H_pose = np.zeros((1, 6))
     H_pose[0, 3:6] = grad @ R_nb
     H_vel = (grad * dt_s)[None, :]

@@ -38,6 +38,8 @@ from sim.world.base import OrthoRaster
 FLOOR_HEIGHT_M = 3.2
 _DN_TO_UNIT = np.arange(256, dtype=np.float32) / 255.0  # DN → [0, 1], as uint8.astype(float32) / 255
 BAY_WIDTH_M = 2.6
+#: Colour (0–1 RGB) of pixels whose ray meets no surface.
+SKY_RGB = (0.62, 0.72, 0.85)
 
 
 @dataclass
@@ -182,7 +184,7 @@ def _dsm_normals(dsm: np.ndarray, gsd: float) -> np.ndarray:
 
 
 def render(terrain: Terrain, pose: CameraPose, facade_tolerance_m: float = 0.3, bisection_steps: int = 7,
-           sky_rgb=(0.62, 0.72, 0.85), backend: str = "auto") -> RenderResult:
+           sky_rgb=SKY_RGB, backend: str = "auto") -> RenderResult:
     """Render ``pose`` over ``terrain`` (see module doc). Pure computation, no I/O.
 
     ``backend`` picks the march (see :func:`cast`). Beyond the terrain window the march
@@ -484,16 +486,15 @@ def render_view(source, pose: CameraPose, variant: str = "drone", gsd_m: float =
     from sim.world.appearance import CAPTURES
 
     window = view_window(pose, source.origin, gsd_m, max_range_m=max_range_m)
-    sky_rgb = (0.62, 0.72, 0.85)
     terrain = Terrain(source.read(window, variant), sun_ned=sun_vector_ned(CAPTURES[variant]))
-    frame = render(terrain, pose, sky_rgb=sky_rgb)
+    frame = render(terrain, pose)
     rays = pixel_rays_ned(pose)
     with np.errstate(invalid="ignore"):
         reach = np.hypot(rays[..., 0], rays[..., 1]) * frame.depth_m
     beyond = np.isfinite(frame.depth_m) & (reach > max_range_m + VIEW_MARGIN_M)
     if beyond.any():
         frame.depth_m[beyond] = np.inf
-        frame.rgb[beyond] = (np.asarray(sky_rgb) * 255.0 + 0.5).astype(np.uint8)
+        frame.rgb[beyond] = (np.asarray(SKY_RGB) * 255.0 + 0.5).astype(np.uint8)
         frame.normal_ned[beyond] = 0.0
         frame.facade[beyond] = False
     return frame
