@@ -5,13 +5,12 @@ The estimator fuses it against the state at the IMU sample just before ``fix.t``
 extrapolated by ``dt = fix.t − t_state`` with the velocity: ``h = p_ne + v_ne·dt``,
 ``H = [I₂ 0 | dt·I₂ 0 | 0 …]``.
 
-Covariance: the reported ``cov_ne`` over the fix's good-fix weight ``w``,
-``R = cov_ne · min(1 / w, inflation)`` (:func:`~navfuse.estimators.base.fix_covariance_from_confidence`).
+Covariance: the reported ``cov_ne`` inflated by confidence,
+``R = cov_ne · min(1 / confidence, inflation)`` (:func:`fix_covariance_from_confidence`: the
+confidence read as the probability that the fix is a good one, its EM weight).
 The χ² gate tests the innovation against the *reported* ``cov_ne`` so that a low
-confidence cannot widen the gate and let an outlier through. A fix that passed is fused
-with ``w`` its posterior probability of being a good fix given its confidence (the prior)
-and its innovation (:func:`~navfuse.estimators.base.fix_inlier_posterior`, the EM
-responsibility); a rejected fix keeps ``w`` = its confidence.
+confidence cannot widen the gate and let an outlier through; the inflation only lowers
+the weight of a fix that passed.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ class Measurement:
     from the nominal state (k,), ``H``: Jacobian w.r.t. the 15-state error (k×15).
     ``innovation`` overrides ``z − h`` where the difference needs wrapping (angles).
     ``R_gate``: covariance the gate tests against (defaults to ``R``; fixes gate on
-    their *reported* covariance and fuse at the weight-inflated one).
+    their *reported* covariance and fuse at the confidence-inflated one).
     """
 
     source: str

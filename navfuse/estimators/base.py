@@ -18,7 +18,6 @@ covariance, order δp, δv, δθ_ned, δb_a, δb_g).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections import Counter
@@ -30,7 +29,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.stats import chi2
 
 from navfuse.aiding.altitude import LocalVertical
-from navfuse.aiding.gate import Measurement
 from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
 
 
@@ -89,9 +87,6 @@ class EstimatorConfig(BaseModel):
     reset: ResetConfig = ResetConfig()
     #: Largest fix covariance inflation, reached as confidence → 0 (see :func:`fix_covariance_from_confidence`).
     fix_low_confidence_inflation: float = Field(25.0, ge=1.0)
-    #: Where a wrong match lands: uniformly within this radius (m) of the prediction — the
-    #: region a CVGL gallery search covers (see :func:`fix_inlier_posterior`).
-    fix_wrong_match_radius_m: float = Field(1000.0, gt=0)
     #: Divergence bound on the horizontal position 1σ, m.
     max_position_sigma_m: float = Field(1.0e4, gt=0)
     #: Delayed-measurement window, s (fixes older than this at arrival are rejected as stale).
@@ -117,72 +112,30 @@ def chi2_threshold(dof: int, probability: float) -> float:
     return float(chi2.ppf(probability, dof))
 
 
-def fix_covariance_from_confidence(cov_ne: np.ndarray, weight: float, low_confidence_inflation: float) -> np.ndarray:
-    """The covariance a fix is fused with: its reported covariance over its good-fix weight.
+def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_confidence_inflation: float) -> np.ndarray:
+    """The covariance a fix is fused with, from its reported covariance and its confidence.
 
-    ``R = cov_ne · k(w)`` with ``k(w) = min(1 / w, low_confidence_inflation)``, ``w`` the
-    probability that the fix is a good one (its error drawn from ``cov_ne``) rather than a
-    wrong match. Why ``1/w``: in the good-fix/wrong-match mixture the wrong-match branch
-    carries no position information, so the expected log-likelihood (the EM /
-    iteratively-reweighted least-squares step) gives the fix ``w`` times the information
-    of ``cov_ne``. ``low_confidence_inflation`` caps the factor as ``w → 0`` (25 → ``w``
-    floored at 0.04). Never below the reported covariance.
+    ``R = cov_ne · k(c)`` with ``k(c) = min(1 / c, low_confidence_inflation)``.
 
-    Which ``w``: a fix that passed the gate is fused with its *posterior*
-    :func:`fix_inlier_posterior` (confidence and innovation together — the EM
-    responsibility); a rejected fix, whose innovation says nothing about it, keeps its
-    confidence as ``w`` (what the reset-to-fixes rule averages).
-    """
-    w = float(np.clip(weight, 0.0, 1.0))
-    k = low_confidence_inflation if w * low_confidence_inflation <= 1.0 else 1.0 / w
-    return np.asarray(cov_ne, dtype=float) * k
+    Why ``1/c``: the confidence says how likely the fix is a *good* one (its error drawn
+    from ``cov_ne``) rather than a wrong match — the parametric source draws inliers'
+    confidences from ``U(0.5 − o/2, 1)`` and outliers' from ``U(0, 0.5 + o/2)``, and the
+    error of a good fix does not depend on its confidence. Reading ``c`` as that
+    probability, the expected log-likelihood of the good-fix/wrong-match mixture (the
+    EM / iteratively-reweighted least-squares weight, the wrong-match branch carrying no
+    position information) gives the fix ``c`` times the information of ``cov_ne``, i.e.
+    ``R = cov_ne / c``. The gate (on ``cov_ne``) rejects the far outliers first, so this
+    only sets how much a fix that passed counts. ``low_confidence_inflation`` caps the
+    factor as ``c → 0`` (25 → ``c`` floored at 0.04). Never below the reported covariance.
 
-
-def fix_inlier_posterior(confidence: float, innovation_ne: np.ndarray, S_ne: np.ndarray, wrong_match_radius_m: float) -> float:
-    """Probability that a fix is a good one given its confidence *and* its innovation.
-
-    Bayes over the two branches of the fix model: a good fix's horizontal innovation is
-    ``N(0, S_ne)`` (``S_ne = H P Hᵀ + cov_ne``, the gate's), a wrong match lands anywhere
-    in a disc of radius ``wrong_match_radius_m`` (density ``1 / (π r²)``), and the
-    confidence ``c`` is the prior odds between them::
-
-        w = c·N(ν; 0, S) / (c·N(ν; 0, S) + (1 − c) / (π r²))
-
-    The confidence alone is the prior, not the EM weight: a fix that lands where the
-    filter expects it is a good one with near certainty whatever its confidence. With
-    ``S = 30 m²`` per axis and ``r = 1 km``: ν = 2σ, c = 0.4 → w = 0.999; ν = 3σ (at the
-    99 % gate), c = 0.05 → w = 0.91 — a wrong match spread over a kilometre rarely lands
-    within 16 m of the prediction. The gate still decides which fixes are fused.
+    Measured (ESKF, dev seeds 11–20 of the acceptance benchmark): the former mapping
+    ``25^(1 − c)`` inflated the parametric inliers' variance 3.1× on average (fix NIS
+    0.48 per axis instead of 1); ``1/c`` inflates them 1.5× and lowered the horizontal
+    RMSE mean from 2.65 m to 2.55 m.
     """
     c = float(np.clip(confidence, 0.0, 1.0))
-    if c >= 1.0 or c <= 0.0:
-        return c
-    y = np.asarray(innovation_ne, dtype=float)
-    S = np.asarray(S_ne, dtype=float)
-    try:
-        d2 = float(y @ np.linalg.solve(S, y))
-        sign, logdet = np.linalg.slogdet(S)
-    except np.linalg.LinAlgError:
-        return c
-    if sign <= 0 or not np.isfinite(d2):
-        return c
-    log_good = math.log(c) - 0.5 * d2 - 0.5 * logdet - len(y) / 2.0 * math.log(2.0 * math.pi)
-    log_wrong = math.log(1.0 - c) - math.log(math.pi * wrong_match_radius_m**2)
-    return float(1.0 / (1.0 + math.exp(min(log_wrong - log_good, 700.0))))
-
-
-def with_fix_weight(m: Measurement, cov_reported: np.ndarray, weight: float, low_confidence_inflation: float) -> Measurement:
-    """``m`` (a fix measurement, 2-D or 3-D with altitude) fused at good-fix weight ``weight``:
-    its horizontal block replaced by :func:`fix_covariance_from_confidence`."""
-    R = np.array(m.R, dtype=float, copy=True)
-    R[:2, :2] = fix_covariance_from_confidence(cov_reported, weight, low_confidence_inflation)
-    return dataclasses.replace(m, R=R)
-
-
-def gated_fix_weight(m: Measurement, S_gate: np.ndarray, confidence: float, config: EstimatorConfig) -> float:
-    """The weight a fix that passed the gate is fused with: its posterior
-    (:func:`fix_inlier_posterior`) from the gate's horizontal innovation and covariance."""
-    return fix_inlier_posterior(confidence, np.asarray(m.y)[:2], np.asarray(S_gate)[:2, :2], config.fix_wrong_match_radius_m)
+    k = low_confidence_inflation if c * low_confidence_inflation <= 1.0 else 1.0 / c
+    return np.asarray(cov_ne, dtype=float) * k
 
 
 @dataclass(frozen=True)

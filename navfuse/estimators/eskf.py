@@ -90,9 +90,7 @@ from navfuse.aiding import odometry as odo_aid
 from navfuse.aiding.reset import FixResetRule
 from navfuse.aiding.gate import BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.aiding.gate import N_ERR as N_NAV
-from navfuse.estimators.base import (
-    Estimator, EstimatorConfig, EstimatorEvent, InputCounters, fix_covariance_from_confidence, gated_fix_weight, with_fix_weight,
-)
+from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, InputCounters, fix_covariance_from_confidence
 from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
 
 #: WGS-84 Earth rotation rate, rad/s; semi-major axis, m.
@@ -576,25 +574,17 @@ class EskfEstimator(Estimator):
                 return self._recover_from_fix(event, m)
             self._epochs[-1].events.append((kind, t, payload, False))
             return self._log(nominal_status(m, m.R, float("nan"), False, "diverged"))
-        if decision is not None:  # a fused fix's decision is the weight it was fused with
+        if decision is not None:
             if decision:
-                if kind == "fix":
-                    m = with_fix_weight(m, payload[1], float(decision), self.config.fix_low_confidence_inflation)
                 self._update(m)
             self._epochs[-1].events.append(event)
             return None
         probability = (self.config.fix_gate if kind == "fix" else self.config.aid_gate).probability
-        test_ratio, S, S_gate = gate_measurement(m, self._P, probability)
+        test_ratio, S, _ = gate_measurement(m, self._P, probability)
         fused = test_ratio <= 1.0
-        decision = fused
-        if fused and kind == "fix":  # fused at its posterior good-fix weight (confidence and innovation)
-            decision = max(gated_fix_weight(m, S_gate, payload[2], self.config), 1e-12)
-            m = with_fix_weight(m, payload[1], decision, self.config.fix_low_confidence_inflation)
-            S = S_gate + (m.R - m.R_gate)
         if fused:
             fused = self._update(m, S)
-            decision = decision if fused else False
-        self._epochs[-1].events.append((kind, t, payload, decision))
+        self._epochs[-1].events.append((kind, t, payload, fused))
         status = nominal_status(m, S, test_ratio, fused, "" if fused else ("gate" if test_ratio > 1.0 else "numerical"))
         if kind == "fix":
             self._track_rejections(status, m)

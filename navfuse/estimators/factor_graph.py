@@ -11,8 +11,8 @@ Graph
   (NED, gravity ``+g`` down; GTSAM 4.3 default ``Logmap`` error mode). The bias random
   walk lives inside the combined factor.
 * Fixes: a horizontal-only factor on ``(X, V)`` (:mod:`.factor_graph_factors`), noise
-  = the fix covariance over its posterior good-fix weight
-  (:func:`~navfuse.estimators.base.fix_inlier_posterior`), wrapped in a Huber
+  = the fix covariance inflated by its confidence
+  (:func:`~navfuse.estimators.base.fix_covariance_from_confidence`), wrapped in a Huber
   robust model (``HUBER_K``) — after a χ² pre-gate on the innovation against the
   smoother's marginal covariance (gate on the *reported* covariance, as the ESKF). A partial (2-D) factor rather than a 3-D ``GPSFactor``
   with a huge vertical σ: no artificial information, and the fix's NE cross-covariance
@@ -93,9 +93,7 @@ from navfuse.aiding import odometry as odo_aid
 from navfuse.aiding.reset import FixResetRule
 from navfuse.aiding.gate import Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.estimators import factor_graph_factors as ff
-from navfuse.estimators.base import (
-    Estimator, EstimatorConfig, EstimatorEvent, fix_covariance_from_confidence, gated_fix_weight, with_fix_weight,
-)
+from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, fix_covariance_from_confidence
 from navfuse.estimators.eskf import normal_gravity
 from navfuse.estimators.factor_graph_factors import wrap_angle
 from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
@@ -637,8 +635,7 @@ class FactorGraphEstimator(Estimator):
         """Gate and attach a horizontal fix at its time of validity (see module doc).
 
         The gate tests against the *reported* ``cov_ne`` (a low confidence cannot widen the
-        gate); the factor uses the covariance inflated by the fix's posterior good-fix weight
-        (:func:`~navfuse.estimators.base.fix_inlier_posterior`) under a Huber model.
+        gate); the factor uses the confidence-inflated covariance under a Huber model.
         """
         gtsam = self._gtsam
         reason = fix_aid.check_fix(fix, self.origin, self.config.max_fix_distance_m)
@@ -655,10 +652,6 @@ class FactorGraphEstimator(Estimator):
             m2 = fix_aid.fix_measurement(fix.t, z_ne, R_fix, cov_reported, p_ned, v_ned, dt)
             self._reset_position(m2.y, R_fix, "recovery", "position reset to fix after divergence")
             return self._log(nominal_status(m2, P[0:2, 0:2] + R_fix, 0.0, True, "recovery"))
-        test_ratio, _, S_gate = gate_measurement(m, P, self.config.fix_gate.probability)
-        if test_ratio <= 1.0:  # fused at its posterior good-fix weight (confidence and innovation), as in the ESKF
-            weight = gated_fix_weight(m, S_gate, fix.confidence, self.config)
-            m = with_fix_weight(m, cov_reported, weight, self.config.fix_low_confidence_inflation)
         # a GNSS-like fix with altitude is one 3-D factor (its altitude calibrates the baro bias, as in the ESKF)
         z = np.asarray(z_ne, float) if alt is None else np.append(np.asarray(z_ne, float), alt[0] - self.vertical.h0_m)
         noise = gtsam.noiseModel.Robust.Create(

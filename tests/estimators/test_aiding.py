@@ -112,42 +112,6 @@ def test_fix_covariance_is_divided_by_confidence_and_capped_at_the_inflation():
     assert np.allclose(fix_covariance_from_confidence(cov, 0.0, 25.0), cov * 25.0)
 
 
-def test_inlier_posterior_matches_the_mixture_it_models():
-    """Draw the fix model itself — good fixes N(0, S) with probability c, wrong matches uniform in
-    a disc of radius r — and compare the posterior with the fraction of good fixes among the draws
-    whose innovation falls in each Mahalanobis-distance bin."""
-    from navfuse.estimators.base import fix_inlier_posterior
-
-    rng = np.random.default_rng(4)
-    c, r, S = 0.3, 60.0, np.diag([30.0, 20.0])
-    n = 400_000
-    good = rng.random(n) < c
-    y = rng.multivariate_normal(np.zeros(2), S, n)
-    rho, phi = r * np.sqrt(rng.random(n)), rng.uniform(0.0, 2.0 * np.pi, n)
-    y[~good] = np.column_stack([rho * np.cos(phi), rho * np.sin(phi)])[~good]
-    d = np.sqrt(np.einsum("ni,ij,nj->n", y, np.linalg.inv(S), y))
-    for lo, hi in [(0.0, 1.0), (2.0, 2.5), (3.0, 3.5), (4.0, 5.0)]:
-        sel = (d >= lo) & (d < hi)
-        predicted = np.mean([fix_inlier_posterior(c, v, S, r) for v in y[sel][:2000]])
-        assert abs(predicted - good[sel].mean()) < 0.03, (lo, hi, predicted, good[sel].mean())
-
-
-def test_inlier_posterior_trusts_fixes_near_the_prediction_and_keeps_the_confidence_otherwise():
-    from navfuse.estimators.base import fix_inlier_posterior
-
-    S = np.eye(2) * 30.0
-    at = lambda k: np.array([k * math.sqrt(30.0), 0.0])  # noqa: E731 — k σ north
-    assert fix_inlier_posterior(0.4, at(2.0), S, 1000.0) > 0.998
-    assert 0.85 < fix_inlier_posterior(0.05, at(3.0), S, 1000.0) < 0.95
-    assert fix_inlier_posterior(0.9, at(10.0), S, 1000.0) < 0.01  # far out: almost surely a wrong match
-    assert fix_inlier_posterior(1.0, at(10.0), S, 1000.0) == 1.0  # a certain fix stays certain
-    assert fix_inlier_posterior(0.0, at(0.0), S, 1000.0) == 0.0
-    # monotone: farther from the prediction, less likely good; wider wrong-match region, more likely good
-    ws = [fix_inlier_posterior(0.3, at(k), S, 300.0) for k in (0.0, 1.0, 2.0, 3.0, 4.0)]
-    assert all(a > b for a, b in zip(ws, ws[1:]))
-    assert fix_inlier_posterior(0.3, at(3.0), S, 3000.0) > fix_inlier_posterior(0.3, at(3.0), S, 300.0)
-
-
 def test_geodetic_height_of_ned_points_matches_pymap3d_within_2_cm_up_to_10_km():
     """Baro and GNSS report height above the ellipsoid; the tangent plane rises 0.7 m above
     it 3 km from the origin and 7.8 m at 10 km, which ``h0 − p_d`` misses."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -261,22 +260,3 @@ def test_estimate_at_a_past_time_replays_the_buffer_to_that_time(turn_log):
         est.estimate_at(now - 10.0)
     with pytest.raises(ValueError, match="latest IMU sample"):
         est.estimate_at(now + 1.0)
-
-
-def test_fused_fix_weight_is_its_posterior_and_survives_a_replay(turn_log):
-    """Parametric inliers carry confidences down to 0.4; near the prediction they are good fixes
-    with near certainty, so each is fused at its reported covariance (σ 2 m → 4 m²), not cov / c.
-    A late fix replays the buffer (the fixes replayed keep the weight they were fused with) and ends
-    where the same fix on time does."""
-    est = _filter(turn_log)
-    fixes = _good_fixes(turn_log, 1.0, 40.0)
-    late = next(f for f in fixes if abs(f.t - 35.0) < 1e-6)
-    fixes = [f for f in fixes if f is not late] + [dataclasses.replace(late, t_arrival=late.t + 0.9)]
-    assert min(f.confidence for f in fixes) < 0.6
-    _run(est, turn_log, fixes, t_end=40.0)
-    fused = [a for a in est.aid_log if a.source == "fix" and a.fused]
-    assert len(fused) >= 37
-    assert all(np.allclose(a.observation_variance, [4.0, 4.0], rtol=0.01) for a in fused)
-    ref = _filter(turn_log)
-    _run(ref, turn_log, [f for f in fixes if abs(f.t - 35.0) > 1e-6] + [late], t_end=40.0)
-    assert np.linalg.norm(est.estimate().p_ned - ref.estimate().p_ned) < 0.2

@@ -130,30 +130,6 @@ def test_slow_30m_fix_bias_shows_in_the_innovations(flight_120s, make_estimator)
 
     n0, ratio0, rejected0 = innovation_stats(0.0)
     n1, ratio1, rejected1 = innovation_stats(30.0 / 120.0)
-    # measured −0.13 / 0.92, ratio ×2.2, 1 → 4 rejections (fix seeds 10–12: 0–1 → 4–9)
-    assert abs(n0) < 0.3 and n1 > 0.6
+    assert abs(n0) < 0.3 and n1 > 0.6  # measured −0.18 and 0.90
     assert ratio1 > 2.0 * ratio0
-    assert rejected0 <= 2 and rejected1 >= rejected0 + 3
-
-
-def test_low_confidence_fix_on_the_prediction_is_fused_at_its_reported_covariance(flight_120s, make_estimator):
-    """The fused weight is the posterior of the fix (confidence and innovation), not the confidence:
-    a 0.3-confidence fix 1 m from where the smoother expects it is a good one (weight ≈ 1, R = cov)
-    when wrong matches spread over a kilometre; confined to a 3 m disc they would be as likely there
-    as a good fix, and the weight drops to the posterior's value (R = cov / w, w < 0.3)."""
-    from navfuse.estimators.base import fix_inlier_posterior
-
-    log = flight_120s
-    for radius in (1000.0, 3.0):
-        est = make_estimator(log, fix_wrong_match_radius_m=radius)
-        initialize_from_truth(est, log)
-        replay(est, log, until_s=5.0)
-        fix = [f for f in truth_fixes(log, sigma_m=2.0) if abs(f.t - 5.0) < 1e-6][0]
-        status = est.feed_fix(dataclasses.replace(_shifted(fix, log.origin, 1.0), confidence=0.3))
-        assert status.fused
-        S_gate = status.innovation_variance - status.observation_variance + 4.0  # H P Hᵀ + reported cov (diagonal)
-        w = fix_inlier_posterior(0.3, status.innovation, np.diag(S_gate), radius)
-        if radius > 100.0:
-            assert w > 0.999 and np.allclose(status.observation_variance, [4.0, 4.0], rtol=0.01)
-        else:
-            assert w < 0.3 and np.allclose(status.observation_variance, 4.0 / w, rtol=0.02)
+    assert rejected0 <= 2 and rejected1 >= 5
