@@ -93,6 +93,8 @@ class EstimatorConfig(BaseModel):
     delay_window_s: float = Field(1.5, gt=0)
     #: Factor-graph keyframe rate, Hz, and smoother lag, s (``gtsam`` only).
     keyframe_rate_hz: float = Field(10.0, gt=0)
+    #: The 5 s lag measured best for the factor graph without odometry (dev seeds 11–20, RMSE mean 25.4 m;
+    #: 2 s: 29.6 m, 10 s: 27.1 m).
     smoother_lag_s: float = Field(5.0, gt=0)
     #: ESKF: propagate the covariance once every N IMU samples with the summed Φ/Q (``eskf`` only).
     eskf_covariance_decimation: int = Field(10, ge=1, le=100)
@@ -132,6 +134,14 @@ def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_co
     ``25^(1 − c)`` inflated the parametric inliers' variance 3.1× on average (fix NIS
     0.48 per axis instead of 1); ``1/c`` inflates them 1.5× and lowered the horizontal
     RMSE mean from 2.65 m to 2.55 m.
+
+    Tried and not used: weighting a fix that passed the gate by its *posterior*
+    good-fix probability (``c`` as the prior, the innovation's likelihood against a
+    wrong match spread uniformly over 1 km). That is ≈ 1 for nearly every fused fix, so
+    it fuses inliers at ``cov_ne``: −0.3 % horizontal RMSE with odometry (dev seeds
+    11–20, either backend), but +14 % for the factor graph without odometry (25.4 →
+    28.9 m mean) — after a dropout the gate is wide, and a wrong match 50–300 m off
+    that passes it is then trusted fully, where ``1/c`` still down-weights it.
     """
     c = float(np.clip(confidence, 0.0, 1.0))
     k = low_confidence_inflation if c * low_confidence_inflation <= 1.0 else 1.0 / c
