@@ -11,8 +11,9 @@ time, the others held at the acceptance values (1 Hz, σ 5 m, 10 % outliers at 5
 * ``dropout_s``            length of each of the two dropouts
 * ``latency_s``            delay from exposure to arrival (the filters fuse at exposure)
 
-Same flight and same random draws at every point of a seed (common random numbers: a
-curve's steps are the parameter's effect, not noise). Per point and backend: horizontal
+Same flight and the same fix-source seed at every point of a seed (common random numbers:
+σ scales the same normal draws, dropouts and latency move the same fixes; a rate changes
+which fixes are drawn), so a curve's steps are mostly the parameter's effect, not noise. Per point and backend: horizontal
 RMSE (mean and worst over the seeds), max, the filter's own expected RMS, NEES in band,
 outlier rejection and inlier acceptance. ``--no-odometry`` runs the IMU + baro + heading
 variant instead.

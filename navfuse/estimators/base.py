@@ -138,8 +138,8 @@ def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_co
     Tried and not used: weighting a fix that passed the gate by its *posterior*
     good-fix probability (``c`` as the prior, the innovation's likelihood against a
     wrong match spread uniformly over 1 km). That is ≈ 1 for nearly every fused fix, so
-    it fuses inliers at ``cov_ne``: −0.3 % horizontal RMSE with odometry (dev seeds
-    11–20, either backend), but +14 % for the factor graph without odometry (25.4 →
+    it fuses inliers at ``cov_ne``: −0.3 % horizontal RMSE with odometry (ESKF, dev seeds
+    11–20; factor graph −1.4 % on 16–20), but +14 % for the factor graph without odometry (25.4 →
     28.9 m mean) — after a dropout the gate is wide, and a wrong match 50–300 m off
     that passes it is then trusted fully, where ``1/c`` still down-weights it.
     """
