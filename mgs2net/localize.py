@@ -6,9 +6,11 @@ uniform prior over a W×H m tile, σ²_N = H²/12, σ²_E = W²/12 (m²). The co
 reported beside it, not folded in: the estimator owns the confidence → covariance
 mapping (``navfuse.estimators.base.fix_covariance_from_confidence``), so folding it in
 here as well would count it twice.
-Confidence: ``clip((s₁ − s₂) / margin_ref, 0, 1)`` from the top-1/top-2 cosine
-similarities — a monotone score, *not* a calibrated probability; ``margin_ref`` should
-be set from a validation split (default 0.1).
+Confidence: from the top-1/top-2 cosine similarities. With a
+:class:`~mgs2net.calibration.ConfidenceCalibration` (fitted on labelled queries,
+``navfuse cvgl calibrate``) it is ``P(top-1 tile right | s₁ − s₂)`` — what the estimator
+reads it as. Without one it is the raw score ``clip((s₁ − s₂) / margin_ref, 0, 1)``:
+monotone, *not* a probability (``margin_ref`` default 0.1).
 
 Tile georeference (the simulator's satellite ``X.json``): ``centre.lat_deg``,
 ``centre.lon_deg``, ``gsd_m``, ``width``, ``height`` (pixels).
@@ -20,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mgs2net.calibration import ConfidenceCalibration
 from mgs2net.index import GalleryIndex
 from navfuse.records import Fix, FixProvenance
 
@@ -48,7 +51,8 @@ class TileGeoref:
 class CvglLocalizer:
     """Model + gallery index + tile georeferences → fixes."""
 
-    def __init__(self, model, index: GalleryIndex, tiles: dict[str, TileGeoref], margin_ref: float = 0.1) -> None:
+    def __init__(self, model, index: GalleryIndex, tiles: dict[str, TileGeoref], margin_ref: float = 0.1,
+                 calibration: ConfidenceCalibration | None = None) -> None:
         missing = [k for k in index.keys if k not in tiles]
         if missing:
             raise ValueError(f"{len(missing)} gallery keys have no georeference, e.g. {missing[:3]}")
@@ -56,6 +60,13 @@ class CvglLocalizer:
         self.index = index
         self.tiles = tiles
         self.margin_ref = margin_ref
+        self.calibration = calibration
+
+    def confidence(self, s1: float, s2: float) -> float:
+        """Calibrated P(top-1 right) when a calibration is set, else the raw margin score."""
+        if self.calibration is not None:
+            return float(self.calibration(s1 - s2))
+        return float(np.clip((s1 - s2) / self.margin_ref, 0.0, 1.0))
 
     def localize(self, image, depth, t: float, t_arrival: float | None = None) -> Fix:
         """One frame (``image`` [3,S,S] normalised, ``depth`` [1,S,S] or None) → :class:`Fix`."""
@@ -64,7 +75,7 @@ class CvglLocalizer:
         s1 = float(sims[0, 0])
         s2 = float(sims[0, 1]) if sims.shape[1] > 1 else -1.0
         tile = self.tiles[keys[0][0]]
-        confidence = float(np.clip((s1 - s2) / self.margin_ref, 0.0, 1.0))
+        confidence = self.confidence(s1, s2)
         cov_ne = np.diag([tile.height_m**2 / 12.0, tile.width_m**2 / 12.0])
         return Fix(
             t=t, t_arrival=t if t_arrival is None else t_arrival, lat_deg=tile.lat_deg, lon_deg=tile.lon_deg,

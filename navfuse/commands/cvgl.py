@@ -208,6 +208,74 @@ def index(
     typer.echo(f"{len(tiles)} tiles → {out}, {tiles_json}")
 
 
+def _query_margins(model, test, depth_source, batch_size: int) -> tuple:
+    """Per drone query of a retrieval split: top-1/top-2 cosine margin and whether the top-1
+    satellite tile is the query's own class (distractor tiles stay in the gallery)."""
+    import numpy as np
+
+    from mgs2net.data.views import ViewDataset
+    from mgs2net.evaluate import compute_descriptors
+    from mgs2net.index import GalleryIndex
+
+    size, source = model.config.img_size_test, depth_source if model.config.uses_depth else None
+    q_desc, _ = compute_descriptors(model, ViewDataset(test.query_drone, size, source), batch_size, True, "queries")
+    g_desc, _ = compute_descriptors(model, ViewDataset(test.gallery_satellite, size, source), batch_size, True, "gallery")
+    index = GalleryIndex(g_desc.numpy(), [i.class_id for i in test.gallery_satellite])
+    sims, keys = index.search(q_desc.numpy(), k=2)
+    margin = sims[:, 0] - (sims[:, 1] if sims.shape[1] > 1 else -1.0)
+    right = np.array([k[0] == q.class_id for k, q in zip(keys, test.query_drone)])
+    return margin, right
+
+
+@app.command()
+def calibrate(
+    checkpoint: Path = typer.Option(..., help="checkpoint written by `cvgl train`"),
+    data: Path = typer.Option(..., help="dataset root with labelled queries"),
+    out: Path = typer.Option(..., help="calibration JSON (give it to CvglLocalizer(calibration=...))"),
+    dataset: DatasetKind = typer.Option(DatasetKind.simulator),
+    split: str = typer.Option("val", help="split to fit on (simulator: val; University-1652: test)"),
+    check_split: Optional[str] = typer.Option(None, help="held-out split to score the calibration on"),
+    margin_ref: float = typer.Option(0.1, help="the raw score's margin scale, for comparison"),
+    plot: Optional[Path] = typer.Option(None, help="write the reliability diagram (PNG)"),
+    relative_depth: bool = typer.Option(False),
+    seed: int = typer.Option(0),
+    batch_size: int = typer.Option(32),
+    threads: int = typer.Option(2),
+) -> None:
+    """Fit the fix confidence P(top-1 tile right | top-1/top-2 margin) by isotonic regression
+    on a split's drone queries; print the reliability (ECE, Brier) of the raw score and of
+    the calibrated confidence."""
+    import numpy as np
+    import torch
+
+    from mgs2net.calibration import ConfidenceCalibration, plot_reliability, reliability
+    from mgs2net.model.net import load_model
+
+    if dataset is DatasetKind.sues200:
+        raise typer.BadParameter("calibrate reads one retrieval split: use --dataset simulator or university1652")
+    torch.set_num_threads(threads)
+    model = load_model(checkpoint)
+    depth = _depth_source(relative_depth, seed)
+    (_, fit_split), = _test_splits(dataset, data, split, []).items()
+    margin, right = _query_margins(model, fit_split, depth, batch_size)
+    cal = ConfidenceCalibration.fit(margin, right)
+    cal.save(out)
+    curves = {}
+    scored = {split + " (fit)": (margin, right)}
+    if check_split:
+        (_, held_out), = _test_splits(dataset, data, check_split, []).items()
+        scored[check_split + " (held out)"] = _query_margins(model, held_out, depth, batch_size)
+    for name, (m, r) in scored.items():
+        for kind, conf in (("raw", np.clip(m / margin_ref, 0.0, 1.0)), ("calibrated", cal(m))):
+            rel = reliability(conf, r)
+            curves[f"{kind}, {name}"] = rel
+            typer.echo(f"{name:<22} {kind:<10} queries {rel['count']:5d}  top-1 right {rel['accuracy']:.3f}  "
+                       f"mean confidence {rel['mean_confidence']:.3f}  ECE {rel['ece']:.3f}  Brier {rel['brier']:.3f}")
+    typer.echo(f"{len(cal.margins)} knots from {cal.n_samples} queries → {out}")
+    if plot:
+        plot_reliability(curves, plot, f"fix confidence, {model.config.preset}/{model.config.variant} {checkpoint.parent.name}")
+
+
 def parameter_report(preset: str, variant: str = "full") -> dict:
     """Total / trainable parameter counts of a preset, by module (no pretrained weights)."""
     import logging

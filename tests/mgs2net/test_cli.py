@@ -67,3 +67,21 @@ def test_cvgl_index_builds_gallery_of_georeferenced_tiles(tmp_path):
     assert gallery.keys == ["1001", "1002", "1003", "1004"]
     tiles = json.loads((tmp_path / "g.tiles.json").read_text())
     assert tiles["1004"]["width_m"] == 160.0
+
+
+def test_cvgl_calibrate_fits_and_scores_the_fix_confidence(tmp_path):
+    from mgs2net.calibration import ConfidenceCalibration
+
+    root = make_u1652(tmp_path / "d", n_classes=4, drones=2, distractors=1)
+    runner = CliRunner()
+    runner.invoke(app, ["cvgl", "train", "--data", str(root), "--out", str(tmp_path / "run"), "--dataset",
+                        "university1652", "--preset", "tiny", "--epochs", "1", "--batch-size", "4", "--threads", "1"])
+    res = runner.invoke(app, ["cvgl", "calibrate", "--checkpoint", str(tmp_path / "run" / "last.pt"), "--data", str(root),
+                              "--dataset", "university1652", "--split", "test", "--out", str(tmp_path / "cal.json"),
+                              "--plot", str(tmp_path / "rel.png"), "--threads", "1"])
+    assert res.exit_code == 0, res.output
+    assert "calibrated" in res.output and "ECE" in res.output
+    cal = ConfidenceCalibration.load(tmp_path / "cal.json")
+    assert cal.n_samples == 8  # 4 classes × 2 drone views
+    assert all(0.0 <= p <= 1.0 for p in cal.probabilities)
+    assert (tmp_path / "rel.png").stat().st_size > 5000

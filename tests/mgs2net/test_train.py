@@ -128,6 +128,13 @@ def test_localizer_reports_best_tile_centre_with_footprint_covariance():
     assert 0.0 <= fix.confidence <= 1.0
     # the tile footprint's uniform-prior variance; the confidence is not folded in (the estimator maps it)
     assert fix.cov_ne[0, 0] == pytest.approx(100.0**2 / 12) and fix.cov_ne[1, 1] == pytest.approx(200.0**2 / 12)
+    # with a calibration the confidence is its P(top-1 right) at the fix's margin
+    from mgs2net.calibration import ConfidenceCalibration
+
+    cal = ConfidenceCalibration((0.0, 0.5), (0.2, 0.9), n_samples=100)
+    calibrated = CvglLocalizer(model, index, tiles, calibration=cal).localize(images[1], depths[1], t=3.0)
+    margin = calibrated.provenance.top1_similarity - calibrated.provenance.top2_similarity
+    assert calibrated.confidence == pytest.approx(cal(margin)) and 0.2 <= calibrated.confidence <= 0.9
 
 
 def test_backbone_loads_weights_from_a_local_file_only(tmp_path):

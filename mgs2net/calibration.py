@@ -1,0 +1,155 @@
+"""Calibrated fix confidence: the top-1/top-2 margin → P(the top-1 tile is the right one).
+
+The localizer's raw confidence, ``clip((s₁ − s₂) / margin_ref, 0, 1)``, is a monotone
+score. The estimator reads a fix's confidence as the probability that it is a good fix
+(``navfuse.estimators.base.fix_covariance_from_confidence``), so the score has to be
+mapped to that probability. :class:`ConfidenceCalibration` is the map, fitted on
+queries whose right tile is known (a validation split of the simulator pairs, or any
+labelled flight): isotonic regression of "top-1 correct" on the margin — the
+monotone, otherwise assumption-free fit (Zadrozny & Elkan 2002) — evaluated by linear
+interpolation between the fitted blocks' mean margins and flat beyond them.
+
+:func:`reliability` scores any confidence against outcomes: per-bin accuracy against
+mean confidence, the expected calibration error (ECE, bin-count weighted mean of
+``|accuracy − confidence|``) and the Brier score; :func:`plot_reliability` draws it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+def _check(margins, correct) -> tuple[np.ndarray, np.ndarray]:
+    m = np.asarray(margins, dtype=float).ravel()
+    c = np.asarray(correct).ravel()
+    if m.shape != c.shape:
+        raise ValueError(f"{m.size} margins but {c.size} outcomes")
+    if m.size == 0:
+        raise ValueError("no samples")
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"{int(np.sum(~np.isfinite(m)))} margins are not finite")
+    if not np.all(np.isin(c, (0, 1, True, False))):
+        raise ValueError("outcomes must be 0/1 (top-1 wrong/right)")
+    return m, c.astype(float)
+
+
+@dataclass(frozen=True)
+class ConfidenceCalibration:
+    """Monotone map margin → P(top-1 correct): knots ``margins`` (increasing) and
+    ``probabilities`` (non-decreasing, in [0, 1]), fitted on ``n_samples`` queries."""
+
+    margins: tuple[float, ...]
+    probabilities: tuple[float, ...]
+    n_samples: int
+
+    def __post_init__(self) -> None:
+        m, p = np.asarray(self.margins, float), np.asarray(self.probabilities, float)
+        if m.size == 0 or m.shape != p.shape:
+            raise ValueError("calibration needs as many knots as probabilities (at least one)")
+        if np.any(np.diff(m) <= 0) or np.any(np.diff(p) < 0) or np.any((p < 0) | (p > 1)):
+            raise ValueError("calibration knots must increase and probabilities be non-decreasing in [0, 1]")
+
+    @classmethod
+    def fit(cls, margins, correct) -> "ConfidenceCalibration":
+        """Isotonic regression of ``correct`` (0/1) on ``margins`` (s₁ − s₂ per query)."""
+        from scipy.optimize import isotonic_regression
+
+        m, c = _check(margins, correct)
+        order = np.argsort(m, kind="stable")
+        m, c = m[order], c[order]
+        # ties share one value: fit on the unique margins with their counts as weights
+        um, start, counts = np.unique(m, return_index=True, return_counts=True)
+        mean_c = np.add.reduceat(c, start) / counts
+        fit = isotonic_regression(mean_c, weights=counts.astype(float), increasing=True)
+        blocks = fit.blocks
+        knots, probs = [], []
+        for a, b in zip(blocks[:-1], blocks[1:]):
+            w = counts[a:b]
+            knots.append(float(np.dot(um[a:b], w) / w.sum()))  # block's mean margin
+            probs.append(float(fit.x[a]))
+        return cls(tuple(knots), tuple(float(np.clip(p, 0.0, 1.0)) for p in probs), int(m.size))
+
+    def __call__(self, margin):
+        """P(top-1 correct) at ``margin`` (scalar or array)."""
+        p = np.interp(np.asarray(margin, dtype=float), self.margins, self.probabilities)
+        return float(p) if np.ndim(p) == 0 else p
+
+    def to_dict(self) -> dict:
+        return {"kind": "isotonic_margin_to_p_correct", "margins": list(self.margins),
+                "probabilities": list(self.probabilities), "n_samples": self.n_samples}
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "calibration") -> "ConfidenceCalibration":
+        try:
+            if data.get("kind") != "isotonic_margin_to_p_correct":
+                raise ValueError(f"kind {data.get('kind')!r}")
+            return cls(tuple(map(float, data["margins"])), tuple(map(float, data["probabilities"])), int(data["n_samples"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{source}: not a navfuse confidence calibration ({err})") from err
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ConfidenceCalibration":
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"{path}: cannot read a confidence calibration ({err})") from err
+        return cls.from_dict(data, str(path))
+
+
+def reliability(confidence, correct, bins: int = 10) -> dict:
+    """Calibration of ``confidence`` against 0/1 ``correct``: equal-width bins on [0, 1]
+    with count, mean confidence and accuracy; ECE and Brier score."""
+    p, c = _check(confidence, correct)
+    if np.any((p < 0) | (p > 1)):
+        raise ValueError("confidences must lie in [0, 1]")
+    idx = np.minimum((p * bins).astype(int), bins - 1)
+    rows, ece = [], 0.0
+    for b in range(bins):
+        sel = idx == b
+        n = int(sel.sum())
+        if n == 0:
+            continue
+        conf, acc = float(p[sel].mean()), float(c[sel].mean())
+        ece += n / p.size * abs(acc - conf)
+        rows.append({"bin": [b / bins, (b + 1) / bins], "count": n, "mean_confidence": conf, "accuracy": acc})
+    return {"ece": float(ece), "brier": float(np.mean((p - c) ** 2)), "accuracy": float(c.mean()),
+            "mean_confidence": float(p.mean()), "count": int(p.size), "bins": rows}
+
+
+def plot_reliability(curves: dict[str, dict], path: str | Path, title: str = "") -> Path:
+    """Reliability diagram: accuracy against mean confidence per bin for each named
+    :func:`reliability` result (marker area ∝ count), the diagonal is perfect calibration."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.6, 4.4))
+    ax.plot([0, 1], [0, 1], "--", c="0.5", lw=0.8, label="perfectly calibrated")
+    for name, rel in curves.items():
+        x = [r["mean_confidence"] for r in rel["bins"]]
+        y = [r["accuracy"] for r in rel["bins"]]
+        size = [20 + 200 * r["count"] / rel["count"] for r in rel["bins"]]
+        line, = ax.plot(x, y, "-", lw=1.0, label=f"{name} (ECE {rel['ece']:.3f})")
+        ax.scatter(x, y, s=size, color=line.get_color(), alpha=0.7)
+    ax.set_xlabel("confidence")
+    ax.set_ylabel("fraction with the right top-1 tile")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
