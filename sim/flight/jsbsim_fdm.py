@@ -95,12 +95,21 @@ def set_initial_conditions(
 
 
 def set_atmosphere(fdm, wind, jsbsim_seed: int, turbulence_seed: int) -> None:
-    """Steady wind (NED m/s) and Milspec/Dryden turbulence; seeds for JSBSim's own draws."""
+    """Steady wind (NED m/s) and Milspec/Dryden turbulence; seeds for JSBSim's own draws.
+
+    Call before ``run_ic()`` and :func:`apply_steady_wind` after it. ``run_ic()`` sets the
+    winds from the initial conditions, so a wind set only on ``atmosphere/wind-*`` before it
+    is silently reset to zero — as it was here until a test of the flown wind caught it. The
+    horizontal wind therefore also goes into the initial conditions (``ic/vw-mag-fps`` and
+    ``ic/vw-dir-deg``, the direction the air moves *to* in JSBSim 1.3; the NED ``ic/vw-*``
+    components are read-only), so the trim starts the aircraft at its airspeed relative to
+    the moving air.
+    """
     fdm["simulation/randomseed"] = jsbsim_seed
     fdm["atmosphere/randomseed"] = turbulence_seed
-    fdm["atmosphere/wind-north-fps"] = wind.north_mps / FT_M
-    fdm["atmosphere/wind-east-fps"] = wind.east_mps / FT_M
-    fdm["atmosphere/wind-down-fps"] = wind.down_mps / FT_M
+    fdm["ic/vw-mag-fps"] = math.hypot(wind.north_mps, wind.east_mps) / FT_M
+    fdm["ic/vw-dir-deg"] = math.degrees(math.atan2(wind.east_mps, wind.north_mps)) % 360.0
+    apply_steady_wind(fdm, wind)
     turb = wind.turbulence
     if turb.severity > 0 and turb.windspeed_at_20ft_mps > 0:
         fdm["atmosphere/turb-type"] = 3
@@ -108,6 +117,14 @@ def set_atmosphere(fdm, wind, jsbsim_seed: int, turbulence_seed: int) -> None:
         fdm["atmosphere/turbulence/milspec/severity"] = turb.severity
     else:
         fdm["atmosphere/turb-type"] = 0
+
+
+def apply_steady_wind(fdm, wind) -> None:
+    """The steady wind on the atmosphere (``atmosphere/wind-*-fps``, NED, where the air moves to);
+    after ``run_ic()`` too, which resets it from the initial conditions (vertical included)."""
+    fdm["atmosphere/wind-north-fps"] = wind.north_mps / FT_M
+    fdm["atmosphere/wind-east-fps"] = wind.east_mps / FT_M
+    fdm["atmosphere/wind-down-fps"] = wind.down_mps / FT_M
 
 
 def property_getters(fdm) -> list:

@@ -22,6 +22,7 @@ from sim.flight.jsbsim_fdm import (
     FT_M,
     OriginFrame,
     RAW_WIDTH,
+    apply_steady_wind,
     load_fdm,
     make_quaternions_continuous,
     property_getters,
@@ -99,7 +100,8 @@ class FlightSimulator:
         set_initial_conditions(fdm, self.origin, tuple(start), sc.route.altitude_agl_m, speed, heading)
         jsbsim_seed, turbulence_seed = (int(s) % 2**31 for s in seed_sequence(sc.seed, "jsbsim").generate_state(2))
         set_atmosphere(fdm, sc.wind, jsbsim_seed, turbulence_seed)
-        self.controller.start(fdm)
+        self.controller.start(fdm)  # run_ic() inside resets the winds from the initial conditions
+        apply_steady_wind(fdm, sc.wind)
         return fdm
 
     # ---------------------------------------------------------------- stepping
