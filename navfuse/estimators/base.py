@@ -130,7 +130,9 @@ def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_co
     only sets how much a fix that passed counts. ``low_confidence_inflation`` caps the
     factor as ``c → 0`` (25 → ``c`` floored at 0.04). Never below the reported covariance.
 
-    Measured (ESKF, dev seeds 11–20 of the acceptance benchmark): the former mapping
+    Measured (ESKF, dev seeds 11–20 of the acceptance benchmark, flown before the
+    simulator's steady-wind fix — turbulence only — as are the other measurements
+    quoted here): the former mapping
     ``25^(1 − c)`` inflated the parametric inliers' variance 3.1× on average (fix NIS
     0.48 per axis instead of 1); ``1/c`` inflates them 1.5× and lowered the horizontal
     RMSE mean from 2.65 m to 2.55 m.

@@ -51,7 +51,9 @@ followed by the IMU samples and aiding updates applied after it. A fix valid at
 fuses the fix there, and replays the rest to now. Replayed aiding updates keep their
 original fused/rejected decision and are not logged twice.
 
-What limits the accuracy (measured on the acceptance study, dev seeds 11–15: horizontal
+What limits the accuracy (measured on the acceptance study, dev seeds 11–15, on flights
+flown before the simulator's steady-wind fix — turbulence only; the README's acceptance
+numbers are re-measured with the wind: horizontal
 RMSE mean 2.43 m; 1.97 m while fixes arrive, 3.59 m in the two 60 s dropouts, which are
 22 % of the time and 48 % of the squared error): the odometry's white noise (σ 1 m/s per
 axis at 200 m AGL, 10 Hz: a position random walk of 0.1 m²/s that no IMU removes) sets

@@ -61,6 +61,10 @@ also reopens velocity, attitude and bias covariances to the wide floors.
 Not modelled: IMU scale-factor and misalignment errors (the simulator's consumer grade
 has 5e-3 and 2 mrad).
 
+(The dev-seed measurements quoted in this module were taken on flights flown before the
+simulator's steady-wind fix — turbulence only; the README's acceptance numbers are
+re-measured with the wind.)
+
 Without odometry (IMU, baro and heading through a 60 s fix dropout) the smoother used to
 gain tilt information from the baro in wings-level flight (dev seed 11, 234–260 s: tilt σ
 6.2 → 4.8 mrad while the ESKF's grew 8.3 → 11.5 mrad on the same data; without the baro
