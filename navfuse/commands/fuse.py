@@ -38,7 +38,8 @@ def run_and_report(config, out: Path, flight_log=None, title: str = "GNSS-denied
         f"NEES in 95% band {c['nees_in_band_fraction']:.3f}, resets {metrics['estimator']['reset_counter']}, "
         f"bad inputs {sum(metrics['estimator']['counters'].values())}"
     )
-    console.print(f"wrote {len(paths)} files to {out} in {wall:.1f} s (flight {result.timing['fly_s']:.1f} s, "
+    written = [*paths.values(), paths["flight"].with_suffix(".json")]  # FlightLog.save writes .npz and .json
+    console.print(f"wrote {len(written)} files to {out} in {wall:.1f} s (flight {result.timing['fly_s']:.1f} s, "
                   f"fusion {result.timing['fuse_s']:.1f} s)")
     return metrics
 
