@@ -51,10 +51,12 @@ UNITS = {"sigma_m": "m", "rate_hz": "Hz", "outlier_probability": "", "dropout_s"
 
 
 def fix_config(parameter: str, value: float):
-    """The acceptance fixes with one parameter changed."""
+    """The acceptance fixes with one parameter changed (``"acceptance"``: none changed)."""
     from navfuse.runner import acceptance_fixes
 
     base = acceptance_fixes()
+    if parameter == "acceptance":
+        return base
     if parameter == "dropout_s":
         dropouts = [(a, a + value) for a in DROPOUT_STARTS_S] if value > 0 else []
         return base.model_copy(update={"dropouts": dropouts})
@@ -70,6 +72,12 @@ def acceptance_value(parameter: str) -> float:
     if parameter == "dropout_s":
         return float(base.dropouts[0][1] - base.dropouts[0][0])
     return float(getattr(base, parameter))
+
+
+def sweep_point(parameter: str, value: float) -> tuple[str, float]:
+    """The point a swept value runs as: ``("acceptance", 0.0)`` at the acceptance value (run
+    once for every sweep), else ``(parameter, value)``."""
+    return ("acceptance", 0.0) if value == acceptance_value(parameter) else (parameter, float(value))
 
 
 @functools.lru_cache(maxsize=4)
@@ -107,7 +115,7 @@ def _tasks(sweeps: dict[str, list[float]], seeds: list[int], backends: list[str]
     tasks, seen = [], set()
     for parameter, values in sweeps.items():
         for value in values:
-            point = ("acceptance", 0.0) if value == acceptance_value(parameter) else (parameter, float(value))
+            point = sweep_point(parameter, value)
             for backend in backends:
                 for seed in seeds:
                     if (backend, seed, point) not in seen:
@@ -125,28 +133,21 @@ def _execute(tasks: list[tuple], use_odometry: bool, workers: int, scheduler: st
         print(f"[{len(rows)}/{len(tasks)} {time.perf_counter() - start:6.0f} s] {row['backend']} seed {row['seed']} "
               f"{row['parameter']}={row['value']:g}: RMSE {row['horizontal_rmse_m']:.2f} m", file=sys.stderr, flush=True)
 
-    # "acceptance" points run with the acceptance fixes (any parameter at its acceptance value)
-    args = [(b, s, p if p != "acceptance" else "sigma_m", v if p != "acceptance" else acceptance_value("sigma_m"))
-            for b, s, p, v in tasks]
     if scheduler:
         from dask.distributed import Client, as_completed
 
         with Client(scheduler) as client:
-            futures = [client.submit(run_point, *a, use_odometry, pure=False) for a in args]
-            labels = {f.key: t for f, t in zip(futures, tasks)}
-            for future in as_completed(futures):
-                report({**future.result(), "parameter": labels[future.key][2], "value": labels[future.key][3]})
+            for future in as_completed([client.submit(run_point, *t, use_odometry, pure=False) for t in tasks]):
+                report(future.result())
     elif workers > 1:
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(run_point, *a, use_odometry): t for a, t in zip(args, tasks)}
-            for future in as_completed(futures):
-                t = futures[future]
-                report({**future.result(), "parameter": t[2], "value": t[3]})
+            for future in as_completed([pool.submit(run_point, *t, use_odometry) for t in tasks]):
+                report(future.result())
     else:
-        for a, t in zip(args, tasks):
-            report({**run_point(*a, use_odometry), "parameter": t[2], "value": t[3]})
+        for t in tasks:
+            report(run_point(*t, use_odometry))
     return rows
 
 
@@ -176,7 +177,7 @@ def summarise(rows: list[dict], sweeps: dict[str, list[float]], backends: list[s
         for parameter, values in sweeps.items():
             points = []
             for value in values:
-                key = ("acceptance", 0.0) if value == acceptance_value(parameter) else (parameter, float(value))
+                key = sweep_point(parameter, value)
                 sel = [x for x in rows if x["backend"] == backend and (x["parameter"], x["value"]) == key]
                 points.append({"value": float(value), "acceptance": key[0] == "acceptance", **stats(sel)})
             out[backend][parameter] = points
