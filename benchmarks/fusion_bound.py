@@ -18,7 +18,19 @@ The real estimators also carry attitude, heading, gyro-bias and sensor-bias erro
 their error can only be larger than this: the bound tells how much of the 3.0 m budget
 the sensors leave. ``--odometry-scale`` and ``--fix-sigma-m`` rerun it for other sensors.
 
+``--flight-seeds S …`` adds the same question asked of each acceptance seed's *own*
+measurements: the acceptance study is flown and run with the ESKF (as
+``benchmarks/fusion.py`` does), and a linear Kalman filter that is told the true attitude
+at every IMU sample runs on the very same IMU, odometry, baro, GNSS and fix samples —
+outliers removed by their truth label, fixes at their time of validity with their true
+covariance (no confidence inflation). State ``[p, v, b_a (body), b_baro]`` in the origin's
+NED (10): ``v' = R_true (f_m − b_a) + g(p) − 2 ω_ie × v``; odometry ``R_trueᵀ v``, baro
+``h0 − p_d + b_baro``, fixes ``p_NE``. What it cannot see — IMU scale factor and
+misalignment — it shares with the real filters. So it shows whether a seed's RMSE is the
+estimator's or the data's: what a filter with perfect attitude makes of that seed.
+
     python benchmarks/fusion_bound.py --out fusion_bound.json
+    python benchmarks/fusion_bound.py --flight-seeds 1 2 3 4 5 --out fusion_bound.json
 
 Prints JSON (the Monte Carlo's seed and run count included). Not part of the test suite.
 """
@@ -110,6 +122,115 @@ def analyse(fix_sigma_m: float, odometry_scale: float, runs: int, seed: int) -> 
     }
 
 
+def ideal_on_flight(seed: int) -> dict:
+    """Fly acceptance seed ``seed``, run the ESKF study on it, and the perfect-attitude linear
+    filter (module doc) on the same measurements; horizontal RMSE of both from the denial on."""
+    from navfuse.metrics import study_metrics
+    from navfuse.runner import StudyConfig, load_flight, run_study
+
+    config = StudyConfig(seed=seed)
+    flight = load_flight(config)
+    study = run_study(config, flight_log=flight)
+    rmse, expected = perfect_attitude_filter(flight, study, config)
+    return {
+        "seed": seed,
+        "eskf_horizontal_rmse_m": study_metrics(study)["fused"]["horizontal_rmse_m"],
+        "ideal_horizontal_rmse_m": rmse,
+        "ideal_expected_horizontal_rmse_m": expected,
+    }
+
+
+def perfect_attitude_filter(flight, study, config, R_nb: np.ndarray | None = None) -> tuple[float, float]:
+    """The linear filter of the module doc on ``study``'s measurements: (horizontal RMSE,
+    √mean(σ_n² + σ_e²)) from the denial on, m. ``R_nb`` (n, 3, 3) replaces the true attitude
+    at the IMU samples (to ask what a given attitude error costs)."""
+    from navfuse.aiding.fix import fix_position_ne
+    from navfuse.estimators.eskf import OMEGA_IE, gravity_ned
+    from navfuse.runner import imu_noise_for_grade
+    from sim.scenario import load_scenario
+    from sim.sensors.odometry import rotation_matrix_nb
+
+    scenario = load_scenario(None)
+    noise = imu_noise_for_grade(scenario.sensors.imu.grade.value, config.estimator.imu)
+    origin, truth, imu = flight.origin, flight.truth, flight.imu
+    if not np.array_equal(truth["t"], imu["t"]):
+        raise ValueError("the ideal filter reads the true attitude at the IMU sample times: truth and IMU must share them")
+    R_all = rotation_matrix_nb(truth["q_nb"]) if R_nb is None else np.asarray(R_nb, dtype=float)
+    lat = np.radians(origin.lat_deg)
+    w_ie = OMEGA_IE * np.array([np.cos(lat), 0.0, -np.sin(lat)]) * float(config.estimator.earth_rotation)
+    coriolis = -2.0 * np.array([[0.0, -w_ie[2], w_ie[1]], [w_ie[2], 0.0, -w_ie[0]], [-w_ie[1], w_ie[0], 0.0]])
+
+    # measurements in time order: (t, H-builder kind, z, R)
+    events = []
+    for row in flight.odometry:
+        events.append((float(row["t"]), "odometry", np.asarray(row["v_b"], float), np.diag(np.asarray(row["sigma_mps"], float) ** 2)))
+    for row in flight.baro:  # heights relative to the origin's; Earth curvature (cm over the route) left out
+        events.append((float(row["t"]), "baro", np.array([row["alt_m"] - origin.h_m]), np.array([[row["sigma_m"] ** 2]])))
+    inliers = [f for f in study.fixes if not f.provenance.truth_outlier]
+    for f in list(study.gnss_fixes) + inliers:
+        z = np.asarray(fix_position_ne(f, origin), float)
+        if f.alt_m is not None:
+            events.append((float(f.t), "fix_alt", np.append(z, f.alt_m - origin.h_m),
+                           np.block([[np.asarray(f.cov_ne), np.zeros((2, 1))], [np.zeros((1, 2)), np.array([[f.alt_var_m2]])]])))
+        else:
+            events.append((float(f.t), "fix", z, np.asarray(f.cov_ne, float)))
+    events.sort(key=lambda e: e[0])
+
+    x = np.zeros(10)
+    x[0:3], x[3:6] = truth["p_ned"][0], truth["v_ned"][0]
+    s = config.init_sigma
+    P = np.diag([s.position_m**2] * 3 + [s.velocity_mps**2] * 3 + [noise.accel_bias_sigma0**2] * 3
+                + [config.estimator.baro_bias_sigma0_m**2])
+    q_v, q_b, q_baro = noise.accel_noise**2, noise.accel_bias_rw**2, config.estimator.baro_bias_rw_m**2
+    t_rec, err2, var = [], [], []
+    next_event, rec_every = 0, int(round(1.0 / (config.estimate_rate_hz * np.mean(np.diff(imu["t"])))))
+    for k in range(1, len(imu)):
+        dt = float(imu["t"][k] - imu["t"][k - 1])
+        R = R_all[k - 1]
+        F = np.eye(10)
+        F[0:3, 3:6] = np.eye(3) * dt
+        F[3:6, 3:6] += coriolis * dt
+        F[3:6, 6:9] = -R * dt
+        F[0:3, 6:9] = -0.5 * R * dt * dt
+        a = R @ np.asarray(imu["f_b"][k - 1], float) + gravity_ned(x[0:3], origin)
+        x = F @ x
+        x[0:3] += 0.5 * a * dt * dt
+        x[3:6] += a * dt
+        P = F @ P @ F.T
+        P[3:6, 3:6] += np.eye(3) * q_v * dt
+        P[6:9, 6:9] += np.eye(3) * q_b * dt
+        P[9, 9] += q_baro * dt
+        t_k = float(imu["t"][k])
+        while next_event < len(events) and events[next_event][0] <= t_k:
+            t_m, kind, z, Rm = events[next_event]
+            next_event += 1
+            back = t_m - t_k  # ≤ 0: predict the state back to the measurement with the velocity
+            if kind == "odometry":
+                H = np.zeros((3, 10))
+                H[:, 3:6] = R_all[k].T
+            elif kind == "baro":
+                H = np.zeros((1, 10))
+                H[0, 2], H[0, 5], H[0, 9] = -1.0, -back, 1.0
+            else:
+                rows = 3 if kind == "fix_alt" else 2
+                H = np.zeros((rows, 10))
+                H[0, 0] = H[1, 1] = 1.0
+                H[0, 3] = H[1, 4] = back
+                if rows == 3:
+                    H[2, 2], H[2, 5] = -1.0, -back
+            h = H @ x
+            S = H @ P @ H.T + Rm
+            K = np.linalg.solve(S, H @ P).T
+            x = x + K @ (z - h)
+            I_KH = np.eye(10) - K @ H
+            P = I_KH @ P @ I_KH.T + K @ Rm @ K.T
+        if k % rec_every == 0 and t_k >= config.gnss_denied_from_s:
+            t_rec.append(t_k)
+            err2.append(float(np.sum((x[0:2] - truth["p_ned"][k, 0:2]) ** 2)))
+            var.append(float(P[0, 0] + P[1, 1]))
+    return float(np.sqrt(np.mean(err2))), float(np.sqrt(np.mean(var)))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fix-sigma-m", type=float, default=5.0)
@@ -117,12 +238,19 @@ def main() -> None:
                     help="odometry σ as a multiple of the scenario's (one analysis each)")
     ap.add_argument("--runs", type=int, default=500)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--flight-seeds", type=int, nargs="*", default=[],
+                    help="also run the perfect-attitude filter on these acceptance seeds' own measurements")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     result = {"analyses": []}
     for scale in args.odometry_scale:
         result["analyses"].append(analyse(args.fix_sigma_m, scale, args.runs, args.seed))
         print(json.dumps({k: v for k, v in result["analyses"][-1].items() if k != "sensors"}), file=sys.stderr, flush=True)
+    if args.flight_seeds:
+        result["on_flights"] = []
+        for seed in args.flight_seeds:
+            result["on_flights"].append(ideal_on_flight(seed))
+            print(json.dumps(result["on_flights"][-1]), file=sys.stderr, flush=True)
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:
