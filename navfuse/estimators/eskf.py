@@ -72,7 +72,17 @@ its errors match it (NEES in band ≥ 0.93); scaling any IMU noise term ×0.5 or
 dev-seed mean by ≤ 0.05 m (a flat optimum). With a per-run spread of ~15 %, a worst of
 five seeds ≤ 3.0 m is a coin toss at this sensor set: seed 1 reaches 3.05 m, and the
 factor graph's 2.97 m there differs by a single inlier 16 m off (test ratio 1.007 here,
-0.998 there) at the 99 % gate.
+0.998 there) at the 99 % gate. Per seed (``fusion_bound.py --flight-seeds``, flights with the
+wind): the same measurements through a linear filter told the true attitude give 2.12 m on
+seed 5 where this filter gives 3.05 m, the excess in the fix dropouts — yaw, which without
+fixes only the magnetometer observes (σ ≥ 1.9 mrad against the gyro-bias random walk).
+
+Not for precise heading sources as it stands: with a σ 1e-4 rad heading (a dev variant of the
+simulator) the unmodelled gyro scale factor (0.5 %) yaws the attitude by several mrad in each
+turn against a yaw σ below 1 mrad; 41 % of the heading samples are then gated out and the
+RMSE grows (seed 5: 4.03 m, NEES in band 0.77); the same with the scale factor and
+misalignment removed from the IMU is consistent again (3.07 m, 0.945). Such a sensor needs
+scale-factor states or a heading σ floor.
 """
 
 from __future__ import annotations
