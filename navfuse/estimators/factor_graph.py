@@ -80,6 +80,20 @@ fixes; it used to reset with its drifted velocity and lose the track (8–11 km)
 reset rule learned to correct the velocity from the drift of the rejected innovations
 (:mod:`navfuse.aiding.reset`): 50 and 55 m now, mean 36.2 m over 16–35 (ESKF 29.9 m).
 With odometry both backends agree within a few cm.
+
+Tried for the no-odometry weakness (session 4, flights with the wind, 120 s dropouts; the
+ESKF makes 117 / 102 / 81 m RMSE on seeds 1–3, this backend 326 / 264 / 289 m, and 113 against
+214 m mean on dev seeds 11–15). Without the baro the two backends agree (seed 1: 314 vs
+325 m): the smoother's extra, false tilt information comes with the altitude factors (tilt
+error 38 mrad at σ 1.9 mrad late in the first dropout of seed 1). Not kept, each measured:
+a Kalman "re-anchor" of the first fix after a dropout at "now" with a fresh smoother under
+one joint (X, V, B) prior — it fixed the slow recovery after the dropout on seed 1 (326 →
+228 m) but nothing on seeds 2–3 and cost +9 % on the 60 s acceptance dropouts; attitude
+relinearisation 0.05 rad instead of 0.01 (seed 1: 175 m, but seed 2's 60 s study 11 → 33 m);
+smoother lag 1.5 / 2.5 / 5 s (seeds 11–15: catastrophic / 460 / 214 m mean); 0.1 s
+sensor-bias segments instead of 1 s (169 vs 214 m mean over 11–15, 3 of 5 seeds better,
+updates slower). The cure is consistent marginalisation (first-estimate Jacobians on the
+keys tied to the marginal factor), which the Python ``IncrementalFixedLagSmoother`` lacks.
 """
 
 from __future__ import annotations
