@@ -105,6 +105,10 @@ class EstimatorConfig(BaseModel):
     baro_bias_rw_m: float = Field(0.02, gt=0)
     heading_bias_sigma0_rad: float = Field(0.05, gt=0)
     heading_bias_rw_rad: float = Field(1.0e-5, gt=0)
+    #: Heading samples are fused with σ = max(reported σ, this), rad (both backends): attitude errors
+    #: neither backend models (the IMU's scale factor and misalignment yaw it by mrad in each turn)
+    #: would otherwise make a precise heading source overconfident (see the ESKF module doc).
+    heading_sigma_floor_rad: float = Field(0.005, ge=0)
     #: Fixes farther than this from the origin (m, horizontal) are bad input (outside any map).
     max_fix_distance_m: float = Field(100_000.0, gt=0)
 

@@ -77,12 +77,15 @@ wind): the same measurements through a linear filter told the true attitude give
 seed 5 where this filter gives 3.05 m, the excess in the fix dropouts — yaw, which without
 fixes only the magnetometer observes (σ ≥ 1.9 mrad against the gyro-bias random walk).
 
-Not for precise heading sources as it stands: with a σ 1e-4 rad heading (a dev variant of the
-simulator) the unmodelled gyro scale factor (0.5 %) yaws the attitude by several mrad in each
-turn against a yaw σ below 1 mrad; 41 % of the heading samples are then gated out and the
-RMSE grows (seed 5: 4.03 m, NEES in band 0.77); the same with the scale factor and
-misalignment removed from the IMU is consistent again (3.07 m, 0.945). Such a sensor needs
-scale-factor states or a heading σ floor.
+Precise heading sources: with a σ 1e-4 rad heading (a dev variant of the simulator) the
+unmodelled gyro scale factor (0.5 %) yaws the attitude by several mrad in each turn against a
+yaw σ below 1 mrad; 41 % of the heading samples were then gated out and the RMSE grew (seed 5:
+4.03 m, NEES in band 0.77; with the scale factor and misalignment removed from the IMU it is
+consistent again: 3.07 m, 0.945). Hence ``heading_sigma_floor_rad`` (5 mrad, both backends):
+seed 5 2.89 m (NEES 0.956); dev seeds 11–15 2.60 / 2.94 m mean / worst without the floor,
+2.34 / 2.63 at 2 mrad, 2.33 / 2.61 at 5 mrad (10 mrad: seed 5 2.88 m) — against 2.47 / 2.80 m
+with the scenario's 1° magnetometer, which no floor below 17 mrad changes. (The factor graph
+without the floor: 2.37 / 2.73 m; with it 2.32 / 2.62 m.)
 """
 
 from __future__ import annotations
@@ -317,7 +320,8 @@ class EskfEstimator(Estimator):
 
     def feed_heading(self, t: float, yaw_rad: float, sigma_rad: float) -> AidStatus:
         reason = heading_aid.check_heading(t, yaw_rad, sigma_rad)
-        return self._feed_simple("heading", reason, t, (float(yaw_rad), float(sigma_rad)), [yaw_rad])
+        sigma = max(float(sigma_rad), self.config.heading_sigma_floor_rad) if reason is None else float(sigma_rad)
+        return self._feed_simple("heading", reason, t, (float(yaw_rad), sigma), [yaw_rad])
 
     def feed_odometry(self, t: float, v_b, sigma_mps) -> AidStatus:
         reason = odo_aid.check_odometry(t, v_b, sigma_mps)

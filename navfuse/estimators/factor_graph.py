@@ -706,9 +706,10 @@ class FactorGraphEstimator(Estimator):
             return rejection
         R_nb, _, _, P, _ = self._state_for(index, t)
         bias, bias_var = self._sensor_bias["heading"]
-        m = heading_aid.heading_measurement(t, float(yaw_rad), float(sigma_rad), R_nb)
+        sigma = max(float(sigma_rad), self.config.heading_sigma_floor_rad)
+        m = heading_aid.heading_measurement(t, float(yaw_rad), sigma, R_nb)
         m = dataclasses.replace(m, innovation=np.array([wrap_angle(m.y[0] - bias)]), R_gate=m.R + bias_var)
-        noise = self._gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_rad))
+        noise = self._gtsam.noiseModel.Isotropic.Sigma(1, sigma)
         return self._gate_and_queue(m, P, index, self.config.aid_gate.probability, float(yaw_rad), noise)
 
     def feed_odometry(self, t: float, v_b: np.ndarray, sigma_mps: np.ndarray) -> AidStatus:
