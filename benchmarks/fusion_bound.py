@@ -30,7 +30,7 @@ misalignment — it shares with the real filters. So it shows whether a seed's R
 estimator's or the data's: what a filter with perfect attitude makes of that seed.
 
     python benchmarks/fusion_bound.py --out fusion_bound.json
-    python benchmarks/fusion_bound.py --flight-seeds 1 2 3 4 5 --out fusion_bound.json
+    python benchmarks/fusion_bound.py --flight-seeds 1 2 3 4 5 --plot bound.png --out fusion_bound.json
 
 Prints JSON (the Monte Carlo's seed and run count included). Not part of the test suite.
 """
@@ -231,6 +231,33 @@ def perfect_attitude_filter(flight, study, config, R_nb: np.ndarray | None = Non
     return float(np.sqrt(np.mean(err2))), float(np.sqrt(np.mean(var)))
 
 
+def plot_on_flights(rows: list[dict], path: Path, target_m: float = 3.0) -> Path:
+    """Per seed: the ESKF's horizontal RMSE beside the told-attitude filter's on the same data."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    seeds = [r["seed"] for r in rows]
+    x = np.arange(len(rows))
+    fig, ax = plt.subplots(figsize=(7.0, 3.6))
+    ax.bar(x - 0.2, [r["eskf_horizontal_rmse_m"] for r in rows], 0.4, label="ESKF (acceptance study)")
+    ax.bar(x + 0.2, [r["ideal_horizontal_rmse_m"] for r in rows], 0.4, label="same data, true attitude given")
+    ax.plot(x + 0.2, [r["ideal_expected_horizontal_rmse_m"] for r in rows], "k_", markersize=18,
+            label="its expected RMSE (covariance)")
+    ax.axhline(target_m, color="tab:red", lw=1, ls="--", label=f"target {target_m:g} m")
+    ax.set_xticks(x, [f"seed {s}" for s in seeds])
+    ax.set_ylabel("horizontal RMSE after denial (m)")
+    ax.set_title("What each seed's measurements allow with perfect attitude")
+    ax.set_ylim(0.0, 1.35 * max(target_m, max(r["eskf_horizontal_rmse_m"] for r in rows)))
+    ax.legend(fontsize=8, loc="upper center", ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fix-sigma-m", type=float, default=5.0)
@@ -240,6 +267,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--flight-seeds", type=int, nargs="*", default=[],
                     help="also run the perfect-attitude filter on these acceptance seeds' own measurements")
+    ap.add_argument("--plot", type=Path, default=None, help="with --flight-seeds: PNG of the per-seed RMSE")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     result = {"analyses": []}
@@ -251,6 +279,8 @@ def main() -> None:
         for seed in args.flight_seeds:
             result["on_flights"].append(ideal_on_flight(seed))
             print(json.dumps(result["on_flights"][-1]), file=sys.stderr, flush=True)
+        if args.plot is not None:
+            result["plot"] = str(plot_on_flights(result["on_flights"], args.plot))
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:
