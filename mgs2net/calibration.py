@@ -127,12 +127,10 @@ def reliability(confidence, correct, bins: int = 10) -> dict:
 def plot_reliability(curves: dict[str, dict], path: str | Path, title: str = "") -> Path:
     """Reliability diagram: accuracy against mean confidence per bin for each named
     :func:`reliability` result (marker area ∝ count), the diagonal is perfect calibration."""
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend (a notebook's inline one) is left alone
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(4.6, 4.4))
+    fig = Figure(figsize=(4.6, 4.4))
+    ax = fig.subplots()
     ax.plot([0, 1], [0, 1], "--", c="0.5", lw=0.8, label="perfectly calibrated")
     for name, rel in curves.items():
         x = [r["mean_confidence"] for r in rel["bins"]]
@@ -151,5 +149,4 @@ def plot_reliability(curves: dict[str, dict], path: str | Path, title: str = "")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

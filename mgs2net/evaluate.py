@@ -86,12 +86,10 @@ def compute_descriptors(
 
 def plot_cmc(results: dict, out_png, title: str = "") -> None:
     """Recall@K curves of :func:`evaluate_split` results (``{name: result}``) to a PNG."""
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend (a notebook's inline one) is left alone
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     for name, result in results.items():
         for direction, style in (("drone_to_satellite", "-"), ("satellite_to_drone", "--")):
             cmc = result[direction].get("CMC")
@@ -105,7 +103,6 @@ def plot_cmc(results: dict, out_png, title: str = "") -> None:
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(out_png, dpi=120)
-    plt.close(fig)
 
 
 def evaluate_split(

@@ -26,13 +26,11 @@ if TYPE_CHECKING:
     from navfuse.runner import StudyResult
 
 
-def _plt():
-    import matplotlib
+def _figure(figsize: tuple[float, float]):
+    """A matplotlib ``Figure`` without pyplot, so a caller's backend (a notebook's inline one) is left alone."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return Figure(figsize=figsize)
 
 
 def _json_default(obj: Any) -> Any:
@@ -54,8 +52,8 @@ def _dropouts(result: "StudyResult") -> list[tuple[float, float]]:
 def plot_trajectory(result: "StudyResult", path: Path) -> Path:
     from navfuse.aiding.fix import fix_position_ne
 
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(8, 7))
+    fig = _figure((8, 7))
+    ax = fig.subplots()
     tr, f, dr = result.truth, result.fused, result.imu_only
     decided = _fix_decisions(result)
     fixes = result.fixes
@@ -83,7 +81,6 @@ def plot_trajectory(result: "StudyResult", path: Path) -> Path:
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
@@ -94,14 +91,14 @@ def _shade(ax, result: "StudyResult", t_end: float) -> None:
 
 
 def plot_errors(result: "StudyResult", path: Path) -> Path:
-    plt = _plt()
     f, tr, dr = result.fused, result.truth, result.imu_only
     eh, _ = M.horizontal_vertical_error(f.p_ned, tr.p_ned)
     dh, _ = M.horizontal_vertical_error(dr.p_ned, tr.p_ned)
     sig3 = 3.0 * np.sqrt(f.cov[:, 0, 0] + f.cov[:, 1, 1])
     fe, outl = M.fix_errors(result.fixes, result.flight)
     ft = np.array([x.t for x in result.fixes])
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    fig = _figure((10, 7.5))
+    (a1, a2) = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2]})
     t_end = float(f.t[-1]) if len(f.t) else 0.0
     _shade(a1, result, t_end)
     a1.fill_between(f.t, 0, sig3, color="tab:blue", alpha=0.15, label="3σ horizontal (√(P_nn+P_ee))")
@@ -126,14 +123,13 @@ def plot_errors(result: "StudyResult", path: Path) -> Path:
     a2.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
 def plot_nees(result: "StudyResult", path: Path) -> Path:
-    plt = _plt()
     (t, nees), lo, hi, frac = M.nees_series(result)
-    fig, ax = plt.subplots(figsize=(10, 4))
+    fig = _figure((10, 4))
+    ax = fig.subplots()
     _shade(ax, result, float(t[-1]) if len(t) else 0.0)
     ax.axhspan(lo, hi, color="tab:green", alpha=0.12, label=f"95% χ²₃ band [{lo:.2f}, {hi:.2f}]")
     ax.semilogy(t, np.maximum(nees, 1e-4), ".", ms=3, c="tab:blue", label="position NEES (1 Hz)")
@@ -146,7 +142,6 @@ def plot_nees(result: "StudyResult", path: Path) -> Path:
     ax.legend(loc="upper left", fontsize=7, ncol=5)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 

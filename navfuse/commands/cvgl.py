@@ -58,16 +58,14 @@ def _test_splits(kind: DatasetKind, root: Path, split: str, altitudes: list[int]
 
 
 def _plot_losses(metrics_file: Path, out_png: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend (a notebook's inline one) is left alone
 
     rows = [json.loads(line) for line in metrics_file.read_text().splitlines() if line.strip()]
     rows = [r for r in rows if "loss" in r]
     if not rows:
         return
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     steps = [r["step"] for r in rows]
     for key in ("loss", "ms", "sgc"):
         if key in rows[0]:
@@ -78,7 +76,6 @@ def _plot_losses(metrics_file: Path, out_png: Path) -> None:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(out_png, dpi=120)
-    plt.close(fig)
 
 
 @app.command()

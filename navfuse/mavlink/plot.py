@@ -9,14 +9,12 @@ def plot_reported_accuracy(accuracy_log, bounds, title: str = "navfuse stream"):
     ``accuracy_log``: (t, σ_h m, σ_v m, σ_speed m/s, fix type) rows;
     ``bounds``: :class:`navfuse.mavlink.config.FixTypeBounds`.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend (a notebook's inline one) is left alone
     import numpy as np
 
     log = np.asarray(accuracy_log, dtype=float).reshape(-1, 5)
-    fig, (ax_sigma, ax_fix) = plt.subplots(2, 1, sharex=True, figsize=(8, 5), height_ratios=(3, 1))
+    fig = Figure(figsize=(8, 5))
+    (ax_sigma, ax_fix) = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
     t = log[:, 0]
     ax_sigma.semilogy(t, log[:, 1], label="horizontal 1σ (m)")
     ax_sigma.semilogy(t, log[:, 2], label="vertical 1σ (m)")

@@ -16,16 +16,13 @@ def euler_from_q_nb(q_nb: np.ndarray) -> np.ndarray:
 
 def plot_flight(log, *, max_points: int = 5000):
     """Matplotlib figure (Agg) of ``log`` (a :class:`navfuse.records.FlightLog`). Does not save it."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend (a notebook's inline one) is left alone
 
     truth = log.truth
     stride = max(1, len(truth) // max_points)
     tr = truth[::stride]
     t = tr["t"]
-    fig = plt.figure(figsize=(13, 8.5), constrained_layout=True)
+    fig = Figure(figsize=(13, 8.5), constrained_layout=True)
     grid = fig.add_gridspec(3, 2, width_ratios=[1.1, 1.0])
     ax_track = fig.add_subplot(grid[:, 0])
     ax_alt = fig.add_subplot(grid[0, 1])

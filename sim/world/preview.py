@@ -34,14 +34,12 @@ def preview_panels(source, target_ne=(0.0, 0.0), views=DEFAULT_VIEWS, image_px: 
 
 
 def preview_figure(rows, title: str = "", attitude_error_deg: float = 1.0):
-    """A matplotlib Figure (Agg) of the panels."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """A matplotlib ``Figure`` of the panels (no pyplot: save it with ``fig.savefig``)."""
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend (a notebook's inline one) is left alone
 
     cols = ["drone RGB", "depth (m)", "normals (NED)", "orthorectified", f"ortho, {attitude_error_deg:g}° roll error", "satellite tile"]
-    fig, axes = plt.subplots(len(rows), len(cols), figsize=(2.1 * len(cols), 2.25 * len(rows)), squeeze=False)
+    fig = Figure(figsize=(2.1 * len(cols), 2.25 * len(rows)))
+    axes = fig.subplots(len(rows), len(cols), squeeze=False)
     for r, row in enumerate(rows):
         depth = np.where(np.isfinite(row["depth"]), row["depth"], np.nan)
         normals = (np.clip(row["normals"] * np.array([1, 1, -1]), -1, 1) * 0.5 + 0.5)
