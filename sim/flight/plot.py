@@ -15,7 +15,7 @@ def euler_from_q_nb(q_nb: np.ndarray) -> np.ndarray:
 
 
 def plot_flight(log, *, max_points: int = 5000):
-    """Matplotlib figure (Agg) of ``log`` (a :class:`navfuse.records.FlightLog`). Does not save it."""
+    """A bare matplotlib ``Figure`` (no pyplot) of ``log`` (a :class:`navfuse.records.FlightLog`). Does not save it."""
     from matplotlib.figure import Figure  # no pyplot: the caller's backend (a notebook's inline one) is left alone
 
     truth = log.truth
