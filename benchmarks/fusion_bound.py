@@ -32,7 +32,8 @@ estimator's or the data's: what a filter with perfect attitude makes of that see
     python benchmarks/fusion_bound.py --out fusion_bound.json
     python benchmarks/fusion_bound.py --flight-seeds 1 2 3 4 5 --plot bound.png --out fusion_bound.json
 
-Prints JSON (the Monte Carlo's seed and run count included). Not part of the test suite.
+Prints JSON (the Monte Carlo's seed and run count included). Not part of the test suite; its
+per-flight filter is tested in ``tests/estimators/test_fusion_bound.py``.
 """
 
 from __future__ import annotations
@@ -150,7 +151,7 @@ def perfect_attitude_filter(flight, study, config, R_nb: np.ndarray | None = Non
     from sim.scenario import load_scenario
     from sim.sensors.odometry import rotation_matrix_nb
 
-    scenario = load_scenario(None)
+    scenario = load_scenario(config.scenario)
     noise = imu_noise_for_grade(scenario.sensors.imu.grade.value, config.estimator.imu)
     origin, truth, imu = flight.origin, flight.truth, flight.imu
     if not np.array_equal(truth["t"], imu["t"]):
