@@ -4,6 +4,7 @@ reproduce the benchmarks' numbers for the same seed."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import matplotlib
@@ -15,7 +16,6 @@ ROOT = Path(__file__).resolve().parents[1]
 def run_notebook(path: Path, cwd: Path) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import os
 
     nb = json.loads(path.read_text())
     assert nb["nbformat"] == 4
