@@ -23,6 +23,12 @@ from pathlib import Path
 import numpy as np
 
 
+def raw_confidence(margin, margin_ref: float = 0.1):
+    """The uncalibrated score ``clip(margin / margin_ref, 0, 1)`` of a top-1/top-2 cosine margin
+    (scalar or array): monotone in the margin, *not* a probability."""
+    return np.clip(np.asarray(margin, dtype=float) / margin_ref, 0.0, 1.0)
+
+
 def _check(margins, correct) -> tuple[np.ndarray, np.ndarray]:
     m = np.asarray(margins, dtype=float).ravel()
     c = np.asarray(correct).ravel()

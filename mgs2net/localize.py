@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mgs2net.calibration import ConfidenceCalibration
+from mgs2net.calibration import ConfidenceCalibration, raw_confidence
 from mgs2net.index import GalleryIndex
 from navfuse.records import Fix, FixProvenance
 
@@ -66,7 +66,7 @@ class CvglLocalizer:
         """Calibrated P(top-1 right) when a calibration is set, else the raw margin score."""
         if self.calibration is not None:
             return float(self.calibration(s1 - s2))
-        return float(np.clip((s1 - s2) / self.margin_ref, 0.0, 1.0))
+        return float(raw_confidence(s1 - s2, self.margin_ref))
 
     def localize(self, image, depth, t: float, t_arrival: float | None = None) -> Fix:
         """One frame (``image`` [3,S,S] normalised, ``depth`` [1,S,S] or None) → :class:`Fix`."""

@@ -242,10 +242,9 @@ def calibrate(
     """Fit the fix confidence P(top-1 tile right | top-1/top-2 margin) by isotonic regression
     on a split's drone queries; print the reliability (ECE, Brier) of the raw score and of
     the calibrated confidence."""
-    import numpy as np
     import torch
 
-    from mgs2net.calibration import ConfidenceCalibration, plot_reliability, reliability
+    from mgs2net.calibration import ConfidenceCalibration, plot_reliability, raw_confidence, reliability
     from mgs2net.model.net import load_model
 
     if dataset is DatasetKind.sues200:
@@ -263,7 +262,7 @@ def calibrate(
         (_, held_out), = _test_splits(dataset, data, check_split, []).items()
         scored[check_split + " (held out)"] = _query_margins(model, held_out, depth, batch_size)
     for name, (m, r) in scored.items():
-        for kind, conf in (("raw", np.clip(m / margin_ref, 0.0, 1.0)), ("calibrated", cal(m))):
+        for kind, conf in (("raw", raw_confidence(m, margin_ref)), ("calibrated", cal(m))):
             rel = reliability(conf, r)
             curves[f"{kind}, {name}"] = rel
             typer.echo(f"{name:<22} {kind:<10} queries {rel['count']:5d}  top-1 right {rel['accuracy']:.3f}  "

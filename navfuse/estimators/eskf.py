@@ -320,7 +320,7 @@ class EskfEstimator(Estimator):
 
     def feed_heading(self, t: float, yaw_rad: float, sigma_rad: float) -> AidStatus:
         reason = heading_aid.check_heading(t, yaw_rad, sigma_rad)
-        sigma = max(float(sigma_rad), self.config.heading_sigma_floor_rad) if reason is None else float(sigma_rad)
+        sigma = max(float(sigma_rad), self.config.heading_sigma_floor_rad)  # unused when reason rejects it
         return self._feed_simple("heading", reason, t, (float(yaw_rad), sigma), [yaw_rad])
 
     def feed_odometry(self, t: float, v_b, sigma_mps) -> AidStatus:
