@@ -8,7 +8,8 @@ in the training loss (SGC). The class token goes to SALAD's token branch unchang
 
 Depth input: a positive depth map ``[B, 1, h, w]`` of any size (metric or relative);
 it is bilinearly aligned to the patch grid. The depth encoder and φ_pos see the
-affine-normalised depth (see :func:`normalise_depth`), MGS-F the aligned depth itself.
+affine-normalised depth (see :func:`normalise_depth`; with ``ModelConfig.depth_detrend`` its
+robust plane removed first), MGS-F the aligned depth itself.
 """
 
 from __future__ import annotations
@@ -37,12 +38,58 @@ class CheckpointError(ValueError):
     """A checkpoint that does not fit the requested model."""
 
 
-def normalise_depth(depth: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+def remove_depth_plane(depth: torch.Tensor, iterations: int = 3, k_mad: float = 3.0, fit_side: int = 32) -> torch.Tensor:
+    """``D`` minus its robust least-squares plane ``c0 + c1·x + c2·y`` per image.
+
+    In a north-up ground view (a rectified query) the depth along an oblique camera's
+    optical axis over flat ground is linear in the ground coordinates, i.e. a plane in
+    the image; relief (buildings, trees) adds ``−cos(pitch)·h`` on top of it. A nadir
+    tile's depth ``H_ref − DSM`` is a constant plane plus ``−h``. Removing the plane
+    therefore gives both views the same relief map up to scale and shift (which
+    :func:`normalise_depth` removes). The fit is refitted ``iterations`` times on the
+    pixels whose residual is below ``k_mad`` median absolute residuals, so relief and
+    the no-surface border of a warped view do not tilt it. It runs on the map
+    area-averaged to at most ``fit_side`` pixels a side (in float64), and the plane is
+    subtracted at full resolution.
+    """
+    b, _, h, w = depth.shape
+    dtype = torch.float64  # normal equations of 10³ pixels of ~10² m: float32 loses ~1e-3 m
+
+    def coordinates(rows: int, cols: int) -> torch.Tensor:
+        # pixel centres in [-1, 1]; identical for the full map and its area average
+        ys = (torch.arange(rows, dtype=dtype, device=depth.device) + 0.5) / rows * 2.0 - 1.0
+        xs = (torch.arange(cols, dtype=dtype, device=depth.device) + 0.5) / cols * 2.0 - 1.0
+        yy, xx = torch.meshgrid(ys, xs, indexing="ij")
+        return torch.stack([torch.ones_like(xx), xx, yy], dim=-1).view(1, rows * cols, 3)
+
+    small = depth.to(dtype)
+    if h > fit_side or w > fit_side:
+        small = F.adaptive_avg_pool2d(small, (min(h, fit_side), min(w, fit_side)))
+    basis = coordinates(*small.shape[-2:]).expand(b, -1, -1)
+    z = small.flatten(1).unsqueeze(-1)  # [B, hw, 1]
+    weight = torch.ones_like(z)
+    ridge = 1e-9 * torch.eye(3, dtype=dtype, device=depth.device)
+    floor = 1e-4 * z.abs().mean(dim=1, keepdim=True) + 1e-12  # float noise of an exact plane
+    for _ in range(iterations):
+        weighted = basis * weight
+        coef = torch.linalg.solve(weighted.transpose(1, 2) @ basis + ridge, weighted.transpose(1, 2) @ z)
+        residual = (z - basis @ coef).abs()
+        mad = residual.median(dim=1, keepdim=True).values
+        weight = (residual <= torch.maximum(k_mad * mad, floor)).to(dtype)
+    plane = (coordinates(h, w) @ coef).view(b, 1, h, w)
+    return (depth.to(dtype) - plane).to(depth.dtype)
+
+
+def normalise_depth(depth: torch.Tensor, eps: float = 1e-6, detrend: bool = False) -> torch.Tensor:
     """Affine-invariant depth: ``(D − median) / mean|D − median|`` per image.
 
     Removes the unknown scale and shift of monocular (relative) depth, so metric and
-    relative depth of the same scene give the same encoder input.
+    relative depth of the same scene give the same encoder input. ``detrend``: remove
+    the depth's robust plane first (:func:`remove_depth_plane`), so an oblique view's
+    depth ramp does not swamp the relief the nadir tile shows.
     """
+    if detrend:
+        depth = remove_depth_plane(depth)
     flat = depth.flatten(1)
     median = flat.median(dim=1).values.view(-1, 1)
     spread = (flat - median).abs().mean(dim=1, keepdim=True).clamp_min(eps)
@@ -119,7 +166,7 @@ class MGS2Net(nn.Module):
         if self.depth_encoder is None:
             return self.salad(f_r, cls_token), None, None, None
         grid = tuple(f_r.shape[-2:])
-        depth_norm = normalise_depth(depth)
+        depth_norm = normalise_depth(depth, detrend=self.config.depth_detrend)
         f_d = self.depth_encoder(depth_norm, grid)
         if self.concat_fusion is not None:
             return self.salad(self.concat_fusion(torch.cat([f_r, f_d], 1)), cls_token), None, None, None

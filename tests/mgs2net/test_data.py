@@ -141,3 +141,47 @@ def test_quarter_turns_rotate_image_and_depth_together(u1652_root):
     turned = ViewDataset([item], 32, quarter_turns=[1])[0]
     assert torch.equal(turned["image"], torch.rot90(plain["image"], 1, dims=(1, 2)))
     assert torch.equal(turned["depth"], torch.rot90(plain["depth"], 1, dims=(1, 2)))
+
+
+def _relief_scene(n: int = 32, size_m: float = 200.0):
+    """Ground coordinates of an n×n north-up view and a relief map: a 20 m and a 10 m block."""
+    north = np.linspace(size_m / 2, -size_m / 2, n)[:, None] * np.ones((1, n))  # row 0 = north edge
+    east = np.ones((n, 1)) * np.linspace(-size_m / 2, size_m / 2, n)[None, :]
+    height = np.zeros((n, n))
+    height[4:10, 5:12] = 20.0
+    height[20:27, 18:24] = 10.0
+    return north, east, height
+
+
+def test_depth_plane_removal_gives_an_oblique_ground_view_the_relief_map_of_the_nadir_tile():
+    """Hand geometry: a camera 200 m above flat ground pitched 25° towards north sees the
+    ground point (n, e, −h) at depth d = n·sin θ + (200 − h)·cos θ along its optical axis
+    (the depth a rectified query carries); the tile's depth is H_ref − h. Without the
+    plane removal the ramp n·sin θ dominates the normalised query depth; with it both
+    normalise to the same relief map, also after a relative-depth scale and shift."""
+    north, east, height = _relief_scene()
+    theta = np.radians(25.0)
+    query = north * np.sin(theta) + (200.0 - height) * np.cos(theta)
+    tile = 300.0 - height
+    as_t = lambda a: torch.tensor(a, dtype=torch.float32).view(1, 1, *a.shape)
+    n_tile = normalise_depth(as_t(tile), detrend=True)
+    assert torch.allclose(n_tile, normalise_depth(as_t(tile)), atol=1e-4)  # a flat tile has no plane to remove
+    n_query = normalise_depth(as_t(query), detrend=True)
+    n_relative = normalise_depth(as_t(3.7 * query + 41.0), detrend=True)
+    assert torch.allclose(n_query, n_tile, atol=1e-3)
+    assert torch.allclose(n_relative, n_tile, atol=1e-3)
+    assert (normalise_depth(as_t(query)) - n_tile).abs().max() > 1.0  # the ramp, without removal
+
+
+def test_depth_plane_removal_is_per_image_and_ignores_relief_in_the_fit():
+    from mgs2net.model.net import remove_depth_plane
+
+    north, east, height = _relief_scene(n=96)  # fitted on the 32 × 32 area average
+    plane = 150.0 + 0.3 * north - 0.1 * east
+    batch = torch.tensor(np.stack([plane - height, 80.0 - 2.0 * height]), dtype=torch.float32)[:, None]
+    out = remove_depth_plane(batch)
+    # ground pixels (70 % of the view) lie on the plane: residual 0; blocks keep −h (−2h)
+    ground = torch.tensor(height == 0)
+    assert out[0, 0][ground].abs().max() < 1e-3 and out[1, 0][ground].abs().max() < 1e-3
+    assert torch.allclose(out[0, 0][~ground], -torch.tensor(height[height > 0], dtype=torch.float32), atol=1e-3)
+    assert torch.allclose(out[1, 0][~ground], -2.0 * torch.tensor(height[height > 0], dtype=torch.float32), atol=1e-3)
