@@ -168,6 +168,8 @@ def train(
     eval_every: int = typer.Option(0, help="evaluate --eval-split every N steps (0: after every epoch)"),
     loader_workers: int = typer.Option(0, help="image-loading worker processes"),
     device: str = typer.Option("cpu", help="torch device: cpu | cuda (same schedule, same command)"),
+    depth_detrend: Optional[bool] = typer.Option(None, "--depth-detrend/--no-depth-detrend",
+                                                 help="remove each depth map's plane before the depth encoder (default: the preset's)"),
 ) -> None:
     """Train (MGS)²-Net on a dataset's training split."""
     import logging
@@ -177,6 +179,8 @@ def train(
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     model_cfg, train_cfg = get_preset(preset, variant.value)
+    if depth_detrend is not None:
+        model_cfg = model_cfg.model_copy(update=dict(depth_detrend=depth_detrend))
     import shlex
     import sys
 

@@ -31,6 +31,25 @@ def test_cvgl_train_then_eval_writes_checkpoint_plot_and_metrics(tmp_path):
     assert 0.0 <= metrics["drone_to_satellite"]["AP"] <= 1.0
 
 
+
+def test_cvgl_train_depth_detrend_flag_is_stored_in_the_checkpoint_and_used_by_eval(tmp_path):
+    import torch
+
+    from mgs2net.model.presets import get_preset
+
+    assert get_preset("tiny")[0].depth_detrend is False
+    root = make_u1652(tmp_path / "d", n_classes=4, drones=1, distractors=1)
+    runner = CliRunner()
+    run = tmp_path / "run"
+    res = runner.invoke(app, ["cvgl", "train", "--data", str(root), "--out", str(run), "--dataset", "university1652",
+                              "--preset", "tiny", "--epochs", "1", "--batch-size", "4", "--threads", "1",
+                              "--depth-detrend"])
+    assert res.exit_code == 0, res.output
+    assert torch.load(run / "last.pt", weights_only=True)["model_config"]["depth_detrend"] is True
+    res = runner.invoke(app, ["cvgl", "eval", "--checkpoint", str(run / "last.pt"), "--data", str(root),
+                              "--dataset", "university1652", "--preset", "tiny", "--threads", "1"])
+    assert res.exit_code == 0, res.output
+
 def test_cvgl_eval_rejects_checkpoint_of_another_preset(tmp_path):
     root = make_u1652(tmp_path / "d", n_classes=4, drones=1)
     runner = CliRunner()
