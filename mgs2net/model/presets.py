@@ -47,7 +47,9 @@ class ModelConfig(BaseModel):
     """Remove each depth map's robust plane before the depth encoder / φ_pos
     (:func:`mgs2net.model.net.remove_depth_plane`): the rectified drone view's depth is
     along an oblique optical axis (a ramp), the tile's is ``H_ref − DSM`` (flat); without
-    it the ramp dominates the normalised query depth. MGS-F keeps the raw depth."""
+    it the ramp dominates the normalised query depth. MGS-F keeps the raw depth. Off in
+    every preset (the shipped model was trained without it; a 4000-step run with it,
+    ``cvgl train --depth-detrend``, did not beat it on the held-out world: docs/results/cvgl.md)."""
 
     @model_validator(mode="after")
     def _check_sizes(self) -> "ModelConfig":
@@ -129,7 +131,7 @@ def _cpu() -> tuple[ModelConfig, TrainConfig]:
         preset="cpu", backbone="vit_tiny_patch16_224",
         arch_overrides=dict(embed_dim=192, depth=4, num_heads=3), patch_size=16,
         img_size_train=128, img_size_test=128, trainable_blocks=-1,
-        salad_clusters=16, salad_cluster_dim=32, salad_token_dim=64, salad_hidden=128, depth_detrend=True,
+        salad_clusters=16, salad_cluster_dim=32, salad_token_dim=64, salad_hidden=128,
     )
     # A randomly initialised small ViT learns much faster than 2e-5; all groups x10.
     return model, TrainConfig(batch_size=16, epochs=5, lr_backbone=2e-4, lr_depth=5e-4, lr_aggregator=1e-3)
