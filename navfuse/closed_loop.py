@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from navfuse.estimators.base import EstimatorConfig
 from navfuse.fixsources.parametric import ParametricFixConfig
@@ -66,26 +66,46 @@ class WorldConfig(_Strict):
     """The map the camera sees and the ground track is drawn on (see :mod:`sim.world.sources`).
 
     ``source``: ``procedural`` (``seed``), ``osm`` (``path`` to a .pbf, default the bundled
-    Helsinki extract), ``geotiff``/``mbtiles`` (``path``), ``xyz`` (``path`` template + ``zoom``).
+    Helsinki extract), ``geotiff`` (``path``, optional ``dsm``), ``xyz`` (``path`` to the
+    ``z/x/y`` folder, ``zoom`` default its highest), ``mbtiles`` (``path``) — the CLI's
+    ``--source --path --dsm --zoom``.
+
+    A bounded map (GeoTIFF, XYZ, MBTiles) anchors the flight: the local frame's origin is
+    the map's centre (the covered point farthest from every edge and hole, at the DSM's
+    ground height), or ``lat``/``lon`` where given (``--lat/--lon``); it replaces the
+    scenario's origin, and the route's north/east metres are read from there. The
+    unbounded worlds take the scenario's origin.
     """
 
     source: Literal["procedural", "osm", "geotiff", "xyz", "mbtiles"] = "procedural"
     path: str | None = None
-    dsm_path: str | None = None
+    dsm_path: str | None = Field(None, validation_alias=AliasChoices("dsm", "dsm_path"))
     zoom: int | None = Field(None, ge=0, le=24)
+    lat: float | None = Field(None, ge=-90.0, le=90.0)
+    lon: float | None = Field(None, ge=-180.0, le=180.0)
     seed: int = Field(0, ge=0)
+
+    @property
+    def bounded(self) -> bool:
+        return self.source in BOUNDED_SOURCES
 
     @model_validator(mode="after")
     def _paths(self) -> "WorldConfig":
-        if self.source in ("geotiff", "xyz", "mbtiles") and self.path is None:
+        if self.bounded and self.path is None:
             raise ValueError(f"world.path: world.source {self.source!r} needs a path")
-        if self.source == "xyz" and self.zoom is None:
-            raise ValueError("world.zoom: world.source 'xyz' needs a zoom level")
         for name in ("path", "dsm_path"):
             value = getattr(self, name)
-            if value is not None and self.source != "xyz" and not Path(value).exists():
+            if value is not None and not Path(value).exists():
                 raise ValueError(f"world.{name}: {value} does not exist")
+        if (self.lat is None) != (self.lon is None):
+            raise ValueError("world.lat and world.lon: give both, or neither (the map's centre)")
+        if self.lat is not None and not self.bounded:
+            raise ValueError(f"world.lat/lon: world.source {self.source!r} takes the scenario's origin")
         return self
+
+
+#: The world sources that are a user's map with an extent (they anchor the flight's origin).
+BOUNDED_SOURCES = ("geotiff", "xyz", "mbtiles")
 
 
 class CameraSettings(_Strict):
@@ -130,7 +150,8 @@ class CvglSettings(_Strict):
     map: str | None = None
     calibration: str | None = None
     cache_dir: str | None = None
-    gallery_tile_size_m: float = Field(200.0, gt=1.0)
+    #: None → the tile size the model was trained on (200 m where its checkpoint does not say).
+    gallery_tile_size_m: float | None = Field(None, gt=1.0)
     gallery_margin_m: float = Field(250.0, ge=0.0)
     options: dict[str, Any] = Field(default_factory=dict)
 
@@ -268,10 +289,9 @@ def _resolve_paths(data: dict[str, Any], base: Path) -> dict[str, Any]:
         data["scenario"] = rel(data["scenario"])
     if isinstance(data.get("world"), dict):
         world = dict(data["world"])
-        if world.get("source") != "xyz":
-            for key in ("path", "dsm_path"):
-                if isinstance(world.get(key), str):
-                    world[key] = rel(world[key])
+        for key in ("path", "dsm", "dsm_path"):
+            if isinstance(world.get(key), str):
+                world[key] = rel(world[key])
         data["world"] = world
     fs = data.get("fix_source")
     if isinstance(fs, dict) and isinstance(fs.get("cvgl"), dict):
@@ -313,7 +333,8 @@ def load_run_config(path: str | Path) -> RunConfig:
 
 
 def load_run_scenario(config: RunConfig, source: str = "<study>"):
-    """The :class:`~sim.scenario.Scenario` the study flies (its seed and duration overrides applied)."""
+    """The :class:`~sim.scenario.Scenario` the study flies (its seed and duration overrides applied;
+    on a bounded map, the map's origin: see :class:`WorldConfig`)."""
     from sim.scenario import ScenarioError, load_scenario, scenario_from_dict
 
     try:
@@ -328,9 +349,9 @@ def load_run_scenario(config: RunConfig, source: str = "<study>"):
             update["duration_s"] = config.duration_s
         if update:
             scenario = scenario_from_dict({**scenario.as_dict(), **update}, source=f"{source}: scenario")
+        return _anchor_on_map(config, scenario, source)
     except ScenarioError as err:
         raise RunConfigError(f"study file {source}: scenario: {err}") from err
-    return scenario
 
 
 def _check_denial_within_flight(config: RunConfig, scenario, source: str) -> None:
@@ -353,27 +374,47 @@ def _check_route_inside_map(config: RunConfig, scenario, source: str) -> None:
     n0, n1, e0, e1 = extent
     points = [("route.start_ne_m", scenario.route.start_ne_m)]
     points += [(f"route.waypoints_ne_m[{i}]", wp) for i, wp in enumerate(scenario.route.waypoints_ne_m)]
+    o = scenario.origin
+    anchor = (f" around its {'given point' if config.world.lat is not None else 'centre'} {o.lat_deg:.6f}, {o.lon_deg:.6f}"
+              if config.world.bounded else "")
     for name, (n, e) in points:
         if not (n0 <= n <= n1 and e0 <= e <= e1):
             raise RunConfigError(
                 f"study file {source}: scenario.{name} = ({n:.0f}, {e:.0f}) m lies outside the {config.world.source} "
-                f"map N[{n0:.0f}, {n1:.0f}] E[{e0:.0f}, {e1:.0f}] m")
+                f"map N[{n0:.0f}, {n1:.0f}] E[{e0:.0f}, {e1:.0f}] m{anchor}: move the route onto the map")
 
 
 _WORLDS: dict[tuple, Any] = {}
 
 
 def make_world(config: RunConfig, scenario):
-    """The world's tile source, anchored at the scenario origin (one per process and map: an OSM
-    extract is parsed once, however many runs a campaign validates or flies over it)."""
+    """The world's tile source (one per process and map: an OSM extract is parsed once, however
+    many runs a campaign validates or flies over it). A bounded map is anchored at its centre
+    or ``world.lat/lon`` (:class:`WorldConfig`), the other worlds at the scenario's origin."""
     from sim.world.sources import make_source
 
     w = config.world
-    key = (w.source, w.path, w.dsm_path, w.zoom, w.seed, scenario.origin.geo_origin())
+    origin = None if w.bounded else scenario.origin.geo_origin()
+    key = (w.source, w.path, w.dsm_path, w.zoom, w.lat, w.lon, w.seed, origin)
     if key not in _WORLDS:
-        _WORLDS[key] = make_source(w.source, scenario.origin.geo_origin(), path=w.path, dsm_path=w.dsm_path, zoom=w.zoom,
-                                   seed=w.seed)
+        _WORLDS[key] = make_source(w.source, origin, path=w.path, dsm_path=w.dsm_path, zoom=w.zoom, seed=w.seed,
+                                   lat=w.lat, lon=w.lon)
     return _WORLDS[key]
+
+
+def _anchor_on_map(config: RunConfig, scenario, source: str):
+    """The scenario with its origin moved to a bounded map's origin (its centre or
+    ``world.lat/lon``, at the ground height there); other worlds leave it as it is."""
+    if not config.world.bounded:
+        return scenario
+    from sim.scenario import scenario_from_dict
+
+    try:
+        o = make_world(config, scenario).origin
+    except Exception as err:  # a map that does not open is the study file's problem: name the field
+        raise RunConfigError(f"study file {source}: world: {err}") from err
+    origin = {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "ground_elevation_m": o.h_m}
+    return scenario_from_dict({**scenario.as_dict(), "origin": origin}, source=f"{source}: scenario")
 
 
 # ------------------------------------------------------------------------------------------
@@ -609,6 +650,21 @@ def map_from_tiles(tiles_dir: str | Path, origin, margin_m: float = 100.0):
     return GeoMap(win, rgb, dsm, valid)
 
 
+def registration_map(world, area, tiles_dir: str | Path, margin_m: float = 100.0):
+    """The registration map of a corridor gallery. A bounded map (a user's raster, cheap to
+    read) is read over the gallery's box + ``margin_m`` with its coverage as the valid mask:
+    registration then reaches covered ground beyond the written tiles, up to a hole's or the
+    map's edge, and never a hole inside a written tile. Other worlds: :func:`map_from_tiles`."""
+    if world.bounds_lonlat() is None:
+        return map_from_tiles(tiles_dir, world.origin, margin_m)
+    from mgs2net.localize import GeoMap
+    from sim.world.georef import GroundWindow
+
+    win = GroundWindow.covering(world.origin, area.north_min_m - margin_m, area.north_max_m + margin_m,
+                                area.east_min_m - margin_m, area.east_max_m + margin_m, area.gsd_m)
+    return GeoMap.from_source(world, win, area.variant)
+
+
 def build_cvgl_source(config: RunConfig, scenario, world):
     """The CVGL source of the study: its model, and its gallery and map caches (built over the route when not given)."""
     from navfuse.fixsources.cvgl import CvglFixSource, CvglSourceConfig, load_model_spec
@@ -621,13 +677,14 @@ def build_cvgl_source(config: RunConfig, scenario, world):
         from mgs2net.localize import build_area_gallery
         from sim.world.gallery import GalleryConfig
 
-        model, _, _ = load_model_spec(c.model)
+        model, _, data = load_model_spec(c.model)
+        tile_size_m = c.gallery_tile_size_m or float(getattr(data, "tile_size_m", None) or 200.0)
         t_first = min((a for a, _ in config.gnss_denied), default=0.0)
         pts = route_flown_ne(scenario, t_first, scenario.duration_s)
         m = c.gallery_margin_m
         area = GalleryConfig(north_min_m=float(pts[:, 0].min() - m), north_max_m=float(pts[:, 0].max() + m),
                              east_min_m=float(pts[:, 1].min() - m), east_max_m=float(pts[:, 1].max() + m),
-                             tile_size_m=c.gallery_tile_size_m,
+                             tile_size_m=tile_size_m,
                              corridor_ne_m=[(round(float(n), 1), round(float(e), 1)) for n, e in pts], corridor_radius_m=m)
         cache = Path(c.cache_dir) if c.cache_dir else Path.home() / ".cache" / "navfuse" / "cvgl"
         from mgs2net.index import model_fingerprint
@@ -636,7 +693,7 @@ def build_cvgl_source(config: RunConfig, scenario, world):
         key = gallery_key(world, area)
         if not (cache / f"map-{key}.npz").is_file():
             write_gallery(world, area, cache / f"tiles-{key}")
-            map_from_tiles(cache / f"tiles-{key}", world.origin).save(cache / f"map-{key}.npz")
+            registration_map(world, area, cache / f"tiles-{key}").save(cache / f"map-{key}.npz")
         build_area_gallery(model, world, area, cache)
         fields["gallery"] = str(cache / f"gallery-{key}-{model_fingerprint(model)}.npz")
         fields["map"] = str(cache / f"map-{key}.npz")
