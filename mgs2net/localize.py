@@ -436,8 +436,9 @@ class FrameLocalizer:
         view_win = GroundWindow.centred(self.geomap.window.origin, centre[0], centre[1], self.gallery.tile_size_m, self.gsd_m)
         view, valid, view_depth = rectify(rgb, depth_m, pose_est, view_win, -ground_h)
         ms["rectify"] = 1e3 * (time.perf_counter() - t0)
-        # the registered part: the central query_size_m square
-        n_q = int(round(c.query_size_m / self.gsd_m))
+        # the registered part: the central query_size_m square (at most the whole view: a gallery of
+        # tiles smaller than query_size_m registers the whole tile-sized view)
+        n_q = min(int(round(c.query_size_m / self.gsd_m)), view_win.width, view_win.height)
         o = (view_win.width - n_q) // 2
         q_grey, q_valid = to_grey(view[o : o + n_q, o : o + n_q]), valid[o : o + n_q, o : o + n_q]
         q_win = GroundWindow(view_win.origin, view_win.north_max_m - o * self.gsd_m, view_win.east_min_m + o * self.gsd_m, self.gsd_m, n_q, n_q)

@@ -96,7 +96,8 @@ def own_map(tmp_path_factory):
     with torch.random.fork_rng():
         torch.manual_seed(0)
         model = MGS2Net(get_preset("tiny")[0]).eval()
-    data = DataSettings(image_size=model.config.img_size_test, query="rectified", tile_size_m=200.0)
+    # 100 m tiles (the gallery takes the model's): smaller than the localizer's 128 m registered square
+    data = DataSettings(image_size=model.config.img_size_test, query="rectified", tile_size_m=100.0)
     save_checkpoint(root / "tiny.pt", model, {"data_settings": data.to_dict()})
     return root
 
@@ -151,8 +152,7 @@ def test_no_fix_comes_from_a_hole_and_frames_over_it_say_why(run):
             assert line["reason"] == "outside_coverage" and not line["accepted"], (line["t"], line["reason"])
     shares = np.array(shares)
     fixed = np.array([bool(x.get("accepted")) for x in lines])
-    # fixes on the covered ground (200 m gallery tiles are written ≥ 95 % covered: the last lies 100 m
-    # west of the hole, and beyond 60 m of the last tile a frame has no candidate)
+    # fixes on the covered ground, within metres of the truth
     assert fixed.sum() >= 5 and max(x["truth_error_m"] for x in lines if x.get("accepted")) < 3.0
     assert (shares >= 0.6).sum() >= 4  # the flight did reach the hole
     recorded = [x["details"]["nodata_fraction"] for x in lines if "nodata_fraction" in x["details"]]
