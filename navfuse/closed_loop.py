@@ -652,16 +652,18 @@ def map_from_tiles(tiles_dir: str | Path, origin, margin_m: float = 100.0):
 
 def registration_map(world, area, tiles_dir: str | Path, margin_m: float = 100.0):
     """The registration map of a corridor gallery. A bounded map (a user's raster, cheap to
-    read) is read over the gallery's box + ``margin_m`` with its coverage as the valid mask:
-    registration then reaches covered ground beyond the written tiles, up to a hole's or the
-    map's edge, and never a hole inside a written tile. Other worlds: :func:`map_from_tiles`."""
+    read) is read over the gallery's box + ``margin_m`` (within the map's extent) with its
+    coverage as the valid mask: registration then reaches covered ground beyond the written
+    tiles, up to a hole's or the map's edge, and never a hole inside a written tile. Other
+    worlds: :func:`map_from_tiles`."""
     if world.bounds_lonlat() is None:
         return map_from_tiles(tiles_dir, world.origin, margin_m)
     from mgs2net.localize import GeoMap
     from sim.world.georef import GroundWindow
 
-    win = GroundWindow.covering(world.origin, area.north_min_m - margin_m, area.north_max_m + margin_m,
-                                area.east_min_m - margin_m, area.east_max_m + margin_m, area.gsd_m)
+    n0, n1, e0, e1 = world.extent_ne()  # nothing beyond the map's extent is valid: not read
+    win = GroundWindow.covering(world.origin, max(area.north_min_m - margin_m, n0), min(area.north_max_m + margin_m, n1),
+                                max(area.east_min_m - margin_m, e0), min(area.east_max_m + margin_m, e1), area.gsd_m)
     return GeoMap.from_source(world, win, area.variant)
 
 
