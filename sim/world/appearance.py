@@ -69,16 +69,24 @@ def _palette_pick(palette, ids: np.ndarray, salt: int) -> np.ndarray:
     return pal[idx]
 
 
-def base_colours(layers: GeometryLayers, north: np.ndarray, east: np.ndarray, style: CaptureStyle, seed: int) -> np.ndarray:
-    """Un-shaded surface colour per cell, float32 ``[H, W, 3]`` in 0–255."""
-    mat = layers.material
-    h, w = mat.shape
-    rgb = np.empty((h, w, 3), dtype=np.float32)
-    rgb[:] = _BASE_RGB[Material.GROUND]
+def _flat_lut(season: str) -> np.ndarray:
+    """Material id → un-textured colour of the single-colour materials (float32 ``[256, 3]``)."""
+    lut = np.empty((256, 3), np.float32)
+    lut[:] = _BASE_RGB[Material.GROUND]
     for m, col in _BASE_RGB.items():
-        rgb[mat == m] = col
-    grass = mat == Material.GRASS
-    rgb[grass] = _GRASS[style.season]
+        lut[int(m)] = col
+    lut[int(Material.GRASS)] = _GRASS[season]
+    return lut
+
+
+def base_colours(layers: GeometryLayers, north: np.ndarray, east: np.ndarray, style: CaptureStyle, seed: int,
+                 texture: np.ndarray | None = None) -> np.ndarray:
+    """Un-shaded surface colour per cell, float32 ``[H, W, 3]`` in 0–255.
+
+    ``texture``: the grain factor, where the caller computed it already (the compiled
+    :func:`sim.world._kernels.texture_kernel` gives the same values); else it is computed here."""
+    mat = layers.material
+    rgb = _flat_lut(style.season)[mat]  # the same values as painting material by material
     for m, palette, salt in (
         (Material.TREE, _TREE[style.season], 3),
         (Material.FIELD, _FIELD[style.season], 5),
@@ -95,14 +103,25 @@ def base_colours(layers: GeometryLayers, north: np.ndarray, east: np.ndarray, st
                 rgb[sel] += jitter.astype(np.float32)
     _paint_field_rows(rgb, mat, north, east, layers.object_id)
     _paint_cars(rgb, mat, north, east, style, seed)
-    # texture grain: large-scale patches plus per-capture fine grain
-    grain = fractal_noise(north, east, 6.0, seed * 7 + style.salt, octaves=3)
+    if texture is None:
+        texture = grain_texture(north, east, mat, style, seed)
+    rgb *= texture[..., None]
+    return rgb
+
+
+#: feature size (m) and octaves of the texture grain
+GRAIN_CELL_M, GRAIN_OCTAVES = 6.0, 3
+
+
+def grain_texture(north: np.ndarray, east: np.ndarray, mat: np.ndarray, style: CaptureStyle, seed: int) -> np.ndarray:
+    """Texture factor (float32 ``[H, W]``): large-scale patches plus per-capture fine grain
+    (NumPy reference of :func:`sim.world._kernels.texture_kernel`)."""
+    grain = fractal_noise(north, east, GRAIN_CELL_M, seed * 7 + style.salt, octaves=GRAIN_OCTAVES)
     fine = hash_unit(np.floor(north * 2).astype(np.int64), np.floor(east * 2).astype(np.int64), seed, style.salt).astype(np.float32)
     texture = 0.82 + 0.30 * grain + 0.10 * (fine - 0.5)
     water = mat == Material.WATER
     texture[water] = 0.92 + 0.1 * grain[water]
-    rgb *= texture[..., None]
-    return rgb
+    return texture
 
 
 def _paint_field_rows(rgb, mat, north, east, object_id) -> None:
@@ -198,9 +217,34 @@ def _camera_response(rgb: np.ndarray, style: CaptureStyle) -> np.ndarray:
     return rgb
 
 
-def colourise(layers: GeometryLayers, window: GroundWindow, variant: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Orthophoto (uint8 ``[H, W, 3]``) and facade colours of ``layers`` on ``window``."""
+#: how :func:`colourise` computes: ``"fast"`` (compiled grain and shadows, only the
+#: requested crop) or ``"reference"`` (the NumPy version over the whole window, then cropped).
+#: Both give the same pixels; the reference stays selectable for tests and benchmarks.
+COLOURISE_METHODS = ("fast", "reference")
+
+
+def colourise(layers: GeometryLayers, window: GroundWindow, variant: str, seed: int,
+              crop: tuple[int, int, int, int] | None = None, method: str = "fast") -> tuple[np.ndarray, np.ndarray]:
+    """Orthophoto (uint8 ``[h, w, 3]``) and facade colours of ``layers`` on ``window``.
+
+    ``crop`` = (row0, col0, h, w): only that part of the window is coloured (default: all
+    of it); the rest of the window still casts shadows into it and is the neighbourhood
+    of its DSM gradient, so the crop equals the same crop of the whole window's colours."""
+    if method not in COLOURISE_METHODS:
+        raise ValueError(f"colourise method {method!r} is not one of {COLOURISE_METHODS}")
     style = CAPTURES[variant]
+    if crop is None:
+        crop = (0, 0, window.height, window.width)
+    r0, c0, h, w = crop
+    if r0 < 0 or c0 < 0 or h < 1 or w < 1 or r0 + h > window.height or c0 + w > window.width:
+        raise ValueError(f"colourise crop {crop} does not lie inside the {window.height}×{window.width} window")
+    if method == "reference":
+        rgb, facade = _colourise_reference(layers, window, style, seed)
+        return np.ascontiguousarray(rgb[r0 : r0 + h, c0 : c0 + w]), np.ascontiguousarray(facade[r0 : r0 + h, c0 : c0 + w])
+    return _colourise_fast(layers, window, style, seed, crop)
+
+
+def _colourise_reference(layers: GeometryLayers, window: GroundWindow, style: CaptureStyle, seed: int):
     north, east = window.pixel_grid_ne()
     rgb = base_colours(layers, north, east, style, seed)
     shade = hillshade(layers.height_m, window.gsd_m, style)
@@ -210,3 +254,53 @@ def colourise(layers: GeometryLayers, window: GroundWindow, variant: str, seed: 
     rgb *= shade[..., None]
     rgb = _camera_response(rgb, style)
     return np.clip(rgb, 0, 255).astype(np.uint8), facade_colours(layers, style)
+
+
+def shadow_steps(style: CaptureStyle, gsd_m: float, shape: tuple[int, int], relief_m: float, max_length_m: float = 90.0):
+    """(row offsets, column offsets, float32 rises) of the shadow march of :func:`cast_shadows`
+    on a window of ``shape`` whose DSM spans ``relief_m``: the same steps, the same cut-offs."""
+    az = np.radians(style.sun_azimuth_deg)
+    rise_per_m = np.tan(np.radians(style.sun_elevation_deg))
+    d_row, d_col = -np.cos(az), np.sin(az)
+    h, w = shape
+    step_px = 1.0
+    n_steps = int(max_length_m / (gsd_m * step_px))
+    n_steps = min(n_steps, int(np.ceil(relief_m / (rise_per_m * gsd_m))) + 1)
+    rows, cols, rises = [], [], []
+    for k in range(1, n_steps + 1):
+        dr = int(round(k * step_px * d_row))
+        dc = int(round(k * step_px * d_col))
+        if abs(dr) >= h or abs(dc) >= w:
+            break
+        rows.append(dr)
+        cols.append(dc)
+        rises.append(k * step_px * gsd_m * rise_per_m)
+    return np.array(rows, np.int64), np.array(cols, np.int64), np.array(rises, np.float64).astype(np.float32)
+
+
+def _colourise_fast(layers: GeometryLayers, window: GroundWindow, style: CaptureStyle, seed: int, crop):
+    from sim.world._kernels import shadow_kernel, texture_kernel
+
+    r0, c0, h, w = crop
+    sl = (slice(r0, r0 + h), slice(c0, c0 + w))
+    sub = GeometryLayers(layers.material[sl], layers.height_m[sl], layers.building_id[sl], layers.object_id[sl])
+    rows = np.arange(r0, r0 + h)[:, None]
+    cols = np.arange(c0, c0 + w)[None, :]
+    north, east = window.pixel_to_ne(cols, rows)  # broadcast [h, 1] / [1, w], as pixel_grid_ne's values
+    north, east = np.broadcast_arrays(north, east)
+    texture = texture_kernel(float(window.north_max_m), float(window.east_min_m), float(window.gsd_m), r0, c0, h, w,
+                             np.ascontiguousarray(sub.material), int(Material.WATER), GRAIN_CELL_M,
+                             seed * 7 + style.salt, seed, style.salt, GRAIN_OCTAVES)
+    rgb = base_colours(sub, north, east, style, seed, texture=texture)
+    # the DSM gradient needs one cell around the crop (one-sided where the window ends, as in the whole window)
+    g0, g1 = max(r0 - 1, 0), min(r0 + h + 1, window.height)
+    e0, e1 = max(c0 - 1, 0), min(c0 + w + 1, window.width)
+    shade = hillshade(layers.height_m[g0:g1, e0:e1], window.gsd_m, style)[r0 - g0 : r0 - g0 + h, c0 - e0 : c0 - e0 + w]
+    shade = style.ambient + (1.0 - style.ambient) * shade
+    dsm = np.ascontiguousarray(layers.height_m, dtype=np.float32)
+    d_rows, d_cols, rises = shadow_steps(style, window.gsd_m, dsm.shape, float(dsm.max() - dsm.min()))
+    shadow = shadow_kernel(dsm, r0, c0, h, w, d_rows, d_cols, rises, np.float32(dsm.max()))
+    shade = np.where(shadow, shade * style.shadow_factor, shade)
+    rgb *= shade[..., None]
+    rgb = _camera_response(rgb, style)
+    return np.clip(rgb, 0, 255).astype(np.uint8), facade_colours(sub, style)

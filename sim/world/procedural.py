@@ -366,6 +366,9 @@ class ProceduralCity(TileSource):
         self._paint_river(layers, win)
         return layers
 
+    #: how tiles are coloured (:data:`sim.world.appearance.COLOURISE_METHODS`; the same pixels)
+    colour_method = "fast"
+
     #: what lies where no feature does (streets, in the procedural city)
     base_material = Material.ROAD
 
@@ -449,11 +452,9 @@ class ProceduralCity(TileSource):
         m = self.config.shadow_margin_m
         padded = GroundWindow.covering(self._origin, tw.north_min_m - m, tw.north_max_m + m, tw.east_min_m - m, tw.east_max_m + m, tw.gsd_m)
         layers, native = self._assemble_layers(padded)
-        rgb, facade = colourise(layers, native, variant, self.config.seed)
         r0 = int(round((native.north_max_m - tw.north_max_m) / tw.gsd_m))
         c0 = int(round((tw.east_min_m - native.east_min_m) / tw.gsd_m))
-        sl = (slice(r0, r0 + tw.height), slice(c0, c0 + tw.width))
-        out = (np.ascontiguousarray(rgb[sl]), np.ascontiguousarray(facade[sl]))
+        out = colourise(layers, native, variant, self.config.seed, crop=(r0, c0, tw.height, tw.width), method=self.colour_method)
         self._colours[key] = out
         if len(self._colours) > self.config.cache_tiles:
             self._colours.popitem(last=False)

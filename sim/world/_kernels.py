@@ -1,0 +1,177 @@
+"""Compiled per-pixel loops of the appearance (numba): the same arithmetic as the NumPy
+reference in :mod:`sim.world.noise` and :mod:`sim.world.appearance`, pixel for pixel.
+
+The NumPy versions evaluate a whole window at once: every octave of the value noise
+hashes every pixel's four lattice corners (3 octaves × 4 corners × 4 SplitMix rounds
+over half a million cells), and the cast shadows shift the whole DSM once per step of
+the longest possible shadow. Here each pixel is visited once, the shadow march of a
+pixel stops at its first occluder or as soon as no cell of the window could rise above
+the sun ray any more, and the loops release the GIL (``nogil``) so that a tile can be
+built in a background thread while the caller renders.
+
+Exactness: the float64 noise arithmetic is written in the reference's order (no
+fast-math, so no reassociation or fused multiply-add), the float32 steps cast where
+NumPy casts (a Python float meeting a float32 array is rounded to float32 first, NEP 50),
+so the outputs equal the NumPy reference bit for bit; ``tests/sim_world/test_world_speed.py``
+checks this against the reference functions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_M1 = np.uint64(0x9E3779B97F4A7C15)
+_M2 = np.uint64(0xBF58476D1CE4E5B9)
+_M3 = np.uint64(0x94D049BB133111EB)
+_H0 = np.uint64(0x2545F4914F6CDD1D)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S11 = np.uint64(11)
+_INV53 = 1.0 / float(1 << 53)
+
+
+@njit(cache=True, inline="always")
+def _mix(h, k):
+    h = (h ^ k) * _M1
+    h = (h ^ (h >> _S30)) * _M2
+    h = (h ^ (h >> _S27)) * _M3
+    return h ^ (h >> _S31)
+
+
+@njit(cache=True, inline="always")
+def _unit3(a, b, c):
+    """:func:`sim.world.noise.hash_unit` of three int64 keys."""
+    h = _mix(_H0, np.uint64(a))
+    h = _mix(h, np.uint64(b))
+    h = _mix(h, np.uint64(c))
+    return np.float64(h >> _S11) * _INV53
+
+
+@njit(cache=True, inline="always")
+def _unit4(a, b, c, d):
+    h = _mix(_H0, np.uint64(a))
+    h = _mix(h, np.uint64(b))
+    h = _mix(h, np.uint64(c))
+    h = _mix(h, np.uint64(d))
+    return np.float64(h >> _S11) * _INV53
+
+
+@njit(cache=True, inline="always")
+def _value_noise(north, east, cell_m, seed):
+    """One pixel of :func:`sim.world.noise.value_noise` (float64 before the float32 cast)."""
+    x = east / cell_m
+    y = north / cell_m
+    x0 = math.floor(x)
+    y0 = math.floor(y)
+    fx = x - x0
+    fy = y - y0
+    fx = fx * fx * (3 - 2 * fx)
+    fy = fy * fy * (3 - 2 * fy)
+    ix = np.int64(x0)
+    iy = np.int64(y0)
+    v00 = _unit3(seed, ix, iy)
+    v10 = _unit3(seed, ix + 1, iy)
+    v01 = _unit3(seed, ix, iy + 1)
+    v11 = _unit3(seed, ix + 1, iy + 1)
+    top = v00 + (v10 - v00) * fx
+    bottom = v01 + (v11 - v01) * fx
+    return np.float32(top + (bottom - top) * fy)
+
+
+@njit(cache=True, nogil=True)
+def texture_kernel(north_max, east_min, gsd, row0, col0, height, width, material, water_id,
+                   grain_cell_m, grain_seed, fine_seed, salt, octaves):
+    """The texture factor of :func:`sim.world.appearance.base_colours` on rows
+    ``row0 … row0+height`` and columns ``col0 … col0+width`` of the window whose pixel
+    (0, 0) centre is at (``north_max − gsd/2``, ``east_min + gsd/2``), float32 ``[height, width]``.
+
+    ``material`` is the ``[height, width]`` crop (for the water rule)."""
+    out = np.empty((height, width), np.float32)
+    weight_sum = 0.0
+    w = 1.0
+    for _ in range(octaves):
+        weight_sum += w
+        w *= 0.5
+    ws32 = np.float32(weight_sum)
+    c030 = np.float32(0.30)
+    c082 = np.float32(0.82)
+    c010 = np.float32(0.10)
+    c05 = np.float32(0.5)
+    c092 = np.float32(0.92)
+    c01 = np.float32(0.1)
+    for r in range(height):
+        north = north_max - (np.float64(row0 + r) + 0.5) * gsd
+        fn = np.int64(math.floor(north * 2))
+        for c in range(width):
+            east = east_min + (np.float64(col0 + c) + 0.5) * gsd
+            total = np.float32(0.0)
+            weight = 1.0
+            for octave in range(octaves):
+                v = _value_noise(north, east, grain_cell_m / (2**octave), grain_seed * 31 + octave)
+                total += np.float32(weight) * v
+                weight *= 0.5
+            grain = total / ws32
+            if material[r, c] == water_id:
+                out[r, c] = c092 + c01 * grain
+            else:
+                fine = np.float32(_unit4(fn, np.int64(math.floor(east * 2)), fine_seed, salt))
+                out[r, c] = c082 + c030 * grain + c010 * (fine - c05)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def fractal_noise_kernel(north, east, cell_m, seed, octaves):
+    """:func:`sim.world.noise.fractal_noise` of float64 arrays ``north``/``east`` (same shape, 2-D)."""
+    h, w = north.shape
+    out = np.empty((h, w), np.float32)
+    weight_sum = 0.0
+    wt = 1.0
+    for _ in range(octaves):
+        weight_sum += wt
+        wt *= 0.5
+    ws32 = np.float32(weight_sum)
+    for r in range(h):
+        for c in range(w):
+            total = np.float32(0.0)
+            weight = 1.0
+            for octave in range(octaves):
+                v = _value_noise(north[r, c], east[r, c], cell_m / (2**octave), seed * 31 + octave)
+                total += np.float32(weight) * v
+                weight *= 0.5
+            out[r, c] = total / ws32
+    return out
+
+
+@njit(cache=True, nogil=True)
+def shadow_kernel(dsm, row0, col0, height, width, d_rows, d_cols, rises, dsm_max):
+    """Cast-shadow mask of :func:`sim.world.appearance.cast_shadows` for the cells
+    ``[row0:row0+height, col0:col0+width]`` of ``dsm`` (float32), the occluders taken from
+    all of ``dsm``. Step k looks at the cell ``(d_rows[k], d_cols[k])`` away and the sun ray's
+    rise ``rises[k]`` (float32, increasing); a cell is in shadow when that cell stands more
+    than 0.3 m above the ray. A cell's march ends at its first occluder, or at the first
+    step where even the window's highest cell (``dsm_max``) could not reach above the ray."""
+    h, w = dsm.shape
+    out = np.zeros((height, width), np.bool_)
+    n = rises.shape[0]
+    tol = np.float32(0.3)
+    for r in range(height):
+        rr = row0 + r
+        for c in range(width):
+            cc = col0 + c
+            thr = dsm[rr, cc] + tol
+            for k in range(n):
+                rise = rises[k]
+                if dsm_max - rise <= thr:
+                    break
+                sr = rr + d_rows[k]
+                sc = cc + d_cols[k]
+                if sr < 0 or sr >= h or sc < 0 or sc >= w:
+                    continue
+                if dsm[sr, sc] - rise > thr:
+                    out[r, c] = True
+                    break
+    return out
