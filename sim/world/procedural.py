@@ -565,47 +565,82 @@ def _to_pixel_poly(coords, win: GroundWindow, shift: int) -> np.ndarray:
 
 def _polygon_mask(geom, win: GroundWindow) -> np.ndarray | None:
     """Boolean raster of ``geom`` on ``win`` (None if it does not touch the window)."""
+    found = _polygon_patch(geom, win)
+    if found is None:
+        return None
+    patch, (r0, c0) = found
+    mask = np.zeros((win.height, win.width), dtype=bool)
+    mask[r0 : r0 + patch.shape[0], c0 : c0 + patch.shape[1]] = patch
+    return mask
+
+
+_SHIFT = 3  # fillPoly's fractional bits: vertices at 1/8 pixel
+
+
+def _polygon_patch(geom, win: GroundWindow) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """(bool raster of ``geom`` on the part of ``win`` its bounding box covers, (row0, col0)
+    of that part), or None if it does not touch the window.
+
+    The vertices are placed on the whole window's 1/8-pixel grid and then moved by whole
+    pixels to the patch, so the patch is the same crop of the whole window's raster (the
+    filling is integer arithmetic, invariant under whole-pixel moves)."""
     import cv2
 
     e0, n0, e1, n1 = geom.bounds
     if e1 < win.east_min_m or e0 > win.east_max_m or n1 < win.north_min_m or n0 > win.north_max_m:
         return None
-    mask = np.zeros((win.height, win.width), dtype=np.uint8)
-    shift = 3
+    rings = []
     for g in getattr(geom, "geoms", [geom]):
         if g.geom_type != "Polygon" or g.is_empty:
             continue
-        cv2.fillPoly(mask, [_to_pixel_poly(g.exterior.coords, win, shift)], 1, lineType=cv2.LINE_8, shift=shift)
-        holes = [_to_pixel_poly(h.coords, win, shift) for h in g.interiors]
+        rings.append((_to_pixel_poly(g.exterior.coords, win, _SHIFT), [_to_pixel_poly(h.coords, win, _SHIFT) for h in g.interiors]))
+    if not rings:
+        return None
+    allpts = np.concatenate([ext for ext, _ in rings])
+    lo = allpts.min(axis=0) >> _SHIFT
+    hi = (allpts.max(axis=0) >> _SHIFT) + 2
+    c0, r0 = max(int(lo[0]) - 1, 0), max(int(lo[1]) - 1, 0)
+    c1, r1 = min(int(hi[0]) + 1, win.width), min(int(hi[1]) + 1, win.height)
+    if c0 >= c1 or r0 >= r1:
+        return None
+    mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+    move = np.array([c0 << _SHIFT, r0 << _SHIFT], np.int32)
+    for ext, holes in rings:
+        cv2.fillPoly(mask, [ext - move], 1, lineType=cv2.LINE_8, shift=_SHIFT)
         if holes:
-            cv2.fillPoly(mask, holes, 0, lineType=cv2.LINE_8, shift=shift)
-    return mask.astype(bool)
+            cv2.fillPoly(mask, [h - move for h in holes], 0, lineType=cv2.LINE_8, shift=_SHIFT)
+    return mask.astype(bool), (r0, c0)
 
 
 def _rasterize_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature) -> None:
     if feat.disc is not None:
         _rasterize_tree(layers, win, feat)
         return
-    mask = _polygon_mask(feat.polygon, win)
-    if mask is None or not mask.any():
+    found = _polygon_patch(feat.polygon, win)
+    if found is None:
         return
-    layers.material[mask] = feat.material
-    layers.object_id[mask] = feat.object_id
+    mask, (r0, c0) = found
+    if not mask.any():
+        return
+    sl = (slice(r0, r0 + mask.shape[0]), slice(c0, c0 + mask.shape[1]))
+    layers.material[sl][mask] = feat.material
+    layers.object_id[sl][mask] = feat.object_id
     if feat.material in (Material.ROOF_FLAT, Material.ROOF_PITCHED):
-        layers.building_id[mask] = feat.building_id
+        layers.building_id[sl][mask] = feat.building_id
         if feat.pitch is None:
-            layers.height_m[mask] = feat.height_m
+            layers.height_m[sl][mask] = feat.height_m
         else:
             eave, rise, ridge_dir, cn, ce, half_span = feat.pitch
             rows, cols = np.nonzero(mask)
+            rows, cols = rows + r0, cols + c0
             north, east = win.pixel_to_ne(cols, rows)
             # distance across the ridge line
             across = -(east - ce) * np.sin(ridge_dir) + (north - cn) * np.cos(ridge_dir)
             frac = np.clip(1.0 - np.abs(across) / max(half_span, 1e-3), 0.0, 1.0)
             layers.height_m[rows, cols] = (eave + rise * frac).astype(np.float32)
     else:
-        layers.building_id[mask] = 0
-        layers.height_m[mask] = feat.height_m
+        layers.building_id[sl][mask] = 0
+        layers.height_m[sl][mask] = feat.height_m
 
 
 def _rasterize_tree(layers: GeometryLayers, win: GroundWindow, feat: Feature) -> None:
