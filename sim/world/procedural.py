@@ -71,6 +71,10 @@ class Feature:
     disc: tuple[float, float, float] | None = None  # tree: (north, east, radius)
 
 
+#: how far (m) beyond its street nodes' jitter box a block's features may reach (trees
+#: overhang the block by at most 2.5 m; the rest is margin)
+_BLOCK_REACH_M = 12.0
+
 _LAYER_ORDER = {  # lower is painted first
     Material.SIDEWALK: 0,
     Material.GROUND: 1,
@@ -361,24 +365,34 @@ class ProceduralCity(TileSource):
         layers.material[:] = self.base_material
         features = self.features_for_window(win)
         features.sort(key=lambda f: _LAYER_ORDER[Material(f.material)])
+        paint = _rasterize_feature_reference if self.raster_method == "reference" else _rasterize_feature
         for feat in features:
-            _rasterize_feature(layers, win, feat)
+            paint(layers, win, feat)
         self._paint_river(layers, win)
         return layers
 
     #: how tiles are coloured (:data:`sim.world.appearance.COLOURISE_METHODS`; the same pixels)
     colour_method = "fast"
+    #: how polygons are rasterised: ``"fast"`` (on their bounding box) or ``"reference"``
+    #: (a whole-tile mask each); the same pixels
+    raster_method = "fast"
 
     #: what lies where no feature does (streets, in the procedural city)
     base_material = Material.ROAD
 
     def features_for_window(self, win: GroundWindow) -> list[Feature]:
-        """The features of every block that may touch ``win``."""
+        """The features of every block that may touch ``win``.
+
+        Block (i, j) lies inside the quadrilateral of its four street nodes, each within
+        ``node_jitter_m`` of its lattice point, and its trees reach at most 2.5 m beyond
+        the block: it can touch ``win`` only if [i·s − jitter − reach, (i+1)·s + jitter + reach]
+        meets the window's north range (the same for east), with a reach of 12 m."""
         s = self.config.block_spacing_m
-        i0 = int(np.floor((win.north_min_m - s) / s))
-        i1 = int(np.floor((win.north_max_m + s) / s))
-        j0 = int(np.floor((win.east_min_m - s) / s))
-        j1 = int(np.floor((win.east_max_m + s) / s))
+        pad = self.config.node_jitter_m + _BLOCK_REACH_M
+        i0 = int(np.ceil((win.north_min_m - pad) / s - 1.0))
+        i1 = int(np.floor((win.north_max_m + pad) / s))
+        j0 = int(np.ceil((win.east_min_m - pad) / s - 1.0))
+        j1 = int(np.floor((win.east_max_m + pad) / s))
         features: list[Feature] = []
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
@@ -564,14 +578,22 @@ def _to_pixel_poly(coords, win: GroundWindow, shift: int) -> np.ndarray:
 
 
 def _polygon_mask(geom, win: GroundWindow) -> np.ndarray | None:
-    """Boolean raster of ``geom`` on ``win`` (None if it does not touch the window)."""
-    found = _polygon_patch(geom, win)
-    if found is None:
+    """Boolean raster of ``geom`` on the whole of ``win`` (None if it does not touch the window)."""
+    import cv2
+
+    e0, n0, e1, n1 = geom.bounds
+    if e1 < win.east_min_m or e0 > win.east_max_m or n1 < win.north_min_m or n0 > win.north_max_m:
         return None
-    patch, (r0, c0) = found
-    mask = np.zeros((win.height, win.width), dtype=bool)
-    mask[r0 : r0 + patch.shape[0], c0 : c0 + patch.shape[1]] = patch
-    return mask
+    mask = np.zeros((win.height, win.width), dtype=np.uint8)
+    shift = 3
+    for g in getattr(geom, "geoms", [geom]):
+        if g.geom_type != "Polygon" or g.is_empty:
+            continue
+        cv2.fillPoly(mask, [_to_pixel_poly(g.exterior.coords, win, shift)], 1, lineType=cv2.LINE_8, shift=shift)
+        holes = [_to_pixel_poly(h.coords, win, shift) for h in g.interiors]
+        if holes:
+            cv2.fillPoly(mask, holes, 0, lineType=cv2.LINE_8, shift=shift)
+    return mask.astype(bool)
 
 
 _SHIFT = 3  # fillPoly's fractional bits: vertices at 1/8 pixel
@@ -612,6 +634,19 @@ def _polygon_patch(geom, win: GroundWindow) -> tuple[np.ndarray, tuple[int, int]
     return mask.astype(bool), (r0, c0)
 
 
+def _rasterize_feature_reference(layers: GeometryLayers, win: GroundWindow, feat: Feature) -> None:
+    """:func:`_rasterize_feature` through a whole-window mask per polygon (the slower
+    original, kept for tests and the benchmark's baseline)."""
+    if feat.disc is not None:
+        _rasterize_tree(layers, win, feat)
+        return
+    mask = _polygon_mask(feat.polygon, win)
+    if mask is None or not mask.any():
+        return
+    whole = (slice(0, win.height), slice(0, win.width))
+    _paint_feature(layers, win, feat, mask, whole, 0, 0)
+
+
 def _rasterize_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature) -> None:
     if feat.disc is not None:
         _rasterize_tree(layers, win, feat)
@@ -623,6 +658,12 @@ def _rasterize_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature)
     if not mask.any():
         return
     sl = (slice(r0, r0 + mask.shape[0]), slice(c0, c0 + mask.shape[1]))
+    _paint_feature(layers, win, feat, mask, sl, r0, c0)
+
+
+def _paint_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature, mask, sl, r0: int, c0: int) -> None:
+    """Write ``feat`` into ``layers`` where ``mask`` (the ``sl`` part of the window, whose
+    pixel (0, 0) is the window's (r0, c0)) is set."""
     layers.material[sl][mask] = feat.material
     layers.object_id[sl][mask] = feat.object_id
     if feat.material in (Material.ROOF_FLAT, Material.ROOF_PITCHED):
