@@ -417,3 +417,45 @@ def shade_kernel(c, rays, t_hit, facade, dsm, rgb, facade_rgb, has_facade, norma
             base = unit[facade_rgb[row_b, col_b, k]] if walled else unit[rgb[row_b, col_b, k]]
             colour = 0.75 * glass[k] + 0.25 * base if window else base
             out_rgb[i, k] = colour * gain
+
+
+@njit(cache=True, nogil=True)
+def dsm_normals_kernel(dsm, gsd):
+    """:func:`sim.camera.render._dsm_normals` pixel by pixel (float32, same operations in
+    the same order, so the same bits): per axis the one-sided difference of smaller
+    magnitude (the backward one on a tie, zero beyond the edge), normal (−dh/dn, −dh/de, −1)
+    normalised."""
+    h, w = dsm.shape
+    out = np.empty((h, w, 3), np.float32)
+    g = np.float32(gsd)
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    for r in range(h):
+        for c in range(w):
+            d = dsm[r, c]
+            fwd = (dsm[r + 1, c] - d) / g if r + 1 < h else zero
+            bwd = (d - dsm[r - 1, c]) / g if r > 0 else zero
+            ds = fwd if abs(fwd) < abs(bwd) else bwd
+            fwd = (dsm[r, c + 1] - d) / g if c + 1 < w else zero
+            bwd = (d - dsm[r, c - 1]) / g if c > 0 else zero
+            de = -(fwd if abs(fwd) < abs(bwd) else bwd)
+            dz = -one
+            norm = np.float32(math.sqrt(np.float32(np.float32(ds * ds + de * de) + dz * dz)))
+            out[r, c, 0] = ds / norm
+            out[r, c, 1] = de / norm
+            out[r, c, 2] = dz / norm
+    return out
+
+
+@njit(cache=True, nogil=True)
+def any_channel_kernel(rgb):
+    """``rgb.max(axis=2) > 0`` of a uint8 ``[H, W, 3]`` raster."""
+    h, w, k = rgb.shape
+    out = np.zeros((h, w), np.bool_)
+    for r in range(h):
+        for c in range(w):
+            for j in range(k):
+                if rgb[r, c, j] > 0:
+                    out[r, c] = True
+                    break
+    return out

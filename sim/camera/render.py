@@ -86,20 +86,54 @@ class Terrain:
         # a cell is valid ground when it and its 8 neighbours are (the bilinear shade mixes them)
         self.valid_np = None if raster.valid is None else _erode(raster.valid)
         self.rgb_u8 = np.ascontiguousarray(raster.rgb, dtype=np.uint8)  # the compiled shader reads DN
-        self.rgb_np = self.rgb_u8.astype(np.float32) / 255.0
-        self.rgb_flat = torch.from_numpy(self.rgb_np.reshape(-1, 3))
         facade = raster.facade_rgb if raster.facade_rgb is not None else np.zeros_like(raster.rgb)
         self.facade_u8 = np.ascontiguousarray(facade, dtype=np.uint8)
-        self.facade_np = self.facade_u8.astype(np.float32) / 255.0
-        self.facade_flat = torch.from_numpy(self.facade_np.reshape(-1, 3))
-        self.has_facade_np = facade.max(axis=2) > 0
-        self.has_facade = torch.from_numpy(self.has_facade_np.reshape(-1))
-        self.normal_np = _dsm_normals(dsm, self.gsd)
-        self.normal_flat = torch.from_numpy(self.normal_np.reshape(-1, 3))
+        if _numba_available():
+            from sim.camera._cast_numba import any_channel_kernel, dsm_normals_kernel
+
+            self.has_facade_np = any_channel_kernel(self.facade_u8)
+            self.normal_np = dsm_normals_kernel(dsm, self.gsd)
+        else:
+            self.has_facade_np = facade.max(axis=2) > 0
+            self.normal_np = _dsm_normals(dsm, self.gsd)
         self.coarse_factor = int(coarse_factor)
         self._build_clearance(dsm)
         sun = np.asarray(sun_ned, dtype=np.float32)
         self.sun_ned = torch.from_numpy(sun / np.linalg.norm(sun))
+
+    # float views of the rasters for the torch backend (built on first use: the compiled
+    # path reads the uint8 rasters)
+    @functools.cached_property
+    def rgb_np(self) -> np.ndarray:
+        return self.rgb_u8.astype(np.float32) / 255.0
+
+    @functools.cached_property
+    def rgb_flat(self):
+        import torch
+
+        return torch.from_numpy(self.rgb_np.reshape(-1, 3))
+
+    @functools.cached_property
+    def facade_np(self) -> np.ndarray:
+        return self.facade_u8.astype(np.float32) / 255.0
+
+    @functools.cached_property
+    def facade_flat(self):
+        import torch
+
+        return torch.from_numpy(self.facade_np.reshape(-1, 3))
+
+    @functools.cached_property
+    def has_facade(self):
+        import torch
+
+        return torch.from_numpy(self.has_facade_np.reshape(-1))
+
+    @functools.cached_property
+    def normal_flat(self):
+        import torch
+
+        return torch.from_numpy(self.normal_np.reshape(-1, 3))
 
     # cell index of NED points (clamped to the window)
     def cell_rc(self, north, east):

@@ -440,14 +440,18 @@ class ProceduralCity(TileSource):
                 if hh > 0 and ww > 0:
                     yield ti, tj, (slice(r0, r0 + hh), slice(c0, c0 + ww)), (slice(tr0, tr0 + hh), slice(tc0, tc0 + ww))
 
-    def _assemble_layers(self, window: GroundWindow) -> tuple[GeometryLayers, GroundWindow]:
-        """Geometry layers on the native-grid window that covers ``window`` (and that window)."""
+    _LAYER_DTYPES = {"material": np.uint8, "height_m": np.float32, "building_id": np.int32, "object_id": np.int32}
+
+    def _assemble_layers(self, window: GroundWindow, names=tuple(_LAYER_DTYPES)) -> tuple[GeometryLayers, GroundWindow]:
+        """Geometry layers on the native-grid window that covers ``window`` (and that window).
+
+        ``names``: the layers to fill (the others are left ``None``)."""
         native = self.native_window(window)
         shape = (native.height, native.width)
-        out = GeometryLayers(np.empty(shape, np.uint8), np.empty(shape, np.float32), np.empty(shape, np.int32), np.empty(shape, np.int32))
+        out = GeometryLayers(*[np.empty(shape, dt) if n in names else None for n, dt in self._LAYER_DTYPES.items()])
         for ti, tj, dst, src in self._tile_overlaps(native):
             tl = self.tile_layers(ti, tj)
-            for name in ("material", "height_m", "building_id", "object_id"):
+            for name in names:
                 getattr(out, name)[dst] = getattr(tl, name)[src]
         return out, native
 
@@ -477,7 +481,7 @@ class ProceduralCity(TileSource):
     def read(self, window: GroundWindow, variant: str = "satellite") -> OrthoRaster:
         """Ortho + DSM + facade colours of ``window`` in capture ``variant``."""
         self._check_variant(variant)
-        layers, native = self._assemble_layers(window)
+        layers, native = self._assemble_layers(window, ("material", "height_m"))
         rgb, facade = self._assemble_colours(native, variant)
         crop = is_aligned_crop(native, window)
         if crop is not None:
