@@ -224,12 +224,15 @@ COLOURISE_METHODS = ("fast", "reference")
 
 
 def colourise(layers: GeometryLayers, window: GroundWindow, variant: str, seed: int,
-              crop: tuple[int, int, int, int] | None = None, method: str = "fast") -> tuple[np.ndarray, np.ndarray]:
+              crop: tuple[int, int, int, int] | None = None, method: str = "fast",
+              box: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Orthophoto (uint8 ``[h, w, 3]``) and facade colours of ``layers`` on ``window``.
 
     ``crop`` = (row0, col0, h, w): only that part of the window is coloured (default: all
     of it); the rest of the window still casts shadows into it and is the neighbourhood
-    of its DSM gradient, so the crop equals the same crop of the whole window's colours."""
+    of its DSM gradient, so the crop equals the same crop of the whole window's colours.
+    ``box`` (fast method only; see :func:`colour_box`): the part of ``layers`` that is
+    filled — all the crop's colours depend on (the rest is never read)."""
     if method not in COLOURISE_METHODS:
         raise ValueError(f"colourise method {method!r} is not one of {COLOURISE_METHODS}")
     style = CAPTURES[variant]
@@ -239,9 +242,27 @@ def colourise(layers: GeometryLayers, window: GroundWindow, variant: str, seed: 
     if r0 < 0 or c0 < 0 or h < 1 or w < 1 or r0 + h > window.height or c0 + w > window.width:
         raise ValueError(f"colourise crop {crop} does not lie inside the {window.height}×{window.width} window")
     if method == "reference":
+        if box is not None:
+            raise ValueError("colourise: the reference method colours the whole window (box must be None)")
         rgb, facade = _colourise_reference(layers, window, style, seed)
         return np.ascontiguousarray(rgb[r0 : r0 + h, c0 : c0 + w]), np.ascontiguousarray(facade[r0 : r0 + h, c0 : c0 + w])
-    return _colourise_fast(layers, window, style, seed, crop)
+    return _colourise_fast(layers, window, style, seed, crop, box or (0, 0, window.height, window.width))
+
+
+def colour_box(variant: str, window: GroundWindow, crop: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    """(row0, col0, h, w) of the cells of ``window`` that the colours of ``crop`` depend on:
+    the crop, one cell around it (the DSM gradient) and, towards the sun, as far as the
+    longest shadow reaches (every cell that can shade the crop); clipped to the window."""
+    style = CAPTURES[variant]
+    d_rows, d_cols, _ = shadow_steps(style, window.gsd_m, (window.height, window.width), np.inf)
+    r0, c0, h, w = crop
+    lo_r = r0 - 1 + min(0, int(d_rows.min(initial=0)))
+    hi_r = r0 + h + 1 + max(0, int(d_rows.max(initial=0)))
+    lo_c = c0 - 1 + min(0, int(d_cols.min(initial=0)))
+    hi_c = c0 + w + 1 + max(0, int(d_cols.max(initial=0)))
+    lo_r, lo_c = max(lo_r, 0), max(lo_c, 0)
+    hi_r, hi_c = min(hi_r, window.height), min(hi_c, window.width)
+    return lo_r, lo_c, hi_r - lo_r, hi_c - lo_c
 
 
 def _colourise_reference(layers: GeometryLayers, window: GroundWindow, style: CaptureStyle, seed: int):
@@ -265,7 +286,8 @@ def shadow_steps(style: CaptureStyle, gsd_m: float, shape: tuple[int, int], reli
     h, w = shape
     step_px = 1.0
     n_steps = int(max_length_m / (gsd_m * step_px))
-    n_steps = min(n_steps, int(np.ceil(relief_m / (rise_per_m * gsd_m))) + 1)
+    if np.isfinite(relief_m):
+        n_steps = min(n_steps, int(np.ceil(relief_m / (rise_per_m * gsd_m))) + 1)
     rows, cols, rises = [], [], []
     for k in range(1, n_steps + 1):
         dr = int(round(k * step_px * d_row))
@@ -278,10 +300,13 @@ def shadow_steps(style: CaptureStyle, gsd_m: float, shape: tuple[int, int], reli
     return np.array(rows, np.int64), np.array(cols, np.int64), np.array(rises, np.float64).astype(np.float32)
 
 
-def _colourise_fast(layers: GeometryLayers, window: GroundWindow, style: CaptureStyle, seed: int, crop):
+def _colourise_fast(layers: GeometryLayers, window: GroundWindow, style: CaptureStyle, seed: int, crop, box):
     from sim.world._kernels import shadow_kernel, texture_kernel
 
     r0, c0, h, w = crop
+    br, bc, bh, bw = box
+    if r0 < br or c0 < bc or r0 + h > br + bh or c0 + w > bc + bw:
+        raise ValueError(f"colourise: crop {crop} is not inside the filled box {box}")
     sl = (slice(r0, r0 + h), slice(c0, c0 + w))
     sub = GeometryLayers(layers.material[sl], layers.height_m[sl], layers.building_id[sl], layers.object_id[sl])
     rows = np.arange(r0, r0 + h)[:, None]
@@ -297,9 +322,11 @@ def _colourise_fast(layers: GeometryLayers, window: GroundWindow, style: Capture
     e0, e1 = max(c0 - 1, 0), min(c0 + w + 1, window.width)
     shade = hillshade(layers.height_m[g0:g1, e0:e1], window.gsd_m, style)[r0 - g0 : r0 - g0 + h, c0 - e0 : c0 - e0 + w]
     shade = style.ambient + (1.0 - style.ambient) * shade
-    dsm = np.ascontiguousarray(layers.height_m, dtype=np.float32)
-    d_rows, d_cols, rises = shadow_steps(style, window.gsd_m, dsm.shape, float(dsm.max() - dsm.min()))
-    shadow = shadow_kernel(dsm, r0, c0, h, w, d_rows, d_cols, rises, np.float32(dsm.max()))
+    # every cell that can shade the crop lies in the box (colour_box); the steps are those of
+    # the whole window, cut where no pair of the box's cells differs by the sun ray's rise
+    dsm = np.ascontiguousarray(layers.height_m[br : br + bh, bc : bc + bw], dtype=np.float32)
+    d_rows, d_cols, rises = shadow_steps(style, window.gsd_m, (window.height, window.width), float(dsm.max() - dsm.min()))
+    shadow = shadow_kernel(dsm, r0 - br, c0 - bc, h, w, d_rows, d_cols, rises, np.float32(dsm.max()))
     shade = np.where(shadow, shade * style.shadow_factor, shade)
     rgb *= shade[..., None]
     rgb = _camera_response(rgb, style)

@@ -26,7 +26,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from navfuse.records import GeoOrigin
-from sim.world.appearance import colourise
+from sim.world.appearance import colour_box, colourise
 from sim.world.base import GeometryLayers, Material, OrthoRaster, TileSource
 from sim.world.georef import GroundWindow
 from sim.world.noise import hash_unit
@@ -352,23 +352,30 @@ class ProceduralCity(TileSource):
             self._tiles.popitem(last=False)
         return layers
 
-    def _rasterize_tile(self, ti: int, tj: int) -> GeometryLayers:
-        c = self.config
+    def _rasterize_tile(self, ti: int, tj: int, part: tuple[int, int, int, int] | None = None) -> GeometryLayers:
+        """Geometry layers of tile (ti, tj), or of its ``part`` = (row0, col0, rows, cols)
+        only: the same cells as that crop of the whole tile (the blocks that touch the part
+        are painted in the same order, on the tile's pixel grid)."""
         win = self.tile_window(ti, tj)
-        n = win.height
+        pr, pc, ph, pw = part if part is not None else (0, 0, win.height, win.width)
         layers = GeometryLayers(
-            material=np.empty((n, n), dtype=np.uint8),
-            height_m=np.zeros((n, n), dtype=np.float32),
-            building_id=np.zeros((n, n), dtype=np.int32),
-            object_id=np.zeros((n, n), dtype=np.int32),
+            material=np.empty((ph, pw), dtype=np.uint8),
+            height_m=np.zeros((ph, pw), dtype=np.float32),
+            building_id=np.zeros((ph, pw), dtype=np.int32),
+            object_id=np.zeros((ph, pw), dtype=np.int32),
         )
         layers.material[:] = self.base_material
-        features = self.features_for_window(win)
+        g = win.gsd_m
+        sub = GroundWindow(self._origin, win.north_max_m - pr * g, win.east_min_m + pc * g, g, pw, ph)
+        features = self.features_for_window(sub if part is not None else win)
         features.sort(key=lambda f: _LAYER_ORDER[Material(f.material)])
-        paint = _rasterize_feature_reference if self.raster_method == "reference" else _rasterize_feature
-        for feat in features:
-            paint(layers, win, feat)
-        self._paint_river(layers, win)
+        if self.raster_method == "reference" and part is None:
+            for feat in features:
+                _rasterize_feature_reference(layers, win, feat)
+        else:
+            for feat in features:
+                _rasterize_feature(layers, win, feat, (pr, pc))
+        self._paint_river(layers, win, (pr, pc))
         return layers
 
     #: how tiles are coloured (:data:`sim.world.appearance.COLOURISE_METHODS`; the same pixels)
@@ -399,11 +406,13 @@ class ProceduralCity(TileSource):
                 features.extend(self._block_cache(i, j))
         return features
 
-    def _paint_river(self, layers: GeometryLayers, win: GroundWindow) -> None:
+    def _paint_river(self, layers: GeometryLayers, win: GroundWindow, part: tuple[int, int] = (0, 0)) -> None:
         c = self.config
         if c.river_width_m <= 0:
             return
-        north, east = win.pixel_grid_ne()
+        ph, pw = layers.material.shape
+        cols, rows = np.meshgrid(np.arange(part[1], part[1] + pw), np.arange(part[0], part[0] + ph))
+        north, east = win.pixel_to_ne(cols, rows)  # the values of win.pixel_grid_ne() on the part
         dist = np.abs(east - self.river_east_m(north))
         water = dist < c.river_width_m / 2
         bank = (dist >= c.river_width_m / 2) & (dist < c.river_width_m / 2 + 4) & (layers.building_id == 0)
@@ -457,6 +466,28 @@ class ProceduralCity(TileSource):
 
     read_layers = _assemble_layers
 
+    def _assemble_box(self, native: GroundWindow, box: tuple[int, int, int, int], keep: tuple[int, int]) -> GeometryLayers:
+        """Layers the size of ``native`` with only ``box`` (row0, col0, h, w) filled: tiles
+        already generated (and tile ``keep``, generated and cached) are copied; of the
+        others only the part inside the box is rasterised, not cached (a tile's strip
+        along a shadow margin costs a fraction of the tile)."""
+        shape = (native.height, native.width)
+        out = GeometryLayers(*[np.empty(shape, dt) for dt in self._LAYER_DTYPES.values()])
+        g = native.gsd_m
+        br, bc, bh, bw = box
+        sub = GroundWindow(self._origin, native.north_max_m - br * g, native.east_min_m + bc * g, g, bw, bh)
+        for ti, tj, dst, src in self._tile_overlaps(sub):
+            full = (ti, tj) == keep or (ti, tj) in self._tiles
+            if full:
+                tl = self.tile_layers(ti, tj)
+            else:
+                tl = self._rasterize_tile(ti, tj, (src[0].start, src[1].start, src[0].stop - src[0].start, src[1].stop - src[1].start))
+                src = (slice(None), slice(None))
+            dst = (slice(dst[0].start + br, dst[0].stop + br), slice(dst[1].start + bc, dst[1].stop + bc))
+            for name in self._LAYER_DTYPES:
+                getattr(out, name)[dst] = getattr(tl, name)[src]
+        return out
+
     def tile_colours(self, ti: int, tj: int, variant: str) -> tuple[np.ndarray, np.ndarray]:
         """Orthophoto and facade colours of tile (ti, tj) in ``variant`` (cached).
 
@@ -469,10 +500,17 @@ class ProceduralCity(TileSource):
         tw = self.tile_window(ti, tj)
         m = self.config.shadow_margin_m
         padded = GroundWindow.covering(self._origin, tw.north_min_m - m, tw.north_max_m + m, tw.east_min_m - m, tw.east_max_m + m, tw.gsd_m)
-        layers, native = self._assemble_layers(padded)
+        native = self.native_window(padded)
         r0 = int(round((native.north_max_m - tw.north_max_m) / tw.gsd_m))
         c0 = int(round((tw.east_min_m - native.east_min_m) / tw.gsd_m))
-        out = colourise(layers, native, variant, self.config.seed, crop=(r0, c0, tw.height, tw.width), method=self.colour_method)
+        crop = (r0, c0, tw.height, tw.width)
+        if self.colour_method == "reference":
+            layers, native = self._assemble_layers(padded)
+            out = colourise(layers, native, variant, self.config.seed, crop=crop, method="reference")
+        else:
+            box = colour_box(variant, native, crop)
+            layers = self._assemble_box(native, box, (ti, tj))
+            out = colourise(layers, native, variant, self.config.seed, crop=crop, method="fast", box=box)
         self._colours[key] = out
         if len(self._colours) > self.config.cache_tiles:
             self._colours.popitem(last=False)
@@ -603,13 +641,16 @@ def _polygon_mask(geom, win: GroundWindow) -> np.ndarray | None:
 _SHIFT = 3  # fillPoly's fractional bits: vertices at 1/8 pixel
 
 
-def _polygon_patch(geom, win: GroundWindow) -> tuple[np.ndarray, tuple[int, int]] | None:
+def _polygon_patch(geom, win: GroundWindow, part: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, tuple[int, int]] | None:
     """(bool raster of ``geom`` on the part of ``win`` its bounding box covers, (row0, col0)
     of that part), or None if it does not touch the window.
 
     The vertices are placed on the whole window's 1/8-pixel grid and then moved by whole
     pixels to the patch, so the patch is the same crop of the whole window's raster (the
-    filling is integer arithmetic, invariant under whole-pixel moves)."""
+    filling is integer arithmetic, invariant under whole-pixel moves, as long as the
+    patch cuts the polygon only where the window does: OpenCV clips edges at the image
+    border, so the patch always spans the polygon's box within the whole window). ``part``
+    = (row0, col0, rows, cols): None when the box misses that part of the window."""
     import cv2
 
     e0, n0, e1, n1 = geom.bounds
@@ -627,6 +668,10 @@ def _polygon_patch(geom, win: GroundWindow) -> tuple[np.ndarray, tuple[int, int]
     hi = (allpts.max(axis=0) >> _SHIFT) + 2
     c0, r0 = max(int(lo[0]) - 1, 0), max(int(lo[1]) - 1, 0)
     c1, r1 = min(int(hi[0]) + 1, win.width), min(int(hi[1]) + 1, win.height)
+    if part is not None:
+        pr, pc, ph, pw = part
+        if max(c0, pc) >= min(c1, pc + pw) or max(r0, pr) >= min(r1, pr + ph):
+            return None
     if c0 >= c1 or r0 >= r1:
         return None
     mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
@@ -651,23 +696,32 @@ def _rasterize_feature_reference(layers: GeometryLayers, win: GroundWindow, feat
     _paint_feature(layers, win, feat, mask, whole, 0, 0)
 
 
-def _rasterize_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature) -> None:
+def _rasterize_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature, part: tuple[int, int] = (0, 0)) -> None:
+    """Paint ``feat``; ``layers`` hold the part of ``win`` whose pixel (0, 0) is the
+    window's pixel ``part`` = (row, col) (the whole window by default)."""
     if feat.disc is not None:
-        _rasterize_tree(layers, win, feat)
+        _rasterize_tree(layers, win, feat, part)
         return
-    found = _polygon_patch(feat.polygon, win)
+    pr, pc = part
+    ph, pw = layers.material.shape
+    found = _polygon_patch(feat.polygon, win, (pr, pc, ph, pw))
     if found is None:
         return
     mask, (r0, c0) = found
+    # the patch's cells inside the part
+    a0, a1 = max(r0, pr), min(r0 + mask.shape[0], pr + ph)
+    b0, b1 = max(c0, pc), min(c0 + mask.shape[1], pc + pw)
+    mask = mask[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0]
     if not mask.any():
         return
-    sl = (slice(r0, r0 + mask.shape[0]), slice(c0, c0 + mask.shape[1]))
-    _paint_feature(layers, win, feat, mask, sl, r0, c0)
+    sl = (slice(a0 - pr, a1 - pr), slice(b0 - pc, b1 - pc))
+    _paint_feature(layers, win, feat, mask, sl, a0, b0, part)
 
 
-def _paint_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature, mask, sl, r0: int, c0: int) -> None:
-    """Write ``feat`` into ``layers`` where ``mask`` (the ``sl`` part of the window, whose
-    pixel (0, 0) is the window's (r0, c0)) is set."""
+def _paint_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature, mask, sl, r0: int, c0: int,
+                   part: tuple[int, int] = (0, 0)) -> None:
+    """Write ``feat`` into ``layers`` (the part of ``win`` from its pixel ``part``) where
+    ``mask`` (the ``sl`` slice of ``layers``, whose pixel (0, 0) is the window's (r0, c0)) is set."""
     layers.material[sl][mask] = feat.material
     layers.object_id[sl][mask] = feat.object_id
     if feat.material in (Material.ROOF_FLAT, Material.ROOF_PITCHED):
@@ -682,29 +736,34 @@ def _paint_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature, mas
             # distance across the ridge line
             across = -(east - ce) * np.sin(ridge_dir) + (north - cn) * np.cos(ridge_dir)
             frac = np.clip(1.0 - np.abs(across) / max(half_span, 1e-3), 0.0, 1.0)
-            layers.height_m[rows, cols] = (eave + rise * frac).astype(np.float32)
+            layers.height_m[rows - part[0], cols - part[1]] = (eave + rise * frac).astype(np.float32)
     else:
         layers.building_id[sl][mask] = 0
         layers.height_m[sl][mask] = feat.height_m
 
 
-def _rasterize_tree(layers: GeometryLayers, win: GroundWindow, feat: Feature) -> None:
+def _rasterize_tree(layers: GeometryLayers, win: GroundWindow, feat: Feature, part: tuple[int, int] = (0, 0)) -> None:
+    """Paint a tree disc; ``layers`` hold the part of ``win`` whose pixel (0, 0) is the
+    window's pixel ``part`` = (row, col) (the whole window by default)."""
     cn, ce, r = feat.disc
     col, row = win.ne_to_pixel(cn, ce)
     rp = r / win.gsd_m
     c0, c1 = int(np.floor(col - rp)), int(np.ceil(col + rp)) + 1
     r0, r1 = int(np.floor(row - rp)), int(np.ceil(row + rp)) + 1
-    c0c, c1c = max(c0, 0), min(c1, win.width)
-    r0c, r1c = max(r0, 0), min(r1, win.height)
+    pr, pc = part
+    ph, pw = layers.material.shape
+    c0c, c1c = max(c0, 0, pc), min(c1, win.width, pc + pw)
+    r0c, r1c = max(r0, 0, pr), min(r1, win.height, pr + ph)
     if c0c >= c1c or r0c >= r1c:
         return
     rr, cc = np.mgrid[r0c:r1c, c0c:c1c]
     d2 = ((cc - col) ** 2 + (rr - row) ** 2) / (rp * rp)
     inside = d2 < 1.0
     canopy = (feat.height_m * (0.55 + 0.45 * np.sqrt(np.clip(1.0 - d2, 0, 1)))).astype(np.float32)
-    sub_h = layers.height_m[r0c:r1c, c0c:c1c]
-    sub_b = layers.building_id[r0c:r1c, c0c:c1c]
+    sl = (slice(r0c - pr, r1c - pr), slice(c0c - pc, c1c - pc))
+    sub_h = layers.height_m[sl]
+    sub_b = layers.building_id[sl]
     put = inside & (sub_b == 0) & (canopy > sub_h)
-    layers.material[r0c:r1c, c0c:c1c][put] = Material.TREE
-    layers.object_id[r0c:r1c, c0c:c1c][put] = feat.object_id
+    layers.material[sl][put] = Material.TREE
+    layers.object_id[sl][put] = feat.object_id
     sub_h[put] = canopy[put]
