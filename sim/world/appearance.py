@@ -166,8 +166,8 @@ def facade_colours(layers: GeometryLayers, style: CaptureStyle) -> np.ndarray:
         tall = layers.height_m[bld] > 30.0
         cols = np.where(tall[:, None], _palette_pick(_FACADE_TALL, ids, 19), _palette_pick(_FACADE, ids, 19))
         cols = cols + ((hash_unit(ids, style.salt) - 0.5) * 24.0)[:, None]
-        out[bld] = cols
-    out = _camera_response(out, style)
+        # the camera response maps 0 to 0: apply it to the building cells only
+        out[bld] = _camera_response(cols.astype(np.float32), style)
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
