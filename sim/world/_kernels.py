@@ -175,3 +175,42 @@ def shadow_kernel(dsm, row0, col0, height, width, d_rows, d_cols, rises, dsm_max
                     out[r, c] = True
                     break
     return out
+
+
+@njit(cache=True, nogil=True)
+def trees_kernel(material, height_m, building_id, object_id, part_row, part_col, win_h, win_w, north_max, east_min, gsd,
+                 north, east, radius, tree_h, tree_id, tree_material):
+    """Paint tree discs in order, as :func:`sim.world.procedural._rasterize_tree` does one by
+    one: a cell of the disc takes the tree where no building stands and the canopy
+    (``h·(0.55 + 0.45·√(1 − d²))``, d the distance over the radius) is higher than what is
+    there. The layers hold the window's part from pixel (``part_row``, ``part_col``)."""
+    ph, pw = material.shape
+    for t in range(north.shape[0]):
+        col = (east[t] - east_min) / gsd - 0.5
+        row = (north_max - north[t]) / gsd - 0.5
+        rp = radius[t] / gsd
+        c0 = int(math.floor(col - rp))
+        c1 = int(math.ceil(col + rp)) + 1
+        r0 = int(math.floor(row - rp))
+        r1 = int(math.ceil(row + rp)) + 1
+        c0c = max(c0, 0, part_col)
+        c1c = min(c1, win_w, part_col + pw)
+        r0c = max(r0, 0, part_row)
+        r1c = min(r1, win_h, part_row + ph)
+        rp2 = rp * rp
+        for rr in range(r0c, r1c):
+            dy = rr - row
+            for cc in range(c0c, c1c):
+                dx = cc - col
+                d2 = (dx * dx + dy * dy) / rp2
+                if not d2 < 1.0:
+                    continue
+                lr = rr - part_row
+                lc = cc - part_col
+                if building_id[lr, lc] != 0:
+                    continue
+                canopy = np.float32(tree_h[t] * (0.55 + 0.45 * math.sqrt(min(max(1.0 - d2, 0.0), 1.0))))
+                if canopy > height_m[lr, lc]:
+                    material[lr, lc] = tree_material
+                    object_id[lr, lc] = tree_id[t]
+                    height_m[lr, lc] = canopy

@@ -373,8 +373,17 @@ class ProceduralCity(TileSource):
             for feat in features:
                 _rasterize_feature_reference(layers, win, feat)
         else:
-            for feat in features:
-                _rasterize_feature(layers, win, feat, (pr, pc))
+            k = 0
+            while k < len(features):
+                if features[k].disc is None:
+                    _rasterize_feature(layers, win, features[k], (pr, pc))
+                    k += 1
+                    continue
+                run = k  # a run of trees (one layer, contiguous after the sort): one compiled call
+                while run < len(features) and features[run].disc is not None:
+                    run += 1
+                _paint_trees(layers, win, features[k:run], (pr, pc))
+                k = run
         self._paint_river(layers, win, (pr, pc))
         return layers
 
@@ -740,6 +749,18 @@ def _paint_feature(layers: GeometryLayers, win: GroundWindow, feat: Feature, mas
     else:
         layers.building_id[sl][mask] = 0
         layers.height_m[sl][mask] = feat.height_m
+
+
+def _paint_trees(layers: GeometryLayers, win: GroundWindow, feats: list[Feature], part: tuple[int, int]) -> None:
+    """:func:`_rasterize_tree` of each of ``feats`` in order, in one compiled loop (same cells)."""
+    from sim.world._kernels import trees_kernel
+
+    disc = np.array([f.disc for f in feats], dtype=np.float64).reshape(-1, 3)
+    trees_kernel(layers.material, layers.height_m, layers.building_id, layers.object_id, int(part[0]), int(part[1]),
+                 win.height, win.width, float(win.north_max_m), float(win.east_min_m), float(win.gsd_m),
+                 np.ascontiguousarray(disc[:, 0]), np.ascontiguousarray(disc[:, 1]), np.ascontiguousarray(disc[:, 2]),
+                 np.array([f.height_m for f in feats], np.float64), np.array([f.object_id for f in feats], np.int32),
+                 np.uint8(Material.TREE))
 
 
 def _rasterize_tree(layers: GeometryLayers, win: GroundWindow, feat: Feature, part: tuple[int, int] = (0, 0)) -> None:
