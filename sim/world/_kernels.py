@@ -214,3 +214,72 @@ def trees_kernel(material, height_m, building_id, object_id, part_row, part_col,
                     material[lr, lc] = tree_material
                     object_id[lr, lc] = tree_id[t]
                     height_m[lr, lc] = canopy
+
+
+@njit(cache=True, nogil=True)
+def shadow_chunked_kernel(dsm, row0, col0, height, width, d_rows, d_cols, rises, dsm_max, chunk, chunk_max):
+    """:func:`shadow_kernel` with a bound per chunk of ``chunk`` steps: ``chunk_max[j, r, c]``
+    is the highest cell any step of chunk j looks at from crop cell (r, c). A chunk whose
+    bound minus its first (smallest) rise does not clear the cell's threshold cannot shade
+    it and is skipped whole (float32 subtraction is monotone, so the skip is exact)."""
+    h, w = dsm.shape
+    out = np.zeros((height, width), np.bool_)
+    n = rises.shape[0]
+    tol = np.float32(0.3)
+    n_chunks = chunk_max.shape[0]
+    for r in range(height):
+        rr = row0 + r
+        for c in range(width):
+            cc = col0 + c
+            thr = dsm[rr, cc] + tol
+            found = False
+            for j in range(n_chunks):
+                k0 = j * chunk
+                if dsm_max - rises[k0] <= thr:
+                    break
+                if chunk_max[j, r, c] - rises[k0] <= thr:
+                    continue
+                for k in range(k0, min(k0 + chunk, n)):
+                    rise = rises[k]
+                    if dsm_max - rise <= thr:
+                        break
+                    sr = rr + d_rows[k]
+                    sc = cc + d_cols[k]
+                    if sr < 0 or sr >= h or sc < 0 or sc >= w:
+                        continue
+                    if dsm[sr, sc] - rise > thr:
+                        found = True
+                        break
+                if found:
+                    break
+            out[r, c] = found
+    return out
+
+
+def cast_shadows_crop(dsm: np.ndarray, row0: int, col0: int, height: int, width: int, d_rows: np.ndarray,
+                      d_cols: np.ndarray, rises: np.ndarray, chunk: int = 12) -> np.ndarray:
+    """Shadow mask of the crop (see :func:`shadow_kernel`), with per-chunk bounds from
+    sliding-window maxima of the DSM (OpenCV dilation; cells beyond ``dsm`` count as
+    −∞, as the reference never looks there)."""
+    import cv2
+
+    dsm = np.ascontiguousarray(dsm, dtype=np.float32)
+    n = rises.shape[0]
+    if n == 0:
+        return np.zeros((height, width), bool)
+    dsm_max = np.float32(dsm.max())
+    pad = int(max(np.abs(d_rows).max(), np.abs(d_cols).max())) + 1
+    low = np.float32(-3.0e38)
+    padded = cv2.copyMakeBorder(dsm, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=float(low))
+    n_chunks = -(-n // chunk)
+    bounds = np.empty((n_chunks, height, width), np.float32)
+    for j in range(n_chunks):
+        dr, dc = d_rows[j * chunk : (j + 1) * chunk], d_cols[j * chunk : (j + 1) * chunk]
+        rmin, rmax, cmin, cmax = int(dr.min()), int(dr.max()), int(dc.min()), int(dc.max())
+        # dilate with anchor (0, 0): out[y, x] = max of padded[y : y + kh, x : x + kw]
+        kernel = np.ones((rmax - rmin + 1, cmax - cmin + 1), np.uint8)
+        y0, x0 = pad + row0 + rmin, pad + col0 + cmin
+        region = padded[y0 : y0 + height + kernel.shape[0] - 1, x0 : x0 + width + kernel.shape[1] - 1]
+        dil = cv2.dilate(region, kernel, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT, borderValue=float(low))
+        bounds[j] = dil[:height, :width]
+    return shadow_chunked_kernel(dsm, row0, col0, height, width, d_rows, d_cols, rises, dsm_max, chunk, bounds)

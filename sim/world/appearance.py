@@ -301,7 +301,7 @@ def shadow_steps(style: CaptureStyle, gsd_m: float, shape: tuple[int, int], reli
 
 
 def _colourise_fast(layers: GeometryLayers, window: GroundWindow, style: CaptureStyle, seed: int, crop, box):
-    from sim.world._kernels import shadow_kernel, texture_kernel
+    from sim.world._kernels import cast_shadows_crop, texture_kernel
 
     r0, c0, h, w = crop
     br, bc, bh, bw = box
@@ -326,7 +326,7 @@ def _colourise_fast(layers: GeometryLayers, window: GroundWindow, style: Capture
     # the whole window, cut where no pair of the box's cells differs by the sun ray's rise
     dsm = np.ascontiguousarray(layers.height_m[br : br + bh, bc : bc + bw], dtype=np.float32)
     d_rows, d_cols, rises = shadow_steps(style, window.gsd_m, (window.height, window.width), float(dsm.max() - dsm.min()))
-    shadow = shadow_kernel(dsm, r0 - br, c0 - bc, h, w, d_rows, d_cols, rises, np.float32(dsm.max()))
+    shadow = cast_shadows_crop(dsm, r0 - br, c0 - bc, h, w, d_rows, d_cols, rises)
     shade = np.where(shadow, shade * style.shadow_factor, shade)
     rgb *= shade[..., None]
     rgb = _camera_response(rgb, style)
