@@ -89,7 +89,9 @@ def texture_kernel(north_max, east_min, gsd, row0, col0, height, width, material
     ``row0 … row0+height`` and columns ``col0 … col0+width`` of the window whose pixel
     (0, 0) centre is at (``north_max − gsd/2``, ``east_min + gsd/2``), float32 ``[height, width]``.
 
-    ``material`` is the ``[height, width]`` crop (for the water rule)."""
+    ``material`` is the ``[height, width]`` crop (for the water rule). The lattice values
+    of each octave are hashed once per lattice point and the smoothstep weights once per
+    row and column (the same numbers :func:`_value_noise` computes per pixel)."""
     out = np.empty((height, width), np.float32)
     weight_sum = 0.0
     w = 1.0
@@ -97,28 +99,70 @@ def texture_kernel(north_max, east_min, gsd, row0, col0, height, width, material
         weight_sum += w
         w *= 0.5
     ws32 = np.float32(weight_sum)
+    total = np.zeros((height, width), np.float32)
+    weight = 1.0
+    for octave in range(octaves):
+        cell = grain_cell_m / (2**octave)
+        seed_o = grain_seed * 31 + octave
+        # north = north_max − (row + 0.5)·gsd: the same expression as per pixel
+        ny = np.empty(height, np.int64)
+        wy = np.empty(height, np.float64)
+        for r in range(height):
+            y = (north_max - (np.float64(row0 + r) + 0.5) * gsd) / cell
+            y0 = math.floor(y)
+            f = y - y0
+            wy[r] = f * f * (3 - 2 * f)
+            ny[r] = np.int64(y0)
+        ex = np.empty(width, np.int64)
+        wx = np.empty(width, np.float64)
+        for c in range(width):
+            x = (east_min + (np.float64(col0 + c) + 0.5) * gsd) / cell
+            x0 = math.floor(x)
+            f = x - x0
+            wx[c] = f * f * (3 - 2 * f)
+            ex[c] = np.int64(x0)
+        iy0, iy1 = ny.min(), ny.max() + 1
+        ix0, ix1 = ex.min(), ex.max() + 1
+        table = np.empty((iy1 - iy0 + 1, ix1 - ix0 + 1), np.float64)
+        for a in range(iy1 - iy0 + 1):
+            for b in range(ix1 - ix0 + 1):
+                table[a, b] = _unit3(seed_o, ix0 + b, iy0 + a)
+        w32 = np.float32(weight)
+        for r in range(height):
+            a = ny[r] - iy0
+            fy = wy[r]
+            for c in range(width):
+                b = ex[c] - ix0
+                fx = wx[c]
+                v00 = table[a, b]
+                v10 = table[a, b + 1]
+                v01 = table[a + 1, b]
+                v11 = table[a + 1, b + 1]
+                top = v00 + (v10 - v00) * fx
+                bottom = v01 + (v11 - v01) * fx
+                total[r, c] += w32 * np.float32(top + (bottom - top) * fy)
+        weight *= 0.5
     c030 = np.float32(0.30)
     c082 = np.float32(0.82)
     c010 = np.float32(0.10)
     c05 = np.float32(0.5)
     c092 = np.float32(0.92)
     c01 = np.float32(0.1)
+    fs = np.uint64(fine_seed)
+    fsalt = np.uint64(salt)
     for r in range(height):
         north = north_max - (np.float64(row0 + r) + 0.5) * gsd
-        fn = np.int64(math.floor(north * 2))
+        h_row = _mix(_H0, np.uint64(np.int64(math.floor(north * 2))))
         for c in range(width):
-            east = east_min + (np.float64(col0 + c) + 0.5) * gsd
-            total = np.float32(0.0)
-            weight = 1.0
-            for octave in range(octaves):
-                v = _value_noise(north, east, grain_cell_m / (2**octave), grain_seed * 31 + octave)
-                total += np.float32(weight) * v
-                weight *= 0.5
-            grain = total / ws32
+            grain = total[r, c] / ws32
             if material[r, c] == water_id:
                 out[r, c] = c092 + c01 * grain
             else:
-                fine = np.float32(_unit4(fn, np.int64(math.floor(east * 2)), fine_seed, salt))
+                east = east_min + (np.float64(col0 + c) + 0.5) * gsd
+                h = _mix(h_row, np.uint64(np.int64(math.floor(east * 2))))
+                h = _mix(h, fs)
+                h = _mix(h, fsalt)
+                fine = np.float32(np.float64(h >> _S11) * _INV53)
                 out[r, c] = c082 + c030 * grain + c010 * (fine - c05)
     return out
 

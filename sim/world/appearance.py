@@ -12,6 +12,7 @@ floor/window pattern on top (see :mod:`sim.camera.render`).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -280,14 +281,22 @@ def _colourise_reference(layers: GeometryLayers, window: GroundWindow, style: Ca
 def shadow_steps(style: CaptureStyle, gsd_m: float, shape: tuple[int, int], relief_m: float, max_length_m: float = 90.0):
     """(row offsets, column offsets, float32 rises) of the shadow march of :func:`cast_shadows`
     on a window of ``shape`` whose DSM spans ``relief_m``: the same steps, the same cut-offs."""
+    rise_per_m = np.tan(np.radians(style.sun_elevation_deg))
+    n_steps = int(max_length_m / gsd_m)
+    if np.isfinite(relief_m):
+        n_steps = min(n_steps, int(np.ceil(relief_m / (rise_per_m * gsd_m))) + 1)
+    rows, cols, rises = _all_shadow_steps(style, float(gsd_m), tuple(shape), float(max_length_m))
+    return rows[:n_steps], cols[:n_steps], rises[:n_steps]
+
+
+@functools.lru_cache(maxsize=64)
+def _all_shadow_steps(style: CaptureStyle, gsd_m: float, shape: tuple[int, int], max_length_m: float):
     az = np.radians(style.sun_azimuth_deg)
     rise_per_m = np.tan(np.radians(style.sun_elevation_deg))
     d_row, d_col = -np.cos(az), np.sin(az)
     h, w = shape
     step_px = 1.0
     n_steps = int(max_length_m / (gsd_m * step_px))
-    if np.isfinite(relief_m):
-        n_steps = min(n_steps, int(np.ceil(relief_m / (rise_per_m * gsd_m))) + 1)
     rows, cols, rises = [], [], []
     for k in range(1, n_steps + 1):
         dr = int(round(k * step_px * d_row))
@@ -297,7 +306,10 @@ def shadow_steps(style: CaptureStyle, gsd_m: float, shape: tuple[int, int], reli
         rows.append(dr)
         cols.append(dc)
         rises.append(k * step_px * gsd_m * rise_per_m)
-    return np.array(rows, np.int64), np.array(cols, np.int64), np.array(rises, np.float64).astype(np.float32)
+    out = (np.array(rows, np.int64), np.array(cols, np.int64), np.array(rises, np.float64).astype(np.float32))
+    for a in out:
+        a.flags.writeable = False  # shared by every call
+    return out
 
 
 def _colourise_fast(layers: GeometryLayers, window: GroundWindow, style: CaptureStyle, seed: int, crop, box):

@@ -420,8 +420,9 @@ class ProceduralCity(TileSource):
         if c.river_width_m <= 0:
             return
         ph, pw = layers.material.shape
-        cols, rows = np.meshgrid(np.arange(part[1], part[1] + pw), np.arange(part[0], part[0] + ph))
-        north, east = win.pixel_to_ne(cols, rows)  # the values of win.pixel_grid_ne() on the part
+        # the values of win.pixel_grid_ne() on the part; the river's centreline depends on
+        # north only, which is the same along a row: evaluate it once per row
+        north, east = win.pixel_to_ne(np.arange(part[1], part[1] + pw)[None, :], np.arange(part[0], part[0] + ph)[:, None])
         dist = np.abs(east - self.river_east_m(north))
         water = dist < c.river_width_m / 2
         bank = (dist >= c.river_width_m / 2) & (dist < c.river_width_m / 2 + 4) & (layers.building_id == 0)
