@@ -17,9 +17,9 @@ as the baseline measured in the same run; both give the same pixels, which is ch
   (the settings of the shipped model's data: 128 px, rectified, effects, pitch ≤ 30°),
   cold city: ``cpu_s_per_drone_frame`` and ``drone_frames_per_cpu_s`` (per core); two
   worker processes on two idle cores give twice the latter.
-* ``world_cost_s_per_km2``: CPU seconds to build one km² of the procedural city
-  (geometry and one capture's colours, 0.5 m cells) — what a map under a report's ground
-  track costs.
+* ``world_cost_s_per_km2``: CPU seconds per km² to read a box of the cold procedural
+  city in the satellite capture at 6 m cells (geometry and colours built at 0.5 m, then
+  resampled) — what the closed-loop report's map under a ground track costs.
 
 Run: ``python benchmarks/render_in_flight.py --out render_in_flight.json``.
 """
@@ -94,16 +94,20 @@ def pairs(world_seed: int, seed: int, classes: int, frames_per_class: int, metho
             "drone_frames_per_cpu_s": n / cpu, "drone_frames_per_wall_s": n / wall, "_blobs": blobs}
 
 
-def world_cost(world_seed: int, tiles: int, method: str) -> dict:
-    """CPU s per km² of geometry + one capture's colours, on a tiles × tiles block of a cold city."""
+def world_cost(world_seed: int, tiles: int, method: str, gsd_m: float = 6.0) -> dict:
+    """CPU s per km² to read a square box of ``tiles`` × ``tiles`` tile sizes from a cold city
+    in the satellite capture at ``gsd_m`` — what the closed-loop report does to draw the map
+    under a ground track (``navfuse.report.closed_loop.map_background``, ``map_gsd_m`` 6 m)."""
+    from sim.world.georef import GroundWindow
+
     city = _city(world_seed, method)
+    half = tiles * city.config.tile_size_m / 2.0
+    win = GroundWindow.covering(city.origin, -half, half, -half, half, gsd_m)
     c0 = time.process_time()
-    for ti in range(tiles):
-        for tj in range(tiles):
-            city.tile_colours(ti - tiles // 2, tj - tiles // 2, "satellite")
+    city.read(win, "satellite")
     cpu = time.process_time() - c0
-    km2 = (tiles * city.config.tile_size_m / 1000.0) ** 2
-    return {"tiles": tiles * tiles, "km2": km2, "cpu_s": cpu, "world_cost_s_per_km2": cpu / km2}
+    km2 = (2.0 * half / 1000.0) ** 2
+    return {"box_km2": km2, "gsd_m": gsd_m, "cpu_s": cpu, "world_cost_s_per_km2": cpu / km2}
 
 
 def main() -> None:
@@ -113,7 +117,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=60, help="frames along the flights (10 per leg)")
     parser.add_argument("--pair-classes", type=int, default=16)
     parser.add_argument("--frames-per-class", type=int, default=5)
-    parser.add_argument("--cost-tiles", type=int, default=3, help="world cost on an N×N block of tiles")
+    parser.add_argument("--cost-tiles", type=int, default=4, help="world cost on a box of N×N tile sizes")
     parser.add_argument("--methods", nargs="+", default=["fast", "reference"], choices=["fast", "reference"])
     parser.add_argument("--skip", nargs="*", default=[], choices=["flight", "pairs", "cost"])
     parser.add_argument("--out", default=None)
