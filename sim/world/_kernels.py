@@ -5,9 +5,9 @@ The NumPy versions evaluate a whole window at once: every octave of the value no
 hashes every pixel's four lattice corners (3 octaves × 4 corners × 4 SplitMix rounds
 over half a million cells), and the cast shadows shift the whole DSM once per step of
 the longest possible shadow. Here each pixel is visited once, the shadow march of a
-pixel stops at its first occluder or as soon as no cell of the window could rise above
-the sun ray any more, and the loops release the GIL (``nogil``) so that a tile can be
-built in a background thread while the caller renders.
+pixel stops at its first occluder, skips the chunks of steps that cannot reach above the
+sun ray, and ends as soon as no cell of the window could. The loops release the GIL
+(``nogil``).
 
 Exactness: the float64 noise arithmetic is written in the reference's order (no
 fast-math, so no reassociation or fused multiply-add), the float32 steps cast where
@@ -51,37 +51,6 @@ def _unit3(a, b, c):
     return np.float64(h >> _S11) * _INV53
 
 
-@njit(cache=True, inline="always")
-def _unit4(a, b, c, d):
-    h = _mix(_H0, np.uint64(a))
-    h = _mix(h, np.uint64(b))
-    h = _mix(h, np.uint64(c))
-    h = _mix(h, np.uint64(d))
-    return np.float64(h >> _S11) * _INV53
-
-
-@njit(cache=True, inline="always")
-def _value_noise(north, east, cell_m, seed):
-    """One pixel of :func:`sim.world.noise.value_noise` (float64 before the float32 cast)."""
-    x = east / cell_m
-    y = north / cell_m
-    x0 = math.floor(x)
-    y0 = math.floor(y)
-    fx = x - x0
-    fy = y - y0
-    fx = fx * fx * (3 - 2 * fx)
-    fy = fy * fy * (3 - 2 * fy)
-    ix = np.int64(x0)
-    iy = np.int64(y0)
-    v00 = _unit3(seed, ix, iy)
-    v10 = _unit3(seed, ix + 1, iy)
-    v01 = _unit3(seed, ix, iy + 1)
-    v11 = _unit3(seed, ix + 1, iy + 1)
-    top = v00 + (v10 - v00) * fx
-    bottom = v01 + (v11 - v01) * fx
-    return np.float32(top + (bottom - top) * fy)
-
-
 @njit(cache=True, nogil=True)
 def texture_kernel(north_max, east_min, gsd, row0, col0, height, width, material, water_id,
                    grain_cell_m, grain_seed, fine_seed, salt, octaves):
@@ -91,7 +60,8 @@ def texture_kernel(north_max, east_min, gsd, row0, col0, height, width, material
 
     ``material`` is the ``[height, width]`` crop (for the water rule). The lattice values
     of each octave are hashed once per lattice point and the smoothstep weights once per
-    row and column (the same numbers :func:`_value_noise` computes per pixel)."""
+    row and column (the numbers :func:`sim.world.noise.value_noise` computes per pixel,
+    in its order)."""
     out = np.empty((height, width), np.float32)
     weight_sum = 0.0
     w = 1.0
@@ -168,60 +138,6 @@ def texture_kernel(north_max, east_min, gsd, row0, col0, height, width, material
 
 
 @njit(cache=True, nogil=True)
-def fractal_noise_kernel(north, east, cell_m, seed, octaves):
-    """:func:`sim.world.noise.fractal_noise` of float64 arrays ``north``/``east`` (same shape, 2-D)."""
-    h, w = north.shape
-    out = np.empty((h, w), np.float32)
-    weight_sum = 0.0
-    wt = 1.0
-    for _ in range(octaves):
-        weight_sum += wt
-        wt *= 0.5
-    ws32 = np.float32(weight_sum)
-    for r in range(h):
-        for c in range(w):
-            total = np.float32(0.0)
-            weight = 1.0
-            for octave in range(octaves):
-                v = _value_noise(north[r, c], east[r, c], cell_m / (2**octave), seed * 31 + octave)
-                total += np.float32(weight) * v
-                weight *= 0.5
-            out[r, c] = total / ws32
-    return out
-
-
-@njit(cache=True, nogil=True)
-def shadow_kernel(dsm, row0, col0, height, width, d_rows, d_cols, rises, dsm_max):
-    """Cast-shadow mask of :func:`sim.world.appearance.cast_shadows` for the cells
-    ``[row0:row0+height, col0:col0+width]`` of ``dsm`` (float32), the occluders taken from
-    all of ``dsm``. Step k looks at the cell ``(d_rows[k], d_cols[k])`` away and the sun ray's
-    rise ``rises[k]`` (float32, increasing); a cell is in shadow when that cell stands more
-    than 0.3 m above the ray. A cell's march ends at its first occluder, or at the first
-    step where even the window's highest cell (``dsm_max``) could not reach above the ray."""
-    h, w = dsm.shape
-    out = np.zeros((height, width), np.bool_)
-    n = rises.shape[0]
-    tol = np.float32(0.3)
-    for r in range(height):
-        rr = row0 + r
-        for c in range(width):
-            cc = col0 + c
-            thr = dsm[rr, cc] + tol
-            for k in range(n):
-                rise = rises[k]
-                if dsm_max - rise <= thr:
-                    break
-                sr = rr + d_rows[k]
-                sc = cc + d_cols[k]
-                if sr < 0 or sr >= h or sc < 0 or sc >= w:
-                    continue
-                if dsm[sr, sc] - rise > thr:
-                    out[r, c] = True
-                    break
-    return out
-
-
-@njit(cache=True, nogil=True)
 def trees_kernel(material, height_m, building_id, object_id, part_row, part_col, win_h, win_w, north_max, east_min, gsd,
                  north, east, radius, tree_h, tree_id, tree_material):
     """Paint tree discs in order, as :func:`sim.world.procedural._rasterize_tree` does one by
@@ -262,10 +178,16 @@ def trees_kernel(material, height_m, building_id, object_id, part_row, part_col,
 
 @njit(cache=True, nogil=True)
 def shadow_chunked_kernel(dsm, row0, col0, height, width, d_rows, d_cols, rises, dsm_max, chunk, chunk_max):
-    """:func:`shadow_kernel` with a bound per chunk of ``chunk`` steps: ``chunk_max[j, r, c]``
-    is the highest cell any step of chunk j looks at from crop cell (r, c). A chunk whose
-    bound minus its first (smallest) rise does not clear the cell's threshold cannot shade
-    it and is skipped whole (float32 subtraction is monotone, so the skip is exact)."""
+    """Cast-shadow mask of :func:`sim.world.appearance.cast_shadows` for the cells
+    ``[row0:row0+height, col0:col0+width]`` of ``dsm`` (float32), the occluders taken from
+    all of ``dsm``. Step k looks at the cell ``(d_rows[k], d_cols[k])`` away and the sun
+    ray's rise ``rises[k]`` (float32, increasing); a cell is in shadow when that cell stands
+    more than 0.3 m above the ray. A cell's march ends at its first occluder, or at the
+    first step where even the highest cell (``dsm_max``) could not reach above the ray.
+    ``chunk_max[j, r, c]`` is the highest cell any step of chunk j (``chunk`` steps) looks
+    at from crop cell (r, c): a chunk whose bound minus its first (smallest) rise does not
+    clear the cell's threshold cannot shade it and is skipped whole (float32 subtraction is
+    monotone, so the skip is exact)."""
     h, w = dsm.shape
     out = np.zeros((height, width), np.bool_)
     n = rises.shape[0]
@@ -302,7 +224,7 @@ def shadow_chunked_kernel(dsm, row0, col0, height, width, d_rows, d_cols, rises,
 
 def cast_shadows_crop(dsm: np.ndarray, row0: int, col0: int, height: int, width: int, d_rows: np.ndarray,
                       d_cols: np.ndarray, rises: np.ndarray, chunk: int = 12) -> np.ndarray:
-    """Shadow mask of the crop (see :func:`shadow_kernel`), with per-chunk bounds from
+    """Shadow mask of the crop (see :func:`shadow_chunked_kernel`), with per-chunk bounds from
     sliding-window maxima of the DSM (OpenCV dilation; cells beyond ``dsm`` count as
     −∞, as the reference never looks there)."""
     import cv2
