@@ -43,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: The numeric core (issue: "Tests that a plausible bug cannot pass") and the tests that aim at each part.
 MODULES: dict[str, list[str]] = {
-    "navfuse/mavlink/frames.py": ["tests/mavlink/test_stream_command.py", "-k", "frame"],
+    "navfuse/mavlink/frames.py": ["tests/mavlink/test_frames.py", "tests/mavlink/test_stream_command.py", "-k", "frame"],
     "sim/world/georef.py": ["tests/sim_world/test_sources.py", "tests/regression/test_frame_directions.py",
                             "tests/regression/test_georef_contract.py"],
     "mgs2net/model/salad.py": ["tests/mgs2net/test_salad.py", "tests/regression/test_aggregation_and_evaluation.py"],
@@ -62,6 +62,11 @@ EQUIVALENT: list[tuple[str, str]] = [
      "so int and float inputs give the same numbers"),
     (r"np\.zeros_like\((None|np\.asarray\(None, dtype=float\))\)",
      "np.zeros_like(anything) is zero: the 0-d zero it makes of None broadcasts to the same 0 m heights"),
+    (r"stamps\.open\(newline=None\)",
+     "universal newlines differ from newline='' only for a line break inside a quoted CSV field, "
+     "i.e. a frame file name containing a line break"),
+    (r"if not rate or rate < 0:",
+     "rate == 0 is the only value where '< 0' and '<= 0' differ, and 'not rate' already refuses it"),
 ]
 
 #: mutmut's exit-code → status table (mutmut/stats.py), folded into the counts reported here.
