@@ -98,25 +98,33 @@ def test_height_error_of_the_estimated_pose_stretches_the_ground_away_from_nadir
     assert ahead == pytest.approx((33.0, 0.0), abs=0.15)
 
 
-def test_oblique_camera_heading_east_rectifies_the_centre_east_and_image_right_south():
-    """Camera 200 m up heading east, tilted 30° from nadir towards the nose. By hand: optical axis
-    (0, sin 30°, cos 30°), image right = right wing = south (−1, 0, 0), image down = axis × right =
-    (0, −cos 30°, sin 30°). The centre pixel meets the ground 200·tan 30° = 115.47 m east; the pixel
-    20 px right of it (ray (0.2, 0, 1) in the camera) at 200/cos 30° = 230.94 m along the axis,
-    0.2·230.94 = 46.19 m south of that. Verified failing with ``ground_homography`` using
-    R_nc instead of R_ncᵀ."""
+@pytest.mark.parametrize("heading", ["north", "east"])
+def test_oblique_camera_rectifies_the_centre_ahead_and_image_right_to_the_right_wing(heading):
+    """Camera 200 m up, tilted 30° from nadir towards the nose. By hand, heading north: optical
+    axis (sin 30°, 0, cos 30°), image right = right wing = east (0, 1, 0), image down = axis × right
+    = (−cos 30°, 0, sin 30°); heading east: axis (0, sin 30°, cos 30°), right = south (−1, 0, 0),
+    down = (0, −cos 30°, sin 30°). The centre pixel meets the ground 200·tan 30° = 115.47 m ahead;
+    the pixel 20 px right of it (ray (0.2, 0, 1) in the camera) at 200/cos 30° = 230.94 m along the
+    axis, 0.2·230.94 = 46.19 m towards the right wing. Verified failing (heading north; R_nc
+    heading east is symmetric) with ``ground_homography`` using R_nc instead of R_ncᵀ."""
     from sim.camera.ortho import orthorectify
     from sim.world.georef import GroundWindow
 
     s, c = math.sin(math.radians(30.0)), math.cos(math.radians(30.0))
-    R_nc = np.array([[-1.0, 0.0, 0.0], [0.0, -c, s], [0.0, s, c]])  # columns: right, down, axis
+    ahead, side = 200.0 * math.tan(math.radians(30.0)), 0.2 * 200.0 / c
+    if heading == "north":
+        R_nc = np.array([[0.0, -c, s], [1.0, 0.0, 0.0], [0.0, s, c]])  # columns: right, down, axis
+        centre_ne, right_ne = (ahead, 0.0), (ahead, side)
+    else:
+        R_nc = np.array([[-1.0, 0.0, 0.0], [0.0, -c, s], [0.0, s, c]])
+        centre_ne, right_ne = (0.0, ahead), (-side, ahead)
     pose = CameraPose(0.0, np.array([0.0, 0.0, -200.0]), R_nc, K129)
     image = _spots([(64, 64), (84, 64)])
-    window = GroundWindow.centred(ORIGIN, -23.0, 115.0, 100.0, 0.5)
+    mid = ((centre_ne[0] + right_ne[0]) / 2, (centre_ne[1] + right_ne[1]) / 2)
+    window = GroundWindow.centred(ORIGIN, mid[0], mid[1], 100.0, 0.5)
     ortho, _ = orthorectify(image, pose, window)
-    right, centre = _spot_centroids_ne(ortho, window, 2)
-    assert centre == pytest.approx((0.0, 200.0 * math.tan(math.radians(30.0))), abs=0.4)
-    assert right == pytest.approx((-0.2 * 200.0 / c, 200.0 * math.tan(math.radians(30.0))), abs=0.6)
+    spots = _spot_centroids_ne(ortho, window, 2)
+    np.testing.assert_allclose(spots, sorted([centre_ne, right_ne]), atol=0.6)
 
 
 # ----------------------------------------------------------------------------- registration
@@ -144,7 +152,7 @@ def _query_from_map(map_grey, centre_colrow, angle_deg, size=128):
     return cv2.warpAffine(map_grey, A.astype(np.float32), (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
 
 
-@pytest.mark.parametrize("angle_deg", [4.0, -4.0])
+@pytest.mark.parametrize("angle_deg", [3.3, -3.3])
 def test_registration_of_a_shifted_rotated_query_gives_the_ground_offset_and_heading_sign(angle_deg):
     """Map: 160 m at 0.5 m/px centred on the estimate's prediction (north_max 80 m, east_min
     −80 m). The query is the ground around map pixel (col 170, row 140): by the window
@@ -157,19 +165,19 @@ def test_registration_of_a_shifted_rotated_query_gives_the_ground_offset_and_hea
 
     gsd = 0.5
     map_grey = _texture((320, 320), seed=5)
-    query = _query_from_map(map_grey, (170.0, 140.0), angle_deg)
+    query = _query_from_map(map_grey, (170.6, 139.3), angle_deg)
     reg = register(query, np.ones(query.shape, bool), map_grey, gsd)
     mc, mr = reg.map_pixel(63.5, 63.5)
-    assert (mc, mr) == pytest.approx((170.0, 140.0), abs=0.5)
+    assert (mc, mr) == pytest.approx((170.6, 139.3), abs=0.2)
     window = GroundWindow.centred(ORIGIN, 0.0, 0.0, 160.0, gsd)
     assert (window.north_max_m, window.east_min_m) == pytest.approx((80.0, -80.0))
     n, e = window.pixel_to_ne(mc, mr)
-    assert (n, e) == pytest.approx((9.75, 5.25), abs=0.25)
-    assert math.degrees(reg.rotation_rad) == pytest.approx(angle_deg, abs=0.2)
+    assert (n, e) == pytest.approx((10.1, 5.55), abs=0.1)
+    assert math.degrees(reg.rotation_rad) == pytest.approx(angle_deg, abs=0.1)
     # the query's top-left corner (−63.5, −63.5) from its centre, turned by R, by hand
     a = math.radians(angle_deg)
-    corner = (170.0 - 63.5 * math.cos(a) + 63.5 * math.sin(a), 140.0 - 63.5 * math.sin(a) - 63.5 * math.cos(a))
-    assert tuple(reg.map_pixel(0.0, 0.0)) == pytest.approx(corner, abs=0.7)
+    corner = (170.6 - 63.5 * math.cos(a) + 63.5 * math.sin(a), 139.3 - 63.5 * math.sin(a) - 63.5 * math.cos(a))
+    assert tuple(reg.map_pixel(0.0, 0.0)) == pytest.approx(corner, abs=0.3)
 
 
 # ----------------------------------------------------------------------------- the camera-model ground-point aid
