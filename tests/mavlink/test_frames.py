@@ -58,7 +58,7 @@ def test_frames_named_by_time_are_listed_in_time_order_with_their_paths(tmp_path
 
 def test_a_frame_name_that_is_not_a_time_says_how_to_name_frames(tmp_path):
     folder = _folder(tmp_path, ["cam_0001.png"])
-    with pytest.raises(ValueError, match=r"name frames like 12\.345\.png or add timestamps\.csv \(filename,t_s\)"):
+    with pytest.raises(ValueError, match=r"name frames like 12\.345\.png or add timestamps\.csv \(filename,t_s\)$"):
         list_frames(folder)
 
 
