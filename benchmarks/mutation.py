@@ -20,8 +20,12 @@ docs/mutation.md). Examples::
     nice -n 15 python benchmarks/mutation.py --modules sim/world/georef.py --budget-s 900
     nice -n 15 python benchmarks/mutation.py --budget-s 14400 --max-children 2 --out mutation.json
 
-Every run is deterministic for a given source tree (mutmut's mutants are enumerated, not
-sampled); the speed reported is mutants checked per second of wall time on this machine.
+Every run is deterministic for a given source tree: mutmut's mutants are enumerated; with
+``--sample N`` (for the modules too slow to check whole, e.g. ``navfuse/estimators``) N of them
+are drawn with ``random.Random(--sample-seed)`` and only those checked, the rest reported
+``not_checked`` (the score is then an estimate over a uniform sample). A budget cut is not a
+sample: mutmut checks the mutants with the fastest tests first. The speed reported is mutants
+checked per second of wall time on this machine.
 """
 
 from __future__ import annotations
@@ -46,7 +50,8 @@ MODULES: dict[str, list[str]] = {
     "navfuse/mavlink/frames.py": ["tests/mavlink/test_frames.py", "tests/mavlink/test_stream_command.py", "-k", "frame"],
     "sim/world/georef.py": ["tests/sim_world/test_sources.py", "tests/regression/test_frame_directions.py",
                             "tests/regression/test_georef_contract.py"],
-    "mgs2net/model/salad.py": ["tests/mgs2net/test_salad.py", "tests/regression/test_aggregation_and_evaluation.py"],
+    "mgs2net/model/salad.py": ["tests/mgs2net/test_salad.py", "tests/regression/test_aggregation_and_evaluation.py",
+                               "tests/regression/test_salad_contract.py"],
     "mgs2net/evaluate.py": ["tests/mgs2net/test_evaluate.py", "tests/regression/test_aggregation_and_evaluation.py"],
     "sim/camera": ["tests/sim_world/test_camera.py", "tests/sim_world/test_ortho_effects.py",
                    "tests/regression/test_frame_directions.py"],
@@ -93,12 +98,25 @@ def _setup_cfg(module: str, tests: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _run_mutmut(work: Path, budget_s: float, max_children: int, nice: int) -> dict:
+def _mutant_names(work: Path, module: str) -> list[str]:
+    """Every generated mutant of ``module`` (the keys of mutmut's ``.meta`` files), sorted."""
+    prefix = module if module.endswith(".py") else module.rstrip("/") + "/"
+    names = []
+    for meta_path in sorted((work / "mutants").rglob("*.py.meta")):
+        rel = meta_path.relative_to(work / "mutants").as_posix()[: -len(".meta")]
+        if rel == module or rel.startswith(prefix):
+            names += json.loads(meta_path.read_text())["exit_code_by_key"]
+    return sorted(names)
+
+
+def _run_mutmut(work: Path, budget_s: float, max_children: int, nice: int, names: list[str] | None = None,
+                log_name: str = "mutmut.log") -> dict:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the copy's mutants/ must win
     env.update(OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONDONTWRITEBYTECODE="1")
     cmd = ["nice", "-n", str(nice), sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)]
+    cmd += list(names or [])
     start = time.monotonic()
-    with open(work / "mutmut.log", "wb") as log:
+    with open(work / log_name, "wb") as log:
         proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         try:
             proc.wait(timeout=budget_s)
@@ -168,15 +186,39 @@ def _equivalent(mutated: str | None) -> str | None:
     return None
 
 
+def _sampled_run(work: Path, module: str, budget_s: float, max_children: int, nice: int, sample: int,
+                 seed: int) -> dict:
+    """A uniform random sample of ``sample`` mutants (``random.Random(seed)``): a first mutmut run
+    given a name no mutant has generates the mutants and collects which tests reach which
+    function (it then stops: nothing matches), the second checks only the sampled names."""
+    import random
+
+    start = time.monotonic()
+    probe = _run_mutmut(work, budget_s, max_children, nice, ["navfuse-no-such-mutant"], "mutmut_probe.log")
+    names = _mutant_names(work, module)
+    chosen = sorted(random.Random(seed).sample(names, min(sample, len(names))))
+    left = budget_s - (time.monotonic() - start)
+    run = _run_mutmut(work, left, max_children, nice, chosen) if chosen and left > 0 else \
+        {"finished": False, "returncode": None, "wall_s": 0.0}
+    run.update(sampled=len(chosen), sample_seed=seed, generation_wall_s=probe["wall_s"],
+               wall_s=round(time.monotonic() - start, 1))
+    return run
+
+
 def mutate_module(module: str, tests: list[str], budget_s: float, max_children: int, nice: int,
-                  show_diffs: int, keep: Path | None, reuse: Path | None = None) -> dict:
-    """Mutate ``module`` in a fresh copy of the tree (or only read the results kept in ``reuse``)."""
+                  show_diffs: int, keep: Path | None, reuse: Path | None = None, sample: int = 0,
+                  sample_seed: int = 0) -> dict:
+    """Mutate ``module`` in a fresh copy of the tree (or only read the results kept in ``reuse``);
+    with ``sample`` > 0 only that many mutants drawn at random (the rest stay ``not_checked``)."""
     work = reuse if reuse is not None else Path(tempfile.mkdtemp(prefix="navfuse-mutation-"))
     try:
         if reuse is None:
             _copy_tree(work)
             (work / "setup.cfg").write_text(_setup_cfg(module, tests))
-            run = _run_mutmut(work, budget_s, max_children, nice)
+            if sample > 0:
+                run = _sampled_run(work, module, budget_s, max_children, nice, sample, sample_seed)
+            else:
+                run = _run_mutmut(work, budget_s, max_children, nice)
         else:
             run = {"finished": None, "returncode": None, "wall_s": None, "reused": str(reuse)}
         rows = _results(work, module)
@@ -224,6 +266,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", type=Path, default=None, help="keep each module's mutmut folder under this folder")
     ap.add_argument("--reuse", type=Path, default=None,
                     help="only report the results kept in this folder (one module; from --keep or an interrupted run)")
+    ap.add_argument("--sample", type=int, default=0,
+                    help="check only this many mutants per module, drawn uniformly at random (0: all)")
+    ap.add_argument("--sample-seed", type=int, default=0, help="seed of --sample's draw (random.Random)")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = ap.parse_args(argv)
 
@@ -239,7 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "tool": f"mutmut {mutmut.__version__}", "machine": f"{platform.node()} ({os.cpu_count()} CPUs)",
         "python": platform.python_version(), "budget_s": args.budget_s, "max_children": args.max_children,
-        "seed": None, "deterministic": True, "modules": {}, "not_run": [],
+        "seed": args.sample_seed if args.sample else None, "sample": args.sample or None, "deterministic": True,
+        "modules": {}, "not_run": [],
     }
     for i, module in enumerate(modules):
         left = args.budget_s - (time.monotonic() - start)
@@ -249,7 +295,8 @@ def main(argv: list[str] | None = None) -> int:
             report["not_run"].append(module)
             continue
         report["modules"][module] = mutate_module(module, MODULES[module], budget, args.max_children, args.nice,
-                                                  args.show_diffs, args.keep, args.reuse)
+                                                  args.show_diffs, args.keep, args.reuse, args.sample,
+                                                  args.sample_seed)
     report["wall_s"] = round(time.monotonic() - start, 1)
     text = json.dumps(report, indent=2, ensure_ascii=False)
     print(text)
