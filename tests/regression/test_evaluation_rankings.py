@@ -1,0 +1,81 @@
+"""Per-query rankings of the retrieval evaluation and the CMC plot, against orders written down by hand.
+
+Found by mutation testing (``benchmarks/mutation.py --modules mgs2net/evaluate.py``):
+``rankings`` and ``evaluate_split(..., ranking_k=…)`` were reached by no test.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from .test_aggregation_and_evaluation import _MeanColour, _write
+
+
+def _item(name, cid):
+    from mgs2net.data.common import ViewItem
+
+    return ViewItem(Path(f"/data/{cid}/{name}.png"), cid, 0)
+
+
+def test_rankings_list_the_top_k_classes_best_first_with_ties_in_gallery_order():
+    """Gallery = the identity basis, so a query's similarities are its own entries.
+    q0 = (0.2, 0.9, 0.1, 0.9): g1 and g3 tie at 0.9 and keep gallery order (B, B), then A 0.2.
+    q1 = (0.5, 0.1, 0.7, 0.3): C 0.7, A 0.5, B 0.3, B 0.1 — k = 10 is cut to the 4 items."""
+    from mgs2net.evaluate import rankings
+
+    gallery = [_item("g0", "A"), _item("g1", "B"), _item("g2", "C"), _item("g3", "B")]
+    queries = [_item("q0", "A"), _item("q1", "B")]
+    q = torch.tensor([[0.2, 0.9, 0.1, 0.9], [0.5, 0.1, 0.7, 0.3]], dtype=torch.float64)
+    top3 = rankings(q, queries, torch.eye(4), gallery, k=3)
+    assert top3[0] == {"query": "/data/A/q0.png", "class_id": "A", "top_class_ids": ["B", "B", "A"],
+                       "top_similarities": [0.9, 0.9, 0.2]}
+    assert top3[1]["top_class_ids"] == ["C", "A", "B"] and top3[1]["top_similarities"] == [0.7, 0.5, 0.3]
+    all4 = rankings(q, queries, torch.eye(4), gallery, k=10)
+    assert all4[1]["top_class_ids"] == ["C", "A", "B", "B"] and all4[1]["top_similarities"] == [0.7, 0.5, 0.3, 0.1]
+    assert all4[1]["query"] == "/data/B/q1.png" and all4[1]["class_id"] == "B"
+
+
+def test_evaluate_split_rankings_follow_each_directions_own_queries_and_gallery(tmp_path):
+    """The colour buildings of test_aggregation_and_evaluation: B's pure-green drone view finds C's
+    green tile first (identical colour: cosine 1); C's green satellite query finds B's identical
+    green drone view first. Each direction ranks its own gallery (drone→satellite: 3 tiles;
+    satellite→drone: 4 drone views)."""
+    from mgs2net.data.university1652 import read_retrieval_split
+    from mgs2net.evaluate import evaluate_split
+
+    red, green, blue, green_red = (255, 0, 0), (0, 255, 0), (0, 0, 255), (60, 255, 0)
+    drone = {"A": [red], "B": [blue, green], "C": [green_red]}
+    satellite = {"A": red, "B": blue, "C": green}
+    for group in ("query_drone", "gallery_drone"):
+        for cid, colours in drone.items():
+            for j, rgb in enumerate(colours):
+                _write(tmp_path / group / cid / f"{j}.png", rgb)
+    for group in ("query_satellite", "gallery_satellite"):
+        for cid, rgb in satellite.items():
+            _write(tmp_path / group / cid / "0.png", rgb)
+    result = evaluate_split(_MeanColour(), read_retrieval_split(tmp_path), 16, None, ranking_k=5)
+    d2s = {(r["class_id"], Path(r["query"]).name): r for r in result["drone_to_satellite"]["rankings"]}
+    s2d = {r["class_id"]: r for r in result["satellite_to_drone"]["rankings"]}
+    assert len(d2s) == 4 and len(s2d) == 3
+    assert Path(d2s[("B", "1.png")]["query"]).parent.parent.name == "query_drone"
+    assert d2s[("B", "1.png")]["top_class_ids"][0] == "C"
+    assert d2s[("B", "1.png")]["top_similarities"][0] == pytest.approx(1.0, abs=1e-6)
+    assert all(len(r["top_class_ids"]) == 3 for r in d2s.values())  # k = 5 cut to the 3 tiles
+    assert s2d["C"]["top_class_ids"][0] == "B" and s2d["C"]["top_similarities"][0] == pytest.approx(1.0, abs=1e-6)
+    assert sorted(s2d["C"]["top_class_ids"]) == ["A", "B", "B", "C"]  # the 4 drone views
+    assert Path(s2d["A"]["query"]).parent.parent.name == "query_satellite"
+    assert d2s[("A", "0.png")]["top_class_ids"][0] == "A" and s2d["A"]["top_class_ids"][0] == "A"
+
+
+def test_cmc_plot_is_written_at_6_by_3_5_inches_and_120_dpi(tmp_path):
+    from PIL import Image
+
+    from mgs2net.evaluate import plot_cmc
+
+    results = {"run": {"drone_to_satellite": {"CMC": [0.5, 0.75, 1.0]}, "satellite_to_drone": {"CMC": [0.25, 0.5, 1.0]}}}
+    plot_cmc(results, tmp_path / "cmc.png", title="t")
+    with Image.open(tmp_path / "cmc.png") as img:
+        assert img.size == (720, 420)
