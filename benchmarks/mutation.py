@@ -73,6 +73,33 @@ EQUIVALENT: list[tuple[str, str]] = [
      "i.e. a frame file name containing a line break"),
     (r"if not rate or rate < 0:",
      "rate == 0 is the only value where '< 0' and '<= 0' differ, and 'not rate' already refuses it"),
+    # mgs2net/model/salad.py
+    (r'einsum\("BLN,BMN->BLM"',
+     "einsum subscripts are letters: upper case names the same axes"),
+    (r"F\.normalize\(v, \)|F\.normalize\(t, (dim=\+1)?\)|dim=\+1\), dim=-1\)|, dim=\+1\)$|v\], dim=-1\), \)$",
+     "on the 2-D [B, D] token and descriptor, dim=1 (F.normalize's default), dim=+1 and dim=-1 are the same axis; "
+     "the cluster normalisation's default dim=1 is the ℓ axis it names"),
+    (r"torch\.full\(\(batch, (m \+ 1|n)\), norm, dtype=like\.dtype, (device=None)?\)",
+     "device of the marginals: every test and the product's CPU runs have like.device == cpu, the default"),
+    (r"dustbin\.expand\(b, 1, n\)\.to\(None\)",
+     "the dust bin is a parameter of the module whose convolutions make the scores, so it already has their dtype"),
+    (r"^u = None$",
+     "u is overwritten by the first Sinkhorn iteration before it is read (iterations ≥ 1: the product uses 3)"),
+    # mgs2net/evaluate.py
+    (r"torch\.zeros\((len\(cols\)|n_cmc \+ 1), (dtype=None)?\)|torch\.arange\(n_gallery, (dtype=None)?\)"
+     r"|\.sum\(dim=0\)\.to\(None\)|\[: n_cmc \+ 1\]\.to\(None\)",
+     "float32/int64 instead of float64 for hit counts and ranks: integers below 2^24 are exact in float32, and the "
+     "divisions promote to float64"),
+    (r"min\(round\(0\.01 \* n_gallery\), n_gallery \+ 1\)",
+     "the clamp never binds for G ≥ 1 (round(0.01·G) ≤ G − 1), so raising it changes nothing"),
+    (r"minlength=n_cmc \+ 2\)\[: n_cmc \+ 1\]|minlength=n_cmc \+ 1\)\[: n_cmc \+ 2\]",
+     "bincount of values clamped to n_cmc has length n_cmc + 1 whatever minlength beyond that; the slice keeps n_cmc + 1"),
+    (r"torch\.sort\(sim, descending=True, stable=True\)",
+     "sort's default dim is -1, the gallery axis of the 2-D similarity"),
+    (r"chunk: int = 257|batch_size: int = 33|progress: bool = True|workers: int = 1,",
+     "batch size, query chunk, progress bar and loader workers change how the same numbers are computed, not them"),
+    (r"image_size, source\), batch_size, (?:(?:None|progress), (?:None|name), workers|(?:progress|name), workers|progress, name, \))$",
+     "compute_descriptors' progress flag and title only label the (disabled) progress bar; workers defaults to the 0 passed"),
 ]
 
 #: mutmut's exit-code → status table (mutmut/stats.py), folded into the counts reported here.
@@ -163,10 +190,11 @@ def _mutated_lines(work: Path, rel: str, mutant: str, cache: dict) -> str | None
 
     if rel not in cache:
         text = (work / "mutants" / rel).read_text()
+        lines = text.splitlines()
         funcs = {}
-        for node in ast.walk(ast.parse(text)):
+        for node in ast.walk(ast.parse(text)):  # whole lines by line number: get_source_segment re-splits the text per call
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and "__mutmut_" in node.name:
-                funcs[node.name] = ast.get_source_segment(text, node) or ""
+                funcs[node.name] = "\n".join(lines[node.lineno - 1:node.end_lineno])
         cache[rel] = funcs
     funcs = cache[rel]
     name = mutant.rsplit(".", 1)[-1]

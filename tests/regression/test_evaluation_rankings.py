@@ -56,7 +56,15 @@ def test_evaluate_split_rankings_follow_each_directions_own_queries_and_gallery(
     for group in ("query_satellite", "gallery_satellite"):
         for cid, rgb in satellite.items():
             _write(tmp_path / group / cid / "0.png", rgb)
-    result = evaluate_split(_MeanColour(), read_retrieval_split(tmp_path), 16, None, ranking_k=5)
+    split = read_retrieval_split(tmp_path)
+    plain = evaluate_split(_MeanColour(), split, 16, None)
+    assert all("CMC" not in plain[d] and "rankings" not in plain[d] for d in ("drone_to_satellite", "satellite_to_drone"))
+    result = evaluate_split(_MeanColour(), split, 16, None, cmc_up_to=4, ranking_k=5)
+    # CMC: R@1 first (3/4, 2/3, as in test_aggregation_and_evaluation), every true match found by the
+    # gallery's size (3 tiles; 4 drone views), cut to the gallery (3 entries for drone→satellite)
+    d2s_cmc, s2d_cmc = result["drone_to_satellite"]["CMC"], result["satellite_to_drone"]["CMC"]
+    assert len(d2s_cmc) == 3 and d2s_cmc[0] == pytest.approx(3 / 4) and d2s_cmc[2] == 1.0
+    assert len(s2d_cmc) == 4 and s2d_cmc[0] == pytest.approx(2 / 3) and s2d_cmc[3] == 1.0
     d2s = {(r["class_id"], Path(r["query"]).name): r for r in result["drone_to_satellite"]["rankings"]}
     s2d = {r["class_id"]: r for r in result["satellite_to_drone"]["rankings"]}
     assert len(d2s) == 4 and len(s2d) == 3
@@ -79,3 +87,45 @@ def test_cmc_plot_is_written_at_6_by_3_5_inches_and_120_dpi(tmp_path):
     plot_cmc(results, tmp_path / "cmc.png", title="t")
     with Image.open(tmp_path / "cmc.png") as img:
         assert img.size == (720, 420)
+
+
+# ----------------------------------------------------------------------------- retrieval_metrics details
+
+def test_recall_at_one_percent_is_the_cmc_at_index_round_of_1_percent_of_the_gallery():
+    """G = 200: index round(2.0) = 2, so a truth at 0-based rank 3 is not within it (R@1% = 0) and
+    one at rank 2 is; over these two queries R@1% = 1/2. G = 1: index round(0.01) = 0 and the only
+    item is the truth: R@1% = 1."""
+    from mgs2net.evaluate import retrieval_metrics
+
+    gallery = torch.eye(200)
+    scores = torch.linspace(1.0, 0.0, 200)
+    labels = torch.arange(200) + 1000
+    labels[3], labels[2] = 0, 1  # query 0's truth at rank 3, query 1's at rank 2
+    m = retrieval_metrics(torch.stack([scores, scores]), torch.tensor([0, 1]), gallery, labels, ks=(1,))
+    assert m["R@1%"] == 0.5 and m["R@1"] == 0.0
+    one = retrieval_metrics(torch.ones(1, 3), torch.tensor([7]), torch.ones(1, 3) / 3**0.5, torch.tensor([7]), ks=(1,))
+    assert (one["R@1"], one["R@1%"], one["AP"]) == (1.0, 1.0, 1.0)
+
+
+def test_ties_keep_gallery_order_so_a_late_truth_ranks_behind_every_equal_item():
+    """50 identical gallery descriptors, the truth at index 30: rank 30, so R@10 = 0 and, with one
+    true match, AP = (p_old + p)/2 = (0/30 + 1/31)/2 = 1/62 (the reference's trapezoid)."""
+    from mgs2net.evaluate import retrieval_metrics
+
+    gallery = torch.ones(50, 4) / 2.0
+    labels = torch.arange(50) + 100
+    labels[30] = 5
+    m = retrieval_metrics(torch.ones(1, 4) / 2.0, torch.tensor([5]), gallery, labels, ks=(1, 10), cmc_up_to=32)
+    assert m["R@10"] == 0.0 and m["AP"] == pytest.approx(1.0 / 62.0, abs=1e-12)
+    assert m["CMC"][29] == 0.0 and m["CMC"][30] == 1.0
+
+
+def test_cmc_accumulates_over_query_chunks():
+    """The three queries of test_evaluate's CMC case (first true match at ranks 0, 1, 0), one per
+    chunk: CMC = (2/3, 1, 1) as in a single pass."""
+    from mgs2net.evaluate import retrieval_metrics
+
+    gallery = torch.eye(3)
+    q = torch.tensor([[0.9, 0.5, 0.1], [0.5, 0.9, 0.1], [0.1, 0.5, 0.9]])
+    m = retrieval_metrics(q, torch.tensor([0, 0, 1]), gallery, torch.tensor([0, 2, 1]), ks=(1,), cmc_up_to=3, chunk=1)
+    assert m["CMC"] == pytest.approx([2 / 3, 1.0, 1.0])
