@@ -55,10 +55,16 @@ MODULES: dict[str, list[str]] = {
     "mgs2net/evaluate.py": ["tests/mgs2net/test_evaluate.py", "tests/regression/test_aggregation_and_evaluation.py",
                             "tests/regression/test_evaluation_rankings.py"],
     "sim/camera": ["tests/sim_world/test_camera.py", "tests/sim_world/test_ortho_effects.py",
-                   "tests/regression/test_frame_directions.py"],
+                   "tests/regression/test_frame_directions.py", "tests/regression/test_newer_directions.py"],
     "navfuse/aiding": ["tests/estimators/test_aiding.py", "tests/estimators/test_heading_floor.py",
-                       "tests/estimators_gtsam/test_factors.py", "tests/estimators_gtsam/test_gating.py"],
-    "navfuse/estimators": ["tests/estimators", "tests/estimators_gtsam", "tests/regression/test_earth_physics.py"],
+                       "tests/estimators/test_ground_point.py", "tests/estimators_gtsam/test_factors.py",
+                       "tests/estimators_gtsam/test_gating.py", "tests/regression/test_newer_directions.py",
+                       "-k", "not slow_30m_fix_bias and not wrong_roll_prior"],
+    # the flights of ten minutes and the JSBSim replay (30-140 s each here) are left out: every mutant runs its tests
+    "navfuse/estimators": ["tests/estimators/test_eskf.py", "tests/estimators/test_imu_noise.py",
+                           "tests/estimators_gtsam/test_factors.py", "tests/estimators_gtsam/test_tracking.py",
+                           "tests/regression/test_earth_physics.py",
+                           "-k", "not ten_minutes and not jsbsim_flight and not slow_30m_fix_bias"],
 }
 
 #: Survivors recognised as equivalent mutants: (regex on the mutated line, why no test can kill it).
