@@ -38,6 +38,17 @@ def test_rankings_list_the_top_k_classes_best_first_with_ties_in_gallery_order()
     assert all4[1]["query"] == "/data/B/q1.png" and all4[1]["class_id"] == "B"
 
 
+def test_rankings_keep_gallery_order_among_equal_items_of_different_classes_and_round_to_6_digits():
+    """40 identical gallery descriptors of 40 classes: the top 3 are the first 3 in gallery order;
+    the cosine 1/3 is reported as 0.333333."""
+    from mgs2net.evaluate import rankings
+
+    gallery = [_item(f"g{i}", f"c{i:02d}") for i in range(40)]
+    out = rankings(torch.ones(1, 9) / 3.0, [_item("q", "c07")], torch.ones(40, 9) / 9.0, gallery, k=3)
+    assert out[0]["top_class_ids"] == ["c00", "c01", "c02"]
+    assert out[0]["top_similarities"] == [0.333333] * 3
+
+
 def test_evaluate_split_rankings_follow_each_directions_own_queries_and_gallery(tmp_path):
     """The colour buildings of test_aggregation_and_evaluation: B's pure-green drone view finds C's
     green tile first (identical colour: cosine 1); C's green satellite query finds B's identical
