@@ -218,7 +218,7 @@ def test_ground_point_seen_north_of_the_prediction_pitches_the_estimate_up():
     north. By hand, a tilt δθ_e about east moves the centre ray's ground point by +200·δθ_e north,
     so S = 200²σθ² + σp² + R = 109.662 + 2 = 111.662 m², the pitch correction σθ²·200·y/S =
     0.017142 rad = 0.982° (up), the north position correction σp²·y/S = 0.0313 m.
-    Verified failing with the tilt columns of ``ground_point_jacobian`` negated (pitch −0.98°)."""
+    Verified failing with the attitude columns of ``ground_point_jacobian`` negated (pitch −0.98°)."""
     y = 200.0 * math.tan(math.radians(1.0))
     status, roll, pitch, yaw, p = _ground_point_update((y, 0.0), (0.0, 0.0, 1.0))
     assert status.fused
@@ -234,7 +234,7 @@ def test_ground_point_seen_east_of_the_prediction_rolls_the_estimate_left():
     """The truth is rolled −1° (left wing down): its nadir camera's down axis leans east, the
     centre ray meets the ground 3.491 m east. A roll δθ_n about north moves that ground point by
     −200·δθ_n east, so the roll correction is −0.982° (left wing down) and the east position
-    moves +0.0313 m. Verified failing with the tilt columns of the Jacobian negated."""
+    moves +0.0313 m. Verified failing with the attitude columns of the Jacobian negated."""
     y = 200.0 * math.tan(math.radians(1.0))
     status, roll, pitch, yaw, p = _ground_point_update((0.0, y), (0.0, 0.0, 1.0))
     assert status.fused
@@ -250,8 +250,8 @@ def test_ground_point_to_the_right_of_a_heading_error_turns_the_estimate_right()
     sin 95°) = (−3.486, 39.848) m; the estimate (heading north) predicts (0, 40). By hand, a yaw
     δψ moves the predicted point by −40·δψ north (and by nothing east to first order); with the
     tilt held (σ 1e-4°), S_nn = 40²σψ² + σp² + R = 14.185 m², the yaw correction σψ²·(−40)·y_n/S_nn
-    = +0.07487 rad = 4.29° (right, towards the truth). Verified failing with the yaw column of
-    ``ground_point_jacobian`` negated (the yaw turns left)."""
+    = +0.07487 rad = 4.29° (right, towards the truth). Verified failing with the attitude columns
+    of ``ground_point_jacobian`` negated (the yaw turns left)."""
     point = (40.0 * math.cos(math.radians(95.0)), 40.0 * math.sin(math.radians(95.0)))
     status, roll, pitch, yaw, _ = _ground_point_update(point, (0.2, 0.0, 1.0), sigma_tilt=math.radians(1e-4))
     assert status.fused
