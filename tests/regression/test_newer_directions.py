@@ -299,7 +299,7 @@ def test_campaign_summary_is_the_mean_and_worst_over_the_runs_of_each_point():
 
 def test_campaign_run_fails_above_the_threshold_or_without_a_finite_worst_error():
     """Threshold 20 m: a complete run with worst 19.9 m passes, 20.1 m fails, a NaN worst or a
-    flight that left the envelope fails."""
+    flight that left the envelope fails. Verified failing with `<` for `<=` in ``_status``."""
     from navfuse.campaign import CampaignSpec, _status
 
     spec = CampaignSpec(failure_threshold_m=20.0)
