@@ -60,6 +60,7 @@ MODULES: dict[str, list[str]] = {
     "navfuse/aiding": ["tests/estimators/test_aiding.py", "tests/estimators/test_heading_floor.py",
                        "tests/estimators/test_ground_point.py", "tests/estimators_gtsam/test_factors.py",
                        "tests/estimators_gtsam/test_gating.py", "tests/regression/test_newer_directions.py",
+                       "tests/regression/test_aiding_contract.py",
                        "-k", "not slow_30m_fix_bias and not wrong_roll_prior"],
     # the flights of ten minutes and the JSBSim replay (30-140 s each here) are left out: every mutant runs its tests
     "navfuse/estimators": ["tests/estimators/test_eskf.py", "tests/estimators/test_imu_noise.py",
