@@ -44,8 +44,8 @@ def test_the_token_part_is_relu_of_the_first_linear_then_the_second_normalised()
     fmap = torch.randn(1, 4, 2, 2, dtype=torch.float64)
     with torch.no_grad():
         out = model(fmap, cls)[0]
-        W1, b1 = model.token_features[0].weight, model.token_features[0].bias
-        W2, b2 = model.token_features[2].weight, model.token_features[2].bias
+        W1, b1 = model.token_features[0].weight.detach(), model.token_features[0].bias.detach()
+        W2, b2 = model.token_features[2].weight.detach(), model.token_features[2].bias.detach()
     hidden = [max(sum(float(W1[j, i]) * float(cls[0, i]) for i in range(4)) + float(b1[j]), 0.0) for j in range(5)]
     assert min(hidden) == 0.0 < max(hidden)  # the ReLU clips something on this input
     token = [sum(float(W2[k, j]) * hidden[j] for j in range(5)) + float(b2[k]) for k in range(3)]
