@@ -65,7 +65,7 @@ MODULES: dict[str, list[str]] = {
     # the flights of ten minutes and the JSBSim replay (30-140 s each here) are left out: every mutant runs its tests
     "navfuse/estimators": ["tests/estimators/test_eskf.py", "tests/estimators/test_imu_noise.py",
                            "tests/estimators_gtsam/test_factors.py", "tests/estimators_gtsam/test_tracking.py",
-                           "tests/regression/test_earth_physics.py",
+                           "tests/regression/test_earth_physics.py", "tests/regression/test_eskf_process_noise.py",
                            "-k", "not ten_minutes and not jsbsim_flight and not slow_30m_fix_bias"],
 }
 
