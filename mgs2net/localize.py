@@ -40,7 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from mgs2net.calibration import ConfidenceCalibration, raw_confidence
 from mgs2net.index import GalleryIndex
-from mgs2net.register import Registration, RegistrationConfig, RegistrationError, register, to_grey
+from mgs2net.register import QueryFeatures, Registration, RegistrationConfig, RegistrationError, register, to_grey
 from navfuse.records import CameraPose, Fix, FixProvenance, GeoOrigin
 
 
@@ -360,8 +360,14 @@ class FrameLocalizer:
             from mgs2net.data.common import resize_depth
 
             depth = resize_depth(np.ascontiguousarray(view_depth, dtype=np.float32), size)[None]
-        with torch.no_grad():
-            desc = self.model.describe(image, depth)
+        if isinstance(self.model, torch.nn.Module) and not self.model.training:
+            # already in eval mode: the forward pass alone (``describe`` switches the whole
+            # module tree to eval and back on every call)
+            with torch.inference_mode():
+                desc = self.model(image, depth).descriptor
+        else:
+            with torch.no_grad():
+                desc = self.model.describe(image, depth)
         return desc[0].numpy().astype(np.float32)
 
     def candidates(self, desc: np.ndarray, prior_ne, prior_sigma_m: float | None) -> tuple[str, np.ndarray, np.ndarray]:
@@ -436,6 +442,7 @@ class FrameLocalizer:
         view_win = GroundWindow.centred(self.geomap.window.origin, centre[0], centre[1], self.gallery.tile_size_m, self.gsd_m)
         view, valid, view_depth = rectify(rgb, depth_m, pose_est, view_win, -ground_h)
         ms["rectify"] = 1e3 * (time.perf_counter() - t0)
+        ms["rectify_cpu"] = 1e3 * (time.process_time() - cpu0)
         # the registered part: the central query_size_m square (at most the whole view: a gallery of
         # tiles smaller than query_size_m registers the whole tile-sized view)
         n_q = min(int(round(c.query_size_m / self.gsd_m)), view_win.width, view_win.height)
@@ -454,22 +461,28 @@ class FrameLocalizer:
             if covered < c.min_valid_fraction:
                 return LocalizeResult("outside_coverage", details=details)
         # --- describe + retrieve -------------------------------------------------------------
-        t1 = time.perf_counter()
+        t1, cpu1 = time.perf_counter(), time.process_time()
         try:
             desc = self.describe(view, view_depth)
         except (ValueError, RuntimeError) as err:
             return LocalizeResult("bad_input", details={**details, "error": f"descriptor: {err}"})
         ms["descriptor"] = 1e3 * (time.perf_counter() - t1)
-        t2 = time.perf_counter()
+        ms["descriptor_cpu"] = 1e3 * (time.process_time() - cpu1)
+        t2, cpu2 = time.perf_counter(), time.process_time()
         mode, sims, rows = self.candidates(desc, None if global_search else centre, prior_sigma)
         ms["search"] = 1e3 * (time.perf_counter() - t2)
+        ms["search_cpu"] = 1e3 * (time.process_time() - cpu2)
         details.update(search_mode=mode, candidates=[self.gallery.tile_ids[r] for r in rows], similarities=[float(s) for s in sims])
         if rows.size == 0:
             return LocalizeResult("no_candidate", search_mode=mode, descriptor=desc, details={**details, "ms": ms})
         # --- register: sweep every candidate, refine the best -------------------------------
-        t3 = time.perf_counter()
+        t3, cpu3 = time.perf_counter(), time.process_time()
         sweeps = []
         rc = self.registration
+        try:
+            qfeat = QueryFeatures(q_grey, q_valid, rc)
+        except RegistrationError as err:
+            return LocalizeResult("registration_failed", search_mode=mode, descriptor=desc, details={**details, "error": str(err), "ms": ms})
         for rank, row in enumerate(rows):
             crop = self._neighbourhood(row)
             if crop is None:
@@ -477,7 +490,7 @@ class FrameLocalizer:
             m_grey, m_valid, m_win = crop
             feats = self._map_features(m_win, m_grey.shape)
             try:
-                reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats, coarse_only=True)
+                reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats, coarse_only=True, query_features=qfeat)
             except RegistrationError:
                 continue
             sweeps.append((reg.sweep_peak, rank, row, m_win, crop, feats))
@@ -485,12 +498,13 @@ class FrameLocalizer:
         best = None
         for peak, rank, row, m_win, (m_grey, m_valid, _), feats in sweeps[: c.refine_k]:
             try:
-                reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats)
+                reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats, query_features=qfeat)
             except RegistrationError:
                 continue
             if best is None or reg.score > best[0].score:
                 best = (reg, rank, row, m_win)
         ms["registration"] = 1e3 * (time.perf_counter() - t3)
+        ms["registration_cpu"] = 1e3 * (time.process_time() - cpu3)
         details["sweep_peaks"] = {self.gallery.tile_ids[r]: float(p) for p, _, r, _, _, _ in sweeps}
         if best is None:
             return LocalizeResult("registration_failed", search_mode=mode, descriptor=desc, details={**details, "ms": ms})

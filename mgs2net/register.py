@@ -170,26 +170,75 @@ def _rotated_template(feat: np.ndarray, mask: np.ndarray, angle_rad: float):
     return (np.ascontiguousarray(rot[r0:r1, c0:c1]), np.ascontiguousarray(rmask[r0:r1, c0:c1].astype(np.float32)), T)
 
 
-def _sweep(map_feat, q_feat, q_mask, angles, map_valid=None):
-    """Best (score, angle, loc (col, row) of the template's top-left, T, corr map) over angles."""
+def _sweep(map_feat, templates, angles, map_valid=None):
+    """Best (score, angle, loc (col, row) of the template's top-left, T, corr map) over angles;
+    ``templates(angle)`` gives :func:`_rotated_template`'s result for the query at that angle."""
     import cv2
 
     best = None
     for a in angles:
-        got = _rotated_template(q_feat, q_mask, a)
+        got = templates(a)
         if got is None:
             continue
-        tpl, tmask, T = got
+        tpl, tmask2, T = got
         if tpl.shape[0] > map_feat.shape[0] or tpl.shape[1] > map_feat.shape[1]:
             continue
-        corr = cv2.matchTemplate(map_feat, tpl, cv2.TM_CCORR_NORMED, mask=np.repeat(tmask[..., None], 2, axis=2))
-        corr = np.nan_to_num(corr, nan=-1.0, posinf=-1.0, neginf=-1.0)
+        corr = cv2.matchTemplate(map_feat, tpl, cv2.TM_CCORR_NORMED, mask=tmask2)
+        corr[~np.isfinite(corr)] = -1.0
         if map_valid is not None:
             corr = np.where(map_valid[: corr.shape[0], : corr.shape[1]], corr, -1.0)
         _, peak, _, loc = cv2.minMaxLoc(corr)
         if best is None or peak > best[0]:
             best = (float(peak), float(a), loc, T, corr)
     return best
+
+
+class QueryFeatures:
+    """The query's eroded mask, its orientation fields per pyramid factor and its rotated
+    templates per (factor, angle), computed once and shared by every candidate a frame
+    is registered against (:func:`register`'s ``query_features``)."""
+
+    def __init__(self, query_grey: np.ndarray, query_mask: np.ndarray, config: "RegistrationConfig") -> None:
+        import cv2
+
+        q = np.asarray(query_grey, dtype=np.float32)
+        qm = np.asarray(query_mask, dtype=bool)
+        if q.ndim != 2 or qm.shape != q.shape:
+            raise RegistrationError(f"query {q.shape} / mask {qm.shape}: expected a 2-D grey image and a mask of its shape")
+        if not np.all(np.isfinite(q)):
+            raise RegistrationError("query image holds non-finite values")
+        if qm.mean() < config.min_valid_fraction:
+            raise RegistrationError(f"only {100 * qm.mean():.0f} % of the query is valid (< {100 * config.min_valid_fraction:.0f} %)")
+        self.grey = q
+        self.config = config
+        # erode the mask: the rectification border and JPEG block edges make false gradients
+        self.mask = cv2.erode(qm.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        self._levels: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._templates: dict[tuple[int, float], object] = {}
+        self._ecc_template: np.ndarray | None = None
+
+    def level(self, factor: int) -> tuple[np.ndarray, np.ndarray]:
+        """(orientation field, mask) at 1/``factor`` resolution."""
+        if factor not in self._levels:
+            self._levels[factor] = (orientation_field(_shrink(self.grey, factor), self.config.orientation_sigma_px),
+                                    _shrink(self.mask.astype(np.float32), factor) > 0.99)
+        return self._levels[factor]
+
+    def template(self, factor: int, angle_rad: float):
+        key = (int(factor), round(float(angle_rad), 12))
+        if key not in self._templates:
+            feat, mask = self.level(factor)
+            got = _rotated_template(feat, mask, angle_rad)
+            if got is not None:
+                tpl, tmask, T = got
+                got = (tpl, np.ascontiguousarray(np.repeat(tmask[..., None], 2, axis=2)), T)
+            self._templates[key] = got
+        return self._templates[key]
+
+    def ecc_template(self) -> np.ndarray:
+        if self._ecc_template is None:
+            self._ecc_template = _ecc_image(self.grey, self.config)
+        return self._ecc_template
 
 
 def _second_peak(corr: np.ndarray, loc, radius_px: float) -> float:
@@ -220,31 +269,31 @@ def _sweep_affine(T: np.ndarray, loc) -> np.ndarray:
 
 def register(query_grey: np.ndarray, query_mask: np.ndarray, map_grey: np.ndarray, gsd_m: float,
              config: RegistrationConfig = RegistrationConfig(), map_mask: np.ndarray | None = None,
-             map_features: dict | None = None, coarse_only: bool = False) -> Registration:
+             map_features: dict | None = None, coarse_only: bool = False,
+             query_features: QueryFeatures | None = None) -> Registration:
     """Register the query (grey [h, w], valid mask) inside the map window (grey [H, W]).
 
     Both north-up at ``gsd_m``; the query may lie anywhere in the map (the sweep searches
     the whole window). ``map_features``: the map window's orientation fields at the coarse
     and fine factors (``{factor: [H // factor, W // factor, 2]}``), when precomputed for a
     whole map (:meth:`mgs2net.localize.GeoMap.orientation`); ``coarse_only``: stop after the
-    coarse sweep (to rank candidates). Raises :class:`RegistrationError` for unusable inputs.
+    coarse sweep (to rank candidates); ``query_features``: the query's :class:`QueryFeatures`
+    when one frame is registered against several windows (the same results, computed
+    once). Raises :class:`RegistrationError` for unusable inputs.
     """
     import cv2
 
-    q = np.asarray(query_grey, dtype=np.float32)
+    if query_features is None or query_features.config != config:
+        query_features = QueryFeatures(query_grey, query_mask, config)
+    qf_ = query_features
+    q, qm = qf_.grey, qf_.mask
     m = np.asarray(map_grey, dtype=np.float32)
-    qm = np.asarray(query_mask, dtype=bool)
-    if q.ndim != 2 or m.ndim != 2 or qm.shape != q.shape:
-        raise RegistrationError(f"query {q.shape} / mask {qm.shape} / map {m.shape}: expected 2-D grey images and a mask of the query's shape")
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(m))):
+    if m.ndim != 2:
+        raise RegistrationError(f"map {m.shape}: expected a 2-D grey image")
+    if not np.all(np.isfinite(m)):
         raise RegistrationError("query or map image holds non-finite values")
-    if qm.mean() < config.min_valid_fraction:
-        raise RegistrationError(f"only {100 * qm.mean():.0f} % of the query is valid (< {100 * config.min_valid_fraction:.0f} %)")
     if q.shape[0] > m.shape[0] or q.shape[1] > m.shape[1]:
         raise RegistrationError(f"query {q.shape} is larger than the map window {m.shape}")
-    # erode the mask: the rectification border and JPEG block edges make false gradients
-    qm = cv2.erode(qm.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    mm = None if map_mask is None else cv2.erode(np.asarray(map_mask, np.uint8), np.ones((5, 5), np.uint8)) > 0
 
     fc, ff = config.coarse_factor, config.fine_factor
     sweep = np.radians(config.sweep_deg)
@@ -252,10 +301,8 @@ def register(query_grey: np.ndarray, query_mask: np.ndarray, map_grey: np.ndarra
     coarse_angles = np.radians(config.coarse_step_deg) * np.arange(-n_coarse, n_coarse + 1)
 
     # --- coarse sweep ------------------------------------------------------------------
-    qc = orientation_field(_shrink(q, fc), config.orientation_sigma_px)
-    qmc = _shrink(qm.astype(np.float32), fc) > 0.99
     mc = map_features[fc] if map_features and fc in map_features else orientation_field(_shrink(m, fc), config.orientation_sigma_px)
-    coarse = _sweep(mc, qc, qmc, coarse_angles)
+    coarse = _sweep(mc, lambda a: qf_.template(fc, a), coarse_angles)
     if coarse is None:
         raise RegistrationError("no rotation of the query fits inside the map window")
     c_peak, c_angle, c_loc, c_T, c_corr = coarse
@@ -266,9 +313,9 @@ def register(query_grey: np.ndarray, query_mask: np.ndarray, map_grey: np.ndarra
                             rotation_rad=float(np.arctan2(A[1, 0], A[0, 0])), scale=1.0,
                             cov_px=np.eye(2) * (fc**2 / 12.0 + (config.covariance_floor_m / gsd_m) ** 2), ecc_converged=False)
 
+    mm = None if map_mask is None else cv2.erode(np.asarray(map_mask, np.uint8), np.ones((5, 5), np.uint8)) > 0
     # --- fine sweep around the coarse peak ---------------------------------------------
-    qf = orientation_field(_shrink(q, ff), config.orientation_sigma_px)
-    qmf = _shrink(qm.astype(np.float32), ff) > 0.99
+    qf, _ = qf_.level(ff)
     mf_full = map_features[ff] if map_features and ff in map_features else orientation_field(_shrink(m, ff), config.orientation_sigma_px)
     fine_angles = c_angle + np.radians(config.fine_step_deg) * np.arange(
         -int(round(config.coarse_step_deg / config.fine_step_deg)), int(round(config.coarse_step_deg / config.fine_step_deg)) + 1)
@@ -282,7 +329,7 @@ def register(query_grey: np.ndarray, query_mask: np.ndarray, map_grey: np.ndarra
     r0 = int(max(0, np.floor(centre_m[1]) - pad))
     c1 = int(min(mf_full.shape[1], np.ceil(centre_m[0]) + pad + 1))
     r1 = int(min(mf_full.shape[0], np.ceil(centre_m[1]) + pad + 1))
-    fine = _sweep(mf_full[r0:r1, c0:c1], qf, qmf, fine_angles)
+    fine = _sweep(mf_full[r0:r1, c0:c1], lambda a: qf_.template(ff, a), fine_angles)
     score = c_peak
     if fine is not None:
         f_peak, f_angle, f_loc, f_T, _ = fine
@@ -295,7 +342,7 @@ def register(query_grey: np.ndarray, query_mask: np.ndarray, map_grey: np.ndarra
     cov_px = np.eye(2) * 0.25 * (ff**2)  # a fine-level pixel, uniform: without ECC
     ecc_ok = False
     if config.ecc:
-        got = _ecc(q, qm, m, mm, A, config, gsd_m)
+        got = _ecc(qf_.ecc_template(), qm, m, mm, A, config, gsd_m)
         if got is not None:
             A, score, cov_px = got
             ecc_ok = True
@@ -307,7 +354,7 @@ def register(query_grey: np.ndarray, query_mask: np.ndarray, map_grey: np.ndarra
                         rotation_rad=rotation, scale=scale, cov_px=cov_px, ecc_converged=ecc_ok)
 
 
-def _ecc(q, qm, m, mm, A0, config: RegistrationConfig, gsd_m: float):
+def _ecc(tpl, qm, m, mm, A0, config: RegistrationConfig, gsd_m: float):
     """ECC affine from ``A0`` (query → map); returns (A, ecc coefficient, 2×2 cov px²) or None.
 
     ECC warps its *input* onto its *template*: template = query, input = map, and the
@@ -315,7 +362,7 @@ def _ecc(q, qm, m, mm, A0, config: RegistrationConfig, gsd_m: float):
     query's footprint first (ECC's cost grows with the input image)."""
     import cv2
 
-    h, w = q.shape
+    h, w = tpl.shape
     corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float) @ A0.T
     pad = 8 + int(np.ceil(config.ecc_max_shift_m / gsd_m))
     c0 = int(max(0, np.floor(corners[:, 0].min()) - pad))
@@ -324,7 +371,6 @@ def _ecc(q, qm, m, mm, A0, config: RegistrationConfig, gsd_m: float):
     r1 = int(min(m.shape[0], np.ceil(corners[:, 1].max()) + pad + 1))
     if c1 - c0 < 16 or r1 - r0 < 16:
         return None
-    tpl = _ecc_image(q, config)
     inp = _ecc_image(m[r0:r1, c0:c1], config)
     inp_mask = np.ones(inp.shape, np.uint8) if mm is None else mm[r0:r1, c0:c1].astype(np.uint8)
     warp = A0.astype(np.float32).copy()
