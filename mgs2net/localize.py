@@ -220,7 +220,14 @@ class LocalizerConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     top_k: int = Field(10, ge=1)
-    refine_k: int = Field(2, ge=1, description="candidates (by sweep peak) that get the fine sweep + ECC")
+    refine_k: int = Field(1, ge=1, description="distinct places (by sweep peak) that get the fine sweep + ECC; the highest ECC "
+                                                "coefficient wins (on 80 validation frames, 60 % of legs searched globally, 2 "
+                                                "gave 5 wrong fixes where 1 gave 1: a wrong place can out-score the right one in ECC)")
+    decisive_sweep_peak: float | None = Field(
+        0.6, description="candidates are swept in descriptor order and the sweep stops at the first whose peak is at least "
+                          "this (and sharpness at least decisive_sweep_sharpness); None: every candidate is swept")
+    decisive_sweep_sharpness: float = Field(
+        0.1, description="see decisive_sweep_peak (0.6 / 0.1: no wrong match on the validation frames had a sweep sharper than 0.07)")
     prior_sigma_k: float = Field(3.0, gt=0.0, description="search radius = k·σ of the predicted ground point")
     min_search_radius_m: float = Field(60.0, ge=0.0, description="floor of the prior search radius")
     global_when_sigma_above_m: float = Field(500.0, gt=0.0, description="σ above this → global search")
@@ -477,7 +484,7 @@ class FrameLocalizer:
             return LocalizeResult("no_candidate", search_mode=mode, descriptor=desc, details={**details, "ms": ms})
         # --- register: sweep every candidate, refine the best -------------------------------
         t3, cpu3 = time.perf_counter(), time.process_time()
-        sweeps = []
+        sweeps, sweep_regs = [], {}
         rc = self.registration
         try:
             qfeat = QueryFeatures(q_grey, q_valid, rc)
@@ -493,10 +500,22 @@ class FrameLocalizer:
                 reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats, coarse_only=True, query_features=qfeat)
             except RegistrationError:
                 continue
-            sweeps.append((reg.sweep_peak, rank, row, m_win, crop, feats))
+            sweeps.append((reg.sweep_peak, rank, row, m_win, crop, feats, reg.sharpness))
+            sweep_regs[row] = reg
+            if (c.decisive_sweep_peak is not None and reg.sweep_peak >= c.decisive_sweep_peak
+                    and reg.sharpness >= c.decisive_sweep_sharpness):
+                break  # this candidate's evidence is decisive: the rest are not swept
         sweeps.sort(key=lambda x: -x[0])
-        best = None
-        for peak, rank, row, m_win, (m_grey, m_valid, _), feats in sweeps[: c.refine_k]:
+        best, refined = None, []
+        for peak, rank, row, m_win, (m_grey, m_valid, _), feats, _ in sweeps:
+            if len(refined) >= c.refine_k:
+                break
+            # overlapping neighbourhoods find the same place: refine each place once
+            qc0, qr0 = (n_q - 1) / 2.0, (n_q - 1) / 2.0
+            place = np.array(m_win.pixel_to_ne(*sweep_regs[row].map_pixel(qc0, qr0)), float)
+            if any(np.hypot(*(place - p)) < 2.0 * rc.coarse_factor * self.gsd_m for p in refined):
+                continue
+            refined.append(place)
             try:
                 reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats, query_features=qfeat)
             except RegistrationError:
@@ -505,7 +524,8 @@ class FrameLocalizer:
                 best = (reg, rank, row, m_win)
         ms["registration"] = 1e3 * (time.perf_counter() - t3)
         ms["registration_cpu"] = 1e3 * (time.process_time() - cpu3)
-        details["sweep_peaks"] = {self.gallery.tile_ids[r]: float(p) for p, _, r, _, _, _ in sweeps}
+        details["sweep_peaks"] = {self.gallery.tile_ids[r]: float(p) for p, _, r, _, _, _, _ in sweeps}
+        details["sweeps"] = [[int(k), float(p), float(sh)] for p, k, _, _, _, _, sh in sweeps]  # [descriptor rank, peak, sharpness]
         if best is None:
             return LocalizeResult("registration_failed", search_mode=mode, descriptor=desc, details={**details, "ms": ms})
         reg, rank, row, m_win = best
