@@ -158,6 +158,8 @@ def run_area(model, city, area, legs, args, cache, label: str, keep_views: int =
             if res is not None and res.cov_ne_m2 is not None and rec["truth_ground_ne_m"] is not None:
                 e = res.ground_ne_m - np.asarray(rec["truth_ground_ne_m"])
                 rec["nees"] = float(e @ np.linalg.solve(res.cov_ne_m2, e))
+                rec["normalised_error"] = np.linalg.solve(np.linalg.cholesky(res.cov_ne_m2), e).tolist()
+                rec["sigma_m"] = float(np.sqrt(np.trace(res.cov_ne_m2) / 2))
             if res is not None and res.descriptor is not None and rec["truth_ground_ne_m"] is not None:
                 rec.update(retrieval(localizer, res.descriptor, np.asarray(rec["truth_ground_ne_m"]),
                                      np.asarray(out.details["predicted_ground_ne_m"])))
@@ -264,6 +266,14 @@ def summarise(test, cal_records, args) -> dict:
                    heading_error_deg_p90=float(np.percentile(he, 90)), wrong_fixes=int((~ok).sum()),
                    ground_point_error_m_median_correct=float(np.median(ge[ok])) if ok.any() else None,
                    nees_median_correct=float(np.median([r["nees"] for r, c in zip(fx, ok) if c and "nees" in r])) if ok.any() else None)
+        z = np.array([r["normalised_error"] for r, c in zip(fx, ok) if c and r.get("normalised_error") is not None]).reshape(-1)
+        if z.size:
+            nees_c = np.array([r["nees"] for r, c in zip(fx, ok) if c and "nees" in r])
+            out["ground_point_covariance"] = {
+                "note": "right fixes: error whitened by the fix's covariance (unit spread when honest); NEES 2-dof median 1.39, 95 % <= 5.99",
+                "normalised_error_robust_sd": float(1.4826 * np.median(np.abs(z))), "normalised_error_sd": float(z.std()),
+                "nees_median": float(np.median(nees_c)), "nees_within_95_fraction": float(np.mean(nees_c <= 5.991)),
+                "sigma_m_median": float(np.median([r["sigma_m"] for r, c in zip(fx, ok) if c and r.get("sigma_m") is not None]))}
         if narrow:
             gn = np.array([r["truth_ground_error_m"] for r in narrow])
             out["narrow_prior"] = {"fixes": len(narrow), "ground_point_error_m_median": float(np.median(gn)),
@@ -271,29 +281,43 @@ def summarise(test, cal_records, args) -> dict:
                                    "wrong_fixes": int(np.sum(gn > args.correct_m))}
     # confidence: fitted on the validation area, scored on the test area
     cf = fixes(cal_records)
-    if cf and fx:
-        cal = ConfidenceCalibration.fit([r["margin_non_neighbour"] for r in cf], correct(cf))
-        cal2 = ConfidenceCalibration.fit([r["margin_top2"] for r in cf], correct(cf))
-        reg = RegistrationAwareCalibration.fit([r["margin_non_neighbour"] for r in cf], [r["registration_score"] for r in cf],
-                                               [r["registration_sharpness"] for r in cf], correct(cf))
+    yc = correct(cf) if cf else np.zeros(0, bool)
+    if cf and fx and 0 < yc.sum() < len(yc):
         y = correct(fx)
-        conf = cal([r["margin_non_neighbour"] for r in fx])
-        conf_top2 = cal2([r["margin_top2"] for r in fx])
-        conf_reg = np.array([reg.isotonic(float(reg.score(r["margin_non_neighbour"], r["registration_score"], r["registration_sharpness"]))) for r in fx])
-        rel = {"margin_non_neighbour": reliability(conf, y), "margin_top2": reliability(conf_top2, y),
-               "margin_and_registration": reliability(conf_reg, y)}
-        out["confidence_ece"] = rel["margin_non_neighbour"]["ece"]
-        out["confidence_ece_margin_top2"] = rel["margin_top2"]["ece"]
-        out["confidence_ece_with_registration"] = rel["margin_and_registration"]["ece"]
-        out["outlier_passed_fraction"] = float(np.mean((~y) & (conf > 0.5)))
-        out["outlier_passed_fraction_with_registration"] = float(np.mean((~y) & (conf_reg > 0.5)))
-        out["calibration"] = {"fitted_on": "validation area", "fixes": len(cf), "correct_fraction": float(correct(cf).mean()),
-                              "margin_only": cal.to_dict(), "with_registration": reg.to_dict()}
-        out["_reliability"] = rel
+        cal_nn = ConfidenceCalibration.fit([r["margin_non_neighbour"] for r in cf], yc)
+        cal2 = ConfidenceCalibration.fit([r["margin_top2"] for r in cf], yc)
+        reg = RegistrationAwareCalibration.fit([r["margin_top2"] for r in cf], [r["registration_score"] for r in cf],
+                                               [r["registration_sharpness"] for r in cf], yc, margin_kind="top2")
+        conf = {"margin_only": cal2([r["margin_top2"] for r in fx]),
+                "margin_non_neighbour": cal_nn([r["margin_non_neighbour"] for r in fx]),
+                "with_registration": reg.probability([r["margin_top2"] for r in fx], [r["registration_score"] for r in fx],
+                                                     [r["registration_sharpness"] for r in fx])}
+        rel = {k: reliability(np.asarray(v, float), y) for k, v in conf.items()}
+        passed = {k: float(np.mean((~y) & (np.asarray(v) > 0.5))) for k, v in conf.items()}
+        # the default: the one that meets both targets (ECE <= 0.05, outliers passed <= 0.02); else the lower sum
+        meets = {k: rel[k]["ece"] <= 0.05 and passed[k] <= 0.02 for k in ("margin_only", "with_registration")}
+        if meets["with_registration"] != meets["margin_only"]:
+            default = "with_registration" if meets["with_registration"] else "margin_only"
+        else:
+            default = min(("with_registration", "margin_only"), key=lambda k: rel[k]["ece"] + passed[k])
+        out["confidence_calibration_default"] = default
+        out["confidence_ece"] = rel[default]["ece"]
+        out["outlier_passed_fraction"] = passed[default]
+        for k in conf:
+            out[f"confidence_ece_{k}"] = rel[k]["ece"]
+            out[f"outlier_passed_fraction_{k}"] = passed[k]
+            out[f"confidence_brier_{k}"] = rel[k]["brier"]
+        out["calibration"] = {"fitted_on": "validation area", "fixes": len(cf), "wrong_fixes": int((~yc).sum()),
+                              "correct_fraction": float(yc.mean()), "margin_only_top2": cal2.to_dict(),
+                              "margin_only_non_neighbour": cal_nn.to_dict(), "with_registration": reg.to_dict()}
+        out["_fix_calibration"] = (cal2, reg, default, len(cf), int((~yc).sum()))
+        out["_reliability"] = {{"margin_only": "margin only (top-1 - top-2)", "margin_non_neighbour": "margin vs best non-neighbour",
+                                "with_registration": "margin + registration"}[k]: v for k, v in rel.items()}
     else:
         out["confidence_ece"] = None
         out["outlier_passed_fraction"] = None
         out["calibration"] = {"fitted_on": "validation area", "fixes": len(cf), "note": "needs right and wrong fixes to fit"}
+    cf = cf or []
     # separation (AUC) of right/wrong by each margin: fixes (ground point) and global retrieval (lenient top-1)
     sep = {}
     allrec = [r for r in test + cal_records if r.get("margin_non_neighbour") is not None]
@@ -302,12 +326,15 @@ def summarise(test, cal_records, args) -> dict:
     out["separation_auc"] = sep
     del allrec
     stage = {}
-    for key in ("rectify", "descriptor", "search", "registration", "total", "total_cpu"):
+    for key in ("rectify", "descriptor", "search", "registration", "total", "rectify_cpu", "descriptor_cpu", "search_cpu",
+                "registration_cpu", "total_cpu"):
         v = [r["ms"][key] for r in test if key in r["ms"]]
         if v:
             stage[key] = {"median": float(np.median(v)), "mean": float(np.mean(v))}
-    out["ms_per_fix"] = stage.get("total", {}).get("median")
+    out["ms_per_fix"] = stage.get("total_cpu", {}).get("median")  # CPU time: what the fix costs, less sensitive to other load
+    out["ms_per_fix_wall"] = stage.get("total", {}).get("median")
     out["ms_per_fix_cpu"] = stage.get("total_cpu", {}).get("median")
+    out["ms_per_fix_cpu_mean"] = stage.get("total_cpu", {}).get("mean")
     out["render_cpu_ms_per_frame_in_flight"] = float(np.mean([r["render_cpu_ms"] for r in test]))
     out["ms_per_fix_stages"] = stage
     out["render_ms_per_frame_in_flight"] = float(np.mean([r["render_ms"] for r in test]))
@@ -402,7 +429,18 @@ def main() -> None:
     parser.add_argument("--calibration-frames", type=int, default=200, help="validation-area frames for the calibration")
     parser.add_argument("--frames-per-flight", type=int, default=10)
     parser.add_argument("--wide-prior-fraction", type=float, default=0.2)
-    parser.add_argument("--global-fraction", type=float, default=0.0, help="legs searched over the whole gallery (lost)")
+    parser.add_argument("--global-fraction", type=float, default=0.2, help="test legs searched over the whole gallery (lost)")
+    parser.add_argument("--calibration-wide-fraction", type=float, default=0.3, help="validation legs with a 100 m prior")
+    parser.add_argument("--calibration-global-fraction", type=float, default=0.5,
+                        help="validation legs searched over the whole gallery: where wrong matches happen to calibrate on")
+    parser.add_argument("--stage", choices=("all", "validation", "test"), default="all",
+                        help="validation / test: run only that area's frames and write them with --records (no summary)")
+    parser.add_argument("--part", default="0/1", help="K/N: only every N-th leg from the K-th (parallel processes; merge "
+                                                      "their --records with --validation-records / --test-records A,B,...)")
+    parser.add_argument("--records", default=None, help="write the per-frame records (JSON) here")
+    parser.add_argument("--validation-records", default=None, help="read the validation frames' records (files, comma-separated) instead of running them")
+    parser.add_argument("--test-records", default=None, help="read the test frames' records (files, comma-separated) instead of running them")
+    parser.add_argument("--save-calibration", default=None, help="write the fitted FixCalibration (JSON) here")
     parser.add_argument("--correct-m", type=float, default=10.0, help="a fix is right when its ground point is this close")
     parser.add_argument("--area-m", type=float, default=800.0)
     parser.add_argument("--tile-px", type=int, default=256)
@@ -424,7 +462,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     from sim.world.sources import make_source
 
-    t_start = time.perf_counter()
+    t_start, load_start = time.perf_counter(), list(os.getloadavg())
     model, model_info = load_model(args.model)
     if args.only_index:
         dim = args.index_dim or int(model.config.descriptor_dim)
@@ -438,16 +476,52 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     test_area = area_config(TEST_BEARING_DEG, args.area_m, args.tile_px)
     val_area = area_config(VAL_BEARING_DEG, args.area_m, args.tile_px)
-    cal_legs = flights(np.random.default_rng([args.seed, 1]), val_area, args.calibration_frames, args.frames_per_flight, args.wide_prior_fraction, args.global_fraction)
+    cal_legs = flights(np.random.default_rng([args.seed, 1]), val_area, args.calibration_frames, args.frames_per_flight,
+                       args.calibration_wide_fraction, args.calibration_global_fraction)
     test_legs = flights(rng, test_area, args.frames, args.frames_per_flight, args.wide_prior_fraction, args.global_fraction)
-    cal_records = run_area(model, city, val_area, cal_legs, args, args.cache, "validation")[0] if args.calibration_frames else []
-    test_records, gallery, geomap, localizer, views = run_area(model, city, test_area, test_legs, args, args.cache, "test", args.views)
+    k_part, n_parts = (int(v) for v in args.part.split("/"))
+    if not 0 <= k_part < n_parts:
+        parser.error(f"--part {args.part}: expected K/N with 0 <= K < N")
+    cal_legs, test_legs = cal_legs[k_part::n_parts], test_legs[k_part::n_parts]
+    cal_records, test_records, views, localizer, gallery = [], [], [], None, None
+    if args.validation_records:
+        cal_records = [r for path in args.validation_records.split(",") for r in json.loads(open(path).read())["validation"]]
+    elif args.stage in ("all", "validation") and args.calibration_frames:
+        cal_records = run_area(model, city, val_area, cal_legs, args, args.cache, "validation")[0]
+    if args.test_records:
+        test_records = [r for path in args.test_records.split(",") for r in json.loads(open(path).read())["test"]]
+    elif args.stage in ("all", "test"):
+        test_records, gallery, geomap, localizer, views = run_area(model, city, test_area, test_legs, args, args.cache, "test", args.views)
+    if args.records:
+        _emit({"validation": cal_records, "test": test_records}, args.records, quiet=True)
+    if args.stage != "all" and not (args.validation_records or args.test_records):
+        if args.figures and views:
+            figures(args.figures, None, views, localizer, args.cache, model)
+        return
+    if gallery is None:
+        from mgs2net.localize import FrameLocalizer, build_area_gallery
+
+        gallery, geomap = build_area_gallery(model, city, test_area, args.cache, map_margin_m=260.0)
+        localizer = FrameLocalizer(model, gallery, geomap)
     result = {"benchmark": "cvgl_fixes", "seed": args.seed, "world_seed": args.world_seed, **model_info,
               "test_area_ne_m": [test_area.north_min_m, test_area.north_max_m, test_area.east_min_m, test_area.east_max_m],
               "validation_area_ne_m": [val_area.north_min_m, val_area.north_max_m, val_area.east_min_m, val_area.east_max_m],
               "gallery_tiles": len(gallery), "gallery_gsd_m": gallery.gsd_m, "frames_requested": args.frames,
-              "calibration_frames": args.calibration_frames, "correct_m": args.correct_m}
+              "calibration_frames": len(cal_records), "correct_m": args.correct_m,
+              "test_legs": {"wide_prior_fraction": args.wide_prior_fraction, "global_fraction": args.global_fraction},
+              "validation_legs": {"wide_prior_fraction": args.calibration_wide_fraction, "global_fraction": args.calibration_global_fraction}}
     result.update(summarise(test_records, cal_records, args))
+    fitted = result.pop("_fix_calibration", None)
+    if args.save_calibration and fitted is not None:
+        from mgs2net.calibration import FixCalibration
+        from mgs2net.index import model_fingerprint
+
+        cal2, reg, default, n_fit, n_wrong = fitted
+        metrics = {k: result[k] for k in result if k.startswith(("confidence_ece", "outlier_passed_fraction"))}
+        FixCalibration(cal2, reg, default, "top2", model_fingerprint(model),
+                       f"benchmarks/cvgl_fixes.py validation area, world seed {args.world_seed}, seed {args.seed}: "
+                       f"{n_fit} fixes ({n_wrong} wrong, > {args.correct_m} m)", metrics).save(args.save_calibration)
+        result["saved_calibration"] = args.save_calibration
     rel = result.pop("_reliability", None)
     if args.index_tiles:
         dim = args.index_dim or int(model.config.descriptor_dim)
@@ -457,14 +531,23 @@ def main() -> None:
     if args.figures:
         result["figures"] = figures(args.figures, rel, views, localizer, args.cache, model)
     result["machine"] = {"cpus": os.cpu_count(), "torch_threads": args.threads, "platform": platform.platform(),
-                         "load_average_end": list(os.getloadavg())}
+                         "load_average_start": load_start, "load_average_end": list(os.getloadavg())}
     result["wall_s"] = time.perf_counter() - t_start
     _emit(result, args.out)
 
 
-def _emit(result: dict, out: str | None) -> None:
-    text = json.dumps(result, indent=2, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o))
-    print(text)
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.bool_, np.integer, np.floating)):
+        return o.item()
+    return str(o)
+
+
+def _emit(result: dict, out: str | None, quiet: bool = False) -> None:
+    text = json.dumps(result, indent=None if quiet else 2, default=_json_default)
+    if not quiet:
+        print(text)
     if out:
         os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
         with open(out, "w") as f:

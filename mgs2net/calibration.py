@@ -110,6 +110,156 @@ class ConfidenceCalibration:
         return cls.from_dict(data, str(path))
 
 
+@dataclass(frozen=True)
+class RegistrationAwareCalibration:
+    """P(fix correct) from the descriptor margin *and* the registration: a linear score
+    ``z = w·(margin, registration score, sharpness) + b`` (logistic regression, the margin's
+    weight held ≥ 0 so the confidence stays monotone in the margin) mapped to a
+    probability by an isotonic :class:`ConfidenceCalibration` of z. ``margin``: which
+    descriptor margin it was fitted on (``"top2"``: top-1 − top-2, ``"non_neighbour"``:
+    top-1 − best tile that is not a neighbour)."""
+
+    weights: tuple[float, float, float]
+    bias: float
+    isotonic: ConfidenceCalibration
+    margin: str = "top2"
+
+    @staticmethod
+    def features(margin, registration_score, sharpness) -> np.ndarray:
+        return np.stack(np.broadcast_arrays(np.asarray(margin, float), np.asarray(registration_score, float),
+                                            np.asarray(sharpness, float)), axis=-1)
+
+    @classmethod
+    def fit(cls, margin, registration_score, sharpness, correct, l2: float = 1e-3,
+            margin_kind: str = "top2") -> "RegistrationAwareCalibration":
+        from scipy.optimize import minimize
+
+        X = cls.features(margin, registration_score, sharpness).reshape(-1, 3)
+        y = np.asarray(correct, float).ravel()
+        _check(X[:, 0], y)
+        if not np.all(np.isfinite(X)):
+            raise ValueError(f"{int((~np.isfinite(X)).any(axis=1).sum())} samples have non-finite features")
+        mu, sd = X.mean(axis=0), X.std(axis=0) + 1e-9
+        Z = (X - mu) / sd
+
+        def loss(p):
+            s = Z @ p[:3] + p[3]
+            return float(np.mean(np.logaddexp(0.0, s) - y * s) + l2 * np.sum(p[:3] ** 2))
+
+        res = minimize(loss, np.zeros(4), method="L-BFGS-B", bounds=[(0, None), (None, None), (None, None), (None, None)])
+        w = res.x[:3] / sd
+        b = float(res.x[3] - np.sum(res.x[:3] * mu / sd))
+        z = X @ w + b
+        return cls(tuple(float(v) for v in w), b, ConfidenceCalibration.fit(z, y), margin_kind)
+
+    def score(self, margin, registration_score, sharpness):
+        return self.features(margin, registration_score, sharpness) @ np.asarray(self.weights) + self.bias
+
+    def probability(self, margin, registration_score, sharpness):
+        """P(fix correct) for arrays (or scalars) of the three features."""
+        return self.isotonic(self.score(margin, registration_score, sharpness))
+
+    def __call__(self, margin, registration):
+        """P(fix correct) of one fix: its margin and its :class:`~mgs2net.register.Registration`."""
+        return float(self.probability(margin, registration.score, registration.sharpness))
+
+    def to_dict(self) -> dict:
+        return {"kind": "logistic_isotonic_margin_registration", "weights": list(self.weights), "bias": self.bias,
+                "features": [f"margin_{self.margin}", "registration_score", "registration_sharpness"], "margin": self.margin,
+                "isotonic": self.isotonic.to_dict()}
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "calibration") -> "RegistrationAwareCalibration":
+        try:
+            if data.get("kind") != "logistic_isotonic_margin_registration":
+                raise ValueError(f"kind {data.get('kind')!r}")
+            margin = str(data.get("margin", str(data.get("features", ["margin_non_neighbour"])[0]).removeprefix("margin_")))
+            if margin not in MARGIN_KINDS:
+                raise ValueError(f"margin {margin!r} is not one of {MARGIN_KINDS}")
+            weights = tuple(map(float, data["weights"]))
+            if len(weights) != 3 or not np.all(np.isfinite(weights)) or not np.isfinite(float(data["bias"])):
+                raise ValueError(f"weights {data['weights']!r} / bias {data['bias']!r}: three finite weights and a finite bias")
+            return cls(weights, float(data["bias"]), ConfidenceCalibration.from_dict(data["isotonic"], source), margin)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{source}: not a registration-aware confidence calibration ({err})") from err
+
+
+MARGIN_KINDS = ("top2", "non_neighbour")
+CALIBRATION_KINDS = ("margin_only", "with_registration")
+
+
+@dataclass(frozen=True)
+class FixCalibration:
+    """The CVGL fix source's confidence calibrations, fitted together on a validation
+    area and saved as one JSON file: ``margin_only`` (isotonic on the descriptor margin
+    ``margin``) and optionally ``with_registration``; ``default`` names the one the fix
+    source uses, chosen by measurement (``benchmarks/cvgl_fixes.py``). ``model_hash``:
+    the fingerprint of the model whose margins it was fitted on (another model's
+    margins mean something else: refused by the fix source). ``fitted_on``: a
+    description of the data, ``metrics``: what was measured when it was chosen."""
+
+    margin_only: ConfidenceCalibration
+    with_registration: RegistrationAwareCalibration | None
+    default: str
+    margin: str
+    model_hash: str | None = None
+    fitted_on: str = ""
+    metrics: dict | None = None
+
+    def __post_init__(self) -> None:
+        if self.default not in CALIBRATION_KINDS:
+            raise ValueError(f"default calibration {self.default!r} is not one of {CALIBRATION_KINDS}")
+        if self.default == "with_registration" and self.with_registration is None:
+            raise ValueError("default 'with_registration' but no registration-aware calibration is given")
+        if self.margin not in MARGIN_KINDS:
+            raise ValueError(f"margin {self.margin!r} is not one of {MARGIN_KINDS}")
+        if self.with_registration is not None and self.with_registration.margin != self.margin:
+            raise ValueError(f"the registration-aware calibration uses margin {self.with_registration.margin!r}, "
+                             f"the margin-only one {self.margin!r}")
+
+    def to_dict(self) -> dict:
+        return {"kind": "cvgl_fix_confidence_calibrations", "default": self.default, "margin": self.margin,
+                "model_hash": self.model_hash, "fitted_on": self.fitted_on, "metrics": self.metrics or {},
+                "margin_only": self.margin_only.to_dict(),
+                "with_registration": None if self.with_registration is None else self.with_registration.to_dict()}
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "calibration") -> "FixCalibration":
+        try:
+            if data.get("kind") != "cvgl_fix_confidence_calibrations":
+                raise ValueError(f"kind {data.get('kind')!r}")
+            reg = data.get("with_registration")
+            return cls(ConfidenceCalibration.from_dict(data["margin_only"], source),
+                       None if reg is None else RegistrationAwareCalibration.from_dict(reg, source),
+                       str(data["default"]), str(data["margin"]), data.get("model_hash"), str(data.get("fitted_on", "")),
+                       data.get("metrics"))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{source}: not a CVGL fix calibration ({err})") from err
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=1))
+        return path
+
+
+def load_confidence_calibration(path: str | Path):
+    """A saved calibration of any kind: :class:`ConfidenceCalibration` (margin-only),
+    :class:`RegistrationAwareCalibration` or :class:`FixCalibration` (both, with the
+    default), by the file's ``kind``; a clear error naming the file otherwise."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: cannot read a confidence calibration ({err})") from err
+    kind = data.get("kind") if isinstance(data, dict) else None
+    readers = {"isotonic_margin_to_p_correct": ConfidenceCalibration, "logistic_isotonic_margin_registration": RegistrationAwareCalibration,
+               "cvgl_fix_confidence_calibrations": FixCalibration}
+    if kind not in readers:
+        raise ValueError(f"{path}: kind {kind!r} is not a confidence calibration ({', '.join(readers)})")
+    return readers[kind].from_dict(data, str(path))
+
+
 def reliability(confidence, correct, bins: int = 10) -> dict:
     """Calibration of ``confidence`` against 0/1 ``correct``: equal-width bins on [0, 1]
     with count, mean confidence and accuracy; ECE and Brier score."""

@@ -38,7 +38,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from mgs2net.calibration import ConfidenceCalibration, raw_confidence
+from mgs2net.calibration import ConfidenceCalibration, RegistrationAwareCalibration, raw_confidence  # noqa: F401 (re-exported)
 from mgs2net.index import GalleryIndex
 from mgs2net.register import QueryFeatures, Registration, RegistrationConfig, RegistrationError, register, to_grey
 from navfuse.records import CameraPose, Fix, FixProvenance, GeoOrigin
@@ -401,11 +401,16 @@ class FrameLocalizer:
         best_far = float(sims[0][ids[0] >= 0][far][0]) if far.any() else -1.0
         return {"margin_non_neighbour": float(sim - best_far), "margin_top2": float(sim - second_sim), "best_non_neighbour_similarity": best_far}
 
-    def confidence(self, margin: float, registration: Registration | None) -> tuple[float, float]:
-        """(confidence used, margin-only confidence)."""
+    def confidence(self, margin: float, registration: Registration | None, margins: dict | None = None) -> tuple[float, float]:
+        """(confidence used, margin-only confidence). ``margin``: the configured margin
+        (``LocalizerConfig.confidence_margin``); ``margins``: every margin of the fix
+        (:meth:`margins`), from which the registration-aware calibration takes the one it
+        was fitted on."""
         margin_only = float(self.calibration(margin)) if self.calibration is not None else float(raw_confidence(margin, self.config.margin_ref))
         if self.registration_calibration is not None and registration is not None:
-            return float(self.registration_calibration(margin, registration)), margin_only
+            kind = getattr(self.registration_calibration, "margin", None)
+            m = margins["margin_" + kind] if margins and kind and ("margin_" + kind) in margins else margin
+            return float(self.registration_calibration(m, registration)), margin_only
         return margin_only, margin_only
 
     # -- the whole frame --------------------------------------------------------------------
@@ -539,7 +544,7 @@ class FrameLocalizer:
         cov_ne = g2 * np.array([[cov_px[1, 1], -cov_px[0, 1]], [-cov_px[1, 0], cov_px[0, 0]]]) + c.map_sigma_m**2 * np.eye(2)
         second_sim = float(sims[1]) if sims.size > 1 else -1.0
         m = self.margins(desc, int(row), float(sims[rank]), second_sim if rank == 0 else float(sims[0]))
-        confidence, margin_conf = self.confidence(m["margin_" + c.confidence_margin], reg)
+        confidence, margin_conf = self.confidence(m["margin_" + c.confidence_margin], reg, m)
         # pseudo-position: the estimate's camera moved by the ground point's correction
         shift = ground - centre
         drone = pose_est.p_ned[:2] + shift
@@ -649,59 +654,3 @@ def build_area_gallery(model, source, gallery_config, cache_dir: str | Path, map
         cache.mkdir(parents=True, exist_ok=True)
         geomap.save(map_path)
     return gallery, geomap
-
-
-@dataclass(frozen=True)
-class RegistrationAwareCalibration:
-    """P(fix correct) from the descriptor margin *and* the registration: a linear score
-    ``z = w·(margin, registration score, sharpness) + b`` (logistic regression, the margin's
-    weight held ≥ 0 so the confidence stays monotone in the margin) mapped to a
-    probability by an isotonic :class:`~mgs2net.calibration.ConfidenceCalibration` of z."""
-
-    weights: tuple[float, float, float]
-    bias: float
-    isotonic: ConfidenceCalibration
-
-    @staticmethod
-    def features(margin, registration_score, sharpness) -> np.ndarray:
-        return np.stack(np.broadcast_arrays(np.asarray(margin, float), np.asarray(registration_score, float),
-                                            np.asarray(sharpness, float)), axis=-1)
-
-    @classmethod
-    def fit(cls, margin, registration_score, sharpness, correct, l2: float = 1e-3) -> "RegistrationAwareCalibration":
-        from scipy.optimize import minimize
-
-        X = cls.features(margin, registration_score, sharpness).reshape(-1, 3)
-        y = np.asarray(correct, float).ravel()
-        mu, sd = X.mean(axis=0), X.std(axis=0) + 1e-9
-        Z = (X - mu) / sd
-
-        def loss(p):
-            s = Z @ p[:3] + p[3]
-            return float(np.mean(np.logaddexp(0.0, s) - y * s) + l2 * np.sum(p[:3] ** 2))
-
-        res = minimize(loss, np.zeros(4), method="L-BFGS-B", bounds=[(0, None), (None, None), (None, None), (None, None)])
-        w = res.x[:3] / sd
-        b = float(res.x[3] - np.sum(res.x[:3] * mu / sd))
-        z = X @ w + b
-        return cls(tuple(float(v) for v in w), b, ConfidenceCalibration.fit(z, y))
-
-    def score(self, margin, registration_score, sharpness):
-        return self.features(margin, registration_score, sharpness) @ np.asarray(self.weights) + self.bias
-
-    def __call__(self, margin, registration: Registration):
-        return self.isotonic(float(self.score(margin, registration.score, registration.sharpness)))
-
-    def to_dict(self) -> dict:
-        return {"kind": "logistic_isotonic_margin_registration", "weights": list(self.weights), "bias": self.bias,
-                "features": ["margin_non_neighbour", "registration_score", "registration_sharpness"],
-                "isotonic": self.isotonic.to_dict()}
-
-    @classmethod
-    def from_dict(cls, data: dict, source: str = "calibration") -> "RegistrationAwareCalibration":
-        try:
-            if data.get("kind") != "logistic_isotonic_margin_registration":
-                raise ValueError(f"kind {data.get('kind')!r}")
-            return cls(tuple(map(float, data["weights"])), float(data["bias"]), ConfidenceCalibration.from_dict(data["isotonic"], source))
-        except (KeyError, TypeError, ValueError) as err:
-            raise ValueError(f"{source}: not a registration-aware confidence calibration ({err})") from err

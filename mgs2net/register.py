@@ -62,7 +62,10 @@ class RegistrationConfig(BaseModel):
     ecc_max_scale_change: float = Field(0.05, gt=0.0, lt=0.5, description="ECC's scale must stay within 1 ± this, else the sweep stands")
     ecc_max_shift_m: float = Field(4.0, gt=0.0, description="ECC moves the sweep's centre at most this far, else the sweep stands")
     min_valid_fraction: float = Field(0.25, gt=0.0, le=1.0)
-    covariance_floor_m: float = Field(1.0, ge=0.0, description="1σ added in quadrature to the registration covariance")
+    covariance_floor_m: float = Field(
+        0.55, ge=0.0, description="1σ added in quadrature to the registration covariance: what the ECC fit does not see "
+                                  "(facades, relief, the captures' differences). 0.55 m gives the right fixes of 80 "
+                                  "validation-area frames normalised errors of robust SD 0.98 (1 m: 0.56)")
     correlation_area_px: float = Field(
         50.0, gt=0.0, description="pixels per independent residual (smoothing + JPEG + resampling), scales the ECC covariance")
 

@@ -27,6 +27,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from mgs2net.localize import FrameLocalizer, GeoMap, LocalizerConfig
@@ -43,8 +45,14 @@ class CvglSourceConfig(BaseModel):
     ``model``: a checkpoint path, or ``"shipped"`` for the packaged model (loaded through
     ``mgs2net.shipped.load_shipped_model`` where it exists). ``gallery``: the gallery cache
     (``.npz`` + ``.json``, see :class:`mgs2net.index.Gallery`); ``map``: the map
-    orthophoto cache (:class:`mgs2net.localize.GeoMap`); ``calibration``: a
-    :class:`~mgs2net.calibration.ConfidenceCalibration` JSON (margin → P(fix correct))."""
+    orthophoto cache (:class:`mgs2net.localize.GeoMap`); ``calibration``: a saved
+    calibration (:func:`mgs2net.calibration.load_confidence_calibration`: a margin-only
+    :class:`~mgs2net.calibration.ConfidenceCalibration`, a
+    :class:`~mgs2net.calibration.RegistrationAwareCalibration`, or a
+    :class:`~mgs2net.calibration.FixCalibration` holding both and its default, of which
+    ``calibration_kind`` picks one). Without one, the packaged fix calibration of the
+    shipped model (``mgs2net/weights/mgs2net_cpu_fix_calibration.json``) is used when it
+    was fitted on this model's margins, else the checkpoint's margin calibration."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -53,6 +61,8 @@ class CvglSourceConfig(BaseModel):
     gallery: str | None = None
     map: str | None = None
     calibration: str | None = None
+    calibration_kind: Literal["default", "margin_only", "with_registration"] = Field(
+        "default", description="which calibration of a FixCalibration file (calibration, or the packaged one) sets the confidence")
     rate_hz: float = Field(1.0, gt=0.0, le=30.0)
     t_first_s: float = Field(0.0, ge=0.0)
     latency_s: float = Field(0.25, ge=0.0, le=10.0, description="exposure → fix at the estimator")
@@ -83,7 +93,6 @@ class CvglFixSource:
     @classmethod
     def from_config(cls, config: CvglSourceConfig, source, model=None) -> "CvglFixSource":
         """Load the model (unless given), gallery, map and calibration named in ``config``."""
-        from mgs2net.calibration import ConfidenceCalibration
         from mgs2net.index import Gallery, model_fingerprint
 
         shipped_calibration, data = None, None
@@ -100,8 +109,9 @@ class CvglFixSource:
             raise ValueError(f"gallery {config.gallery} has {gallery.tile_size_m} m tiles, model {config.model!r} was trained on "
                              f"{trained_tile} m tiles")
         geomap = GeoMap.load(config.map)
-        calibration = ConfidenceCalibration.load(config.calibration) if config.calibration else shipped_calibration
-        localizer = FrameLocalizer(model, gallery, geomap, config.localizer, config.registration, calibration, model_hash=None)
+        calibration, registration_calibration, localizer_config = resolve_calibration(config, model_hash, shipped_calibration)
+        localizer = FrameLocalizer(model, gallery, geomap, localizer_config, config.registration, calibration,
+                                   registration_calibration, model_hash=None)
         return cls(config, source, localizer)
 
     # -- InteractiveFixSource ---------------------------------------------------------------
@@ -199,6 +209,49 @@ class CvglFixSource:
         if truth:
             details["truth_yaw_error_deg"] = float(np.degrees(_wrap(yaw - yaw_of(quat_to_rot(truth_sample["q_nb"])))))
         return FixOutcome(t, fix, "", details)
+
+
+PACKAGED_FIX_CALIBRATION = Path(__file__).resolve().parents[2] / "mgs2net" / "weights" / "mgs2net_cpu_fix_calibration.json"
+
+
+def resolve_calibration(config: CvglSourceConfig, model_hash: str, fallback=None):
+    """``(margin calibration, registration-aware calibration or None, localizer config)``
+    for ``config``: its ``calibration`` file (any kind, see :class:`CvglSourceConfig`), or
+    the packaged fix calibration when it was fitted on this model (``model_hash``), or
+    ``fallback`` (the checkpoint's margin calibration). A fix calibration fitted on
+    another model is refused: its margins mean something else."""
+    from mgs2net.calibration import (ConfidenceCalibration, FixCalibration, RegistrationAwareCalibration,
+                                     load_confidence_calibration)
+
+    loaded, path = None, config.calibration
+    if path is not None:
+        loaded = load_confidence_calibration(path)
+    elif PACKAGED_FIX_CALIBRATION.is_file():
+        packaged = load_confidence_calibration(PACKAGED_FIX_CALIBRATION)
+        if isinstance(packaged, FixCalibration) and packaged.model_hash == model_hash:
+            loaded, path = packaged, PACKAGED_FIX_CALIBRATION
+    loc = config.localizer
+    if loaded is None:
+        if config.calibration_kind == "with_registration":
+            raise ValueError("calibration_kind 'with_registration' needs a calibration file that holds one "
+                             "(CvglSourceConfig.calibration; fit it with benchmarks/cvgl_fixes.py --save-calibration)")
+        return fallback, None, loc
+    if isinstance(loaded, ConfidenceCalibration):
+        if config.calibration_kind == "with_registration":
+            raise ValueError(f"{path}: a margin-only calibration, but calibration_kind is 'with_registration'")
+        return loaded, None, loc
+    if isinstance(loaded, RegistrationAwareCalibration):
+        if config.calibration_kind == "margin_only":
+            raise ValueError(f"{path}: a registration-aware calibration, but calibration_kind is 'margin_only'")
+        return fallback, loaded, loc
+    if loaded.model_hash is not None and loaded.model_hash != model_hash:
+        raise ValueError(f"{path}: fitted on the margins of model {loaded.model_hash}, this model is {model_hash}: "
+                         "refit it (benchmarks/cvgl_fixes.py --save-calibration)")
+    kind = loaded.default if config.calibration_kind == "default" else config.calibration_kind
+    if kind == "with_registration" and loaded.with_registration is None:
+        raise ValueError(f"{path}: holds no registration-aware calibration")
+    loc = loc.model_copy(update={"confidence_margin": loaded.margin})
+    return loaded.margin_only, loaded.with_registration if kind == "with_registration" else None, loc
 
 
 def _score(truth_sample, cam: CameraConfig, result, estimate: NavEstimate, pose_est) -> dict:
