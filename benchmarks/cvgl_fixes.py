@@ -168,6 +168,8 @@ def run_area(model, city, area, legs, args, cache, label: str, keep_views: int =
                                   "top5": rec["global_top5"], "right": rec["global_top5_right"]})
             records.append(rec)
         print(f"[{label}] {len(records)} frames", flush=True)
+        if getattr(args, "records", None):  # after every leg: a stopped run keeps what it measured
+            _emit({label: records}, args.records + ".partial", quiet=True)
     return records, gallery, geomap, localizer, views
 
 

@@ -138,3 +138,35 @@ def test_confidence_is_monotone_in_the_margin_and_survives_save_and_reload(area,
     assert np.all(np.diff(conf) >= 0)
     assert loc.confidence(0.05, None)[0] == pytest.approx(0.5)
     assert loc.confidence(0.3, None)[0] == pytest.approx(0.9)
+
+
+def test_saved_fix_calibration_is_loaded_by_the_config_and_sets_the_confidence(area, city, tiny_model, tmp_path):
+    from mgs2net.calibration import ConfidenceCalibration, FixCalibration, RegistrationAwareCalibration
+    from mgs2net.index import model_fingerprint
+    from mgs2net.localize import LocalizerConfig
+    from navfuse.fixsources.cvgl import CvglFixSource, CvglSourceConfig
+
+    gallery = next(area["cache"].glob("gallery-*.npz"))
+    geomap = next(area["cache"].glob("map-*.npz"))
+    margin_only = ConfidenceCalibration((0.0, 0.1), (0.1, 0.9), 100)
+    # hand-made: z = registration score, mapped 1:1 on [0, 1] — the confidence is the ECC coefficient
+    with_reg = RegistrationAwareCalibration((0.0, 1.0, 0.0), 0.0, ConfidenceCalibration((0.0, 1.0), (0.0, 1.0), 100), "top2")
+    path = FixCalibration(margin_only, with_reg, "with_registration", "top2", model_fingerprint(tiny_model)).save(tmp_path / "cal.json")
+    loc_cfg = LocalizerConfig(min_sharpness=0.0, confidence_margin="non_neighbour")
+    config = CvglSourceConfig(model="unused", gallery=str(gallery), map=str(geomap), calibration=str(path), localizer=loc_cfg)
+    source = CvglFixSource.from_config(config, city, model=tiny_model)
+    assert source.localizer.registration_calibration == with_reg
+    assert source.localizer.config.confidence_margin == "top2"  # the margin the calibration was fitted on
+    n, e = AREA_CENTRE_NE
+    truth = _truth(n + 20.0, e - 30.0, 180.0)
+    out = source.observe(5.0, truth, _estimate(truth, city.origin), city.origin)
+    assert out.reason == "", out.details
+    assert out.fix.confidence == pytest.approx(out.details["registration_score"], abs=1e-9)
+    assert out.details["margin_confidence"] == pytest.approx(margin_only(out.details["margin_top2"]))
+    # the margin-only calibration of the same file, on request
+    only = CvglFixSource.from_config(config.model_copy(update={"calibration_kind": "margin_only"}), city, model=tiny_model)
+    assert only.localizer.registration_calibration is None and only.localizer.calibration == margin_only
+    # fitted on another model's margins: refused
+    FixCalibration(margin_only, with_reg, "with_registration", "top2", "0123456789abcdef").save(tmp_path / "other.json")
+    with pytest.raises(ValueError, match="refit"):
+        CvglFixSource.from_config(config.model_copy(update={"calibration": str(tmp_path / "other.json")}), city, model=tiny_model)
