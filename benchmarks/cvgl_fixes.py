@@ -13,6 +13,13 @@ leg (``--wide-prior-fraction`` of the legs σ 100 m: where wrong matches can hap
 roll/pitch σ 0.5°, yaw σ 2°, height 2 %. Per frame: the drone capture with effects
 (rendered by the fix source: ``render_ms_per_frame_in_flight`` includes world
 generation), then rectify + descriptor + prior search + registration (``ms_per_fix``).
+``--global-fraction`` of the test legs are searched over the whole gallery (lost); the validation
+legs (``--calibration-wide-fraction``, ``--calibration-global-fraction``) have more wide priors and
+global searches: the wrong matches the calibration must see to be fitted. ``--stage`` / ``--part`` /
+``--records`` split the frames over parallel processes; ``--validation-records`` / ``--test-records``
+merge them; ``--save-calibration`` writes the fitted :class:`mgs2net.calibration.FixCalibration`
+with the default chosen by measurement (the calibration that meets both ECE ≤ 0.05 and outliers
+passed ≤ 0.02).
 
 Keys (issue "CVGL as a navigation sensor", acceptance benchmark):
 ``recall_at_1_global`` / ``recall_at_1_prior`` (prior σ 50 m around the estimate's
@@ -21,8 +28,8 @@ predicted ground point), ``strict`` (top-1 = the tile nearest the true ground po
 ``ground_point_error_m_median``, ``fix_error_m_median`` / ``_p95`` (drone position with
 the estimate's attitude), ``within_5m_fraction`` (fix error), ``heading_error_deg_median``;
 ``confidence_ece`` (held-out area, calibration fitted on the validation area; a fix is
-correct when its ground point is within ``--correct-m`` of the truth) beside the
-margin-only and top-1/top-2 variants, ``outlier_passed_fraction`` (fixes wrong by more
+correct when its ground point is within ``--correct-m`` of the truth) of the default calibration
+beside ``_margin_only`` (top-1/top-2), ``_margin_non_neighbour`` and ``_with_registration``, ``outlier_passed_fraction`` (fixes wrong by more
 than ``--correct-m`` that reach the estimator with confidence > 0.5, over all fixes);
 ``ms_per_fix``; the 100,000-tile synthetic index (``ms_per_query``, ``recall_vs_exact``,
 ``index_memory_mb``, with exact search as the baseline measured in the same run).
