@@ -145,6 +145,14 @@ def perfect_attitude_filter(flight, study, config, R_nb: np.ndarray | None = Non
     """The linear filter of the module doc on ``study``'s measurements: (horizontal RMSE,
     √mean(σ_n² + σ_e²)) from the denial on, m. ``R_nb`` (n, 3, 3) replaces the true attitude
     at the IMU samples (to ask what a given attitude error costs)."""
+    _, err2, var = perfect_attitude_series(flight, study, config, R_nb)
+    return float(np.sqrt(np.mean(err2))), float(np.sqrt(np.mean(var)))
+
+
+def perfect_attitude_series(flight, study, config, R_nb: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The filter of :func:`perfect_attitude_filter`, per estimate time from the denial on:
+    (t, horizontal error², σ_n² + σ_e²). Odometry and baro enter only where ``config`` uses
+    them (``use_odometry``, ``use_baro``), so the same filter bounds an IMU + fixes study."""
     from navfuse.aiding.fix import fix_position_ne
     from navfuse.estimators.eskf import OMEGA_IE, gravity_ned
     from navfuse.runner import imu_noise_for_grade
@@ -163,9 +171,9 @@ def perfect_attitude_filter(flight, study, config, R_nb: np.ndarray | None = Non
 
     # measurements in time order: (t, H-builder kind, z, R)
     events = []
-    for row in flight.odometry:
+    for row in flight.odometry if config.use_odometry else []:
         events.append((float(row["t"]), "odometry", np.asarray(row["v_b"], float), np.diag(np.asarray(row["sigma_mps"], float) ** 2)))
-    for row in flight.baro:  # heights relative to the origin's; Earth curvature (cm over the route) left out
+    for row in flight.baro if config.use_baro else []:  # heights relative to the origin's; Earth curvature (cm over the route) left out
         events.append((float(row["t"]), "baro", np.array([row["alt_m"] - origin.h_m]), np.array([[row["sigma_m"] ** 2]])))
     inliers = [f for f in study.fixes if not f.provenance.truth_outlier]
     for f in list(study.gnss_fixes) + inliers:
@@ -229,7 +237,7 @@ def perfect_attitude_filter(flight, study, config, R_nb: np.ndarray | None = Non
             t_rec.append(t_k)
             err2.append(float(np.sum((x[0:2] - truth["p_ned"][k, 0:2]) ** 2)))
             var.append(float(P[0, 0] + P[1, 1]))
-    return float(np.sqrt(np.mean(err2))), float(np.sqrt(np.mean(var)))
+    return np.array(t_rec), np.array(err2), np.array(var)
 
 
 def plot_on_flights(rows: list[dict], path: Path, target_m: float = 3.0) -> Path:

@@ -23,6 +23,15 @@ RMSE outside and inside the dropout (after the denial), NEES in band, resets; th
 is first < 10 m), ``converged_stays_within_s`` (… and stays there until the dropout) and
 ``converged_rms20_within_s`` (its trailing 20 s RMS does).
 
+Per ``consumer`` and ``tactical`` run, ``sensor_bound``: the same scores for what the run's own
+measurements allow — the perfect-attitude linear filter of ``benchmarks/fusion_bound.py``
+(told the true attitude at every IMU sample, outliers removed by their truth label, fixes at
+their time of validity, the IMU's true white-noise and bias-random-walk densities: the
+minimum-variance causal estimator of position, velocity and accelerometer bias on these data),
+with ``expected_horizontal_rmse_outside_dropout_m`` from its covariance. The real estimators
+must also estimate attitude and reject the outliers, so they can only do worse; a target below
+the bound is beyond the sensors, not the estimator (``--no-bound`` leaves it out).
+
 ``--no-odometry-study`` adds the fusion acceptance study without odometry (1 Hz fixes σ 5 m,
 two 60 s dropouts, baro and heading on) for both backends.
 
@@ -173,6 +182,27 @@ def good_fix_rejections(result, t_from: float) -> tuple[float, float]:
     return float(np.mean(rejected)), float(longest)
 
 
+def sensor_bound(result, dropout: tuple[float, float]) -> dict:
+    """What the run's own measurements allow: the perfect-attitude linear filter of
+    ``benchmarks/fusion_bound.py`` (true attitude at every IMU sample, outliers removed by their
+    truth label, fixes at their time of validity, the IMU's true noise model: the minimum-variance
+    causal estimator of ``[p, v, b_a]`` for these data) scored as the estimators are."""
+    from fusion_bound import perfect_attitude_series
+
+    t, err2, var = perfect_attitude_series(result.flight, result, result.config)
+    err = np.sqrt(err2)
+    inside = (t >= dropout[0]) & (t < dropout[1])
+    rms20 = _moving_rms(t, err, 20.0)
+    return {
+        "horizontal_rmse_outside_dropout_m": float(np.sqrt(np.mean(err2[~inside]))),
+        "expected_horizontal_rmse_outside_dropout_m": float(np.sqrt(np.mean(var[~inside]))),
+        "horizontal_rmse_inside_dropout_m": float(np.sqrt(np.mean(err2[inside]))),
+        "reacquired_within_s": _stays_below_from(t, err, 3.0 * FIX_SIGMA_M, dropout[1]) - dropout[1],
+        "reacquired_rms20_within_s": _stays_below_from(t, rms20, 3.0 * FIX_SIGMA_M, dropout[1] + 20.0) - dropout[1],
+        "fraction_of_time_above_3sigma_fix_after_dropout": float(np.mean(err[t >= dropout[1]] >= 3.0 * FIX_SIGMA_M)),
+    }
+
+
 def score(result, dropout: tuple[float, float], no_initialize: bool = False) -> dict:
     from navfuse.metrics import study_metrics
 
@@ -205,6 +235,7 @@ def score(result, dropout: tuple[float, float], no_initialize: bool = False) -> 
         row["converged_within_s"] = float(t[np.argmax(err < 10.0)]) - first_fix if np.any(err < 10.0) else math.inf
         row["converged_stays_within_s"] = _stays_below_from(t, err, 10.0, float(t[0]), dropout[0]) - first_fix
         row["converged_rms20_within_s"] = _stays_below_from(t, rms20, 10.0, float(t[0]) + 20.0, dropout[0]) - first_fix
+    row["fraction_of_time_above_3sigma_fix_after_dropout"] = float(np.mean(err[t >= dropout[1]] >= 3.0 * FIX_SIGMA_M))
     return row
 
 
@@ -246,7 +277,7 @@ VARIANTS = ("consumer", "tactical", "confidence_0.5", "no_initialize")
 
 
 def run(seeds: list[int], backends: list[str], variants: list[str], turn_margin_s: float, no_odometry: bool,
-        no_odometry_seeds: list[int] | None = None) -> dict:
+        no_odometry_seeds: list[int] | None = None, with_bound: bool = True) -> dict:
     from navfuse.runner import run_study
 
     out: dict = {
@@ -257,6 +288,7 @@ def run(seeds: list[int], backends: list[str], variants: list[str], turn_margin_
         "backends": {},
     }
     flights: dict = {}
+    bounds: dict = {}  # (seed, grade) → sensor_bound (the same data for every backend)
     for backend in backends:
         out["backends"][backend] = {}
         for variant in variants:
@@ -271,10 +303,17 @@ def run(seeds: list[int], backends: list[str], variants: list[str], turn_margin_
                 if variant == "no_initialize":
                     row = score(run_without_initialize(cfg, flight), dropout, no_initialize=True)
                 else:
-                    row = score(run_study(cfg, flight_log=flight), dropout)
+                    result = run_study(cfg, flight_log=flight)
+                    row = score(result, dropout)
+                    if with_bound and variant in ("consumer", "tactical"):
+                        if (seed, grade) not in bounds:
+                            bounds[(seed, grade)] = sensor_bound(result, dropout)
+                        row["sensor_bound"] = bounds[(seed, grade)]
                 rows.append({"seed": seed, **row})
                 print(json.dumps({"backend": backend, "variant": variant, **rows[-1]}), file=sys.stderr, flush=True)
             out["backends"][backend][variant] = {"per_seed": rows, "summary": _summary(rows)}
+            if all("sensor_bound" in r for r in rows):
+                out["backends"][backend][variant]["sensor_bound_summary"] = _summary([r["sensor_bound"] for r in rows])
         by = out["backends"][backend]
         if "consumer" in by and "confidence_0.5" in by:
             a = by["consumer"]["summary"]["horizontal_rmse_outside_dropout_m"]["mean"]
@@ -293,9 +332,11 @@ def main() -> None:
     ap.add_argument("--turn-margin-s", type=float, default=5.0)
     ap.add_argument("--no-odometry-study", action="store_true")
     ap.add_argument("--no-odometry-seeds", type=int, nargs="+", default=None, help="seeds of that study (default --seeds)")
+    ap.add_argument("--no-bound", action="store_true", help="leave out the perfect-attitude sensor bound per run")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
-    result = run(args.seeds, args.backends, args.variants, args.turn_margin_s, args.no_odometry_study, args.no_odometry_seeds)
+    result = run(args.seeds, args.backends, args.variants, args.turn_margin_s, args.no_odometry_study, args.no_odometry_seeds,
+                 with_bound=not args.no_bound)
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:
