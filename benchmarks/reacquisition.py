@@ -45,6 +45,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -287,6 +288,7 @@ def run(seeds: list[int], backends: list[str], variants: list[str], turn_margin_
                      f"dropout ending {turn_margin_s} s before the first turn after 200 s"),
         "backends": {},
     }
+    cpu0, wall0, load0 = time.process_time(), time.perf_counter(), list(os.getloadavg())
     flights: dict = {}
     bounds: dict = {}  # (seed, grade) → sensor_bound (the same data for every backend)
     for backend in backends:
@@ -321,6 +323,41 @@ def run(seeds: list[int], backends: list[str], variants: list[str], turn_margin_
             by["confidence_0.5_rmse_ratio"] = b / a
     if no_odometry:
         out["no_odometry_acceptance_study"] = no_odometry_study(no_odometry_seeds or seeds, backends, flights)
+    out["timing"] = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0,
+                     "load_average_start": load0, "load_average_end": list(os.getloadavg())}
+    return out
+
+
+def merge(parts: list[dict]) -> dict:
+    """One result from runs of disjoint seed sets (the same settings): per-seed rows joined in
+    seed order, summaries recomputed from them."""
+    out = {k: v for k, v in parts[0].items() if k not in ("backends", "no_odometry_acceptance_study", "seeds")}
+    out["seeds"] = sorted(s for p in parts for s in p["seeds"])
+    out["backends"] = {}
+    for part in parts:
+        for backend, variants in part.get("backends", {}).items():
+            for variant, block in variants.items():
+                if isinstance(block, dict) and "per_seed" in block:
+                    rows = out["backends"].setdefault(backend, {}).setdefault(variant, {"per_seed": []})["per_seed"]
+                    rows.extend(block["per_seed"])
+    for backend, variants in out["backends"].items():
+        for variant, block in variants.items():
+            block["per_seed"].sort(key=lambda r: r["seed"])
+            block["summary"] = _summary(block["per_seed"])
+            if all("sensor_bound" in r for r in block["per_seed"]):
+                block["sensor_bound_summary"] = _summary([r["sensor_bound"] for r in block["per_seed"]])
+        if "consumer" in variants and "confidence_0.5" in variants:
+            variants["confidence_0.5_rmse_ratio"] = (variants["confidence_0.5"]["summary"]["horizontal_rmse_outside_dropout_m"]["mean"]
+                                                     / variants["consumer"]["summary"]["horizontal_rmse_outside_dropout_m"]["mean"])
+    studies = [p["no_odometry_acceptance_study"] for p in parts if "no_odometry_acceptance_study" in p]
+    if studies:
+        out["no_odometry_acceptance_study"] = {}
+        for study in studies:
+            for backend, block in study.items():
+                out["no_odometry_acceptance_study"].setdefault(backend, {"per_seed": []})["per_seed"].extend(block["per_seed"])
+        for block in out["no_odometry_acceptance_study"].values():
+            block["per_seed"].sort(key=lambda r: r["seed"])
+            block["summary"] = _summary(block["per_seed"])
     return out
 
 
@@ -334,7 +371,17 @@ def main() -> None:
     ap.add_argument("--no-odometry-seeds", type=int, nargs="+", default=None, help="seeds of that study (default --seeds)")
     ap.add_argument("--no-bound", action="store_true", help="leave out the perfect-attitude sensor bound per run")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--merge", type=Path, nargs="+", default=None,
+                    help="join these result files (disjoint seeds, same settings) instead of running")
     args = ap.parse_args()
+    if args.merge:
+        result = merge([json.loads(p.read_text()) for p in args.merge])
+        result["merged_from"] = [str(p) for p in args.merge]
+        text = json.dumps(result, indent=2)
+        print(text)
+        if args.out is not None:
+            args.out.write_text(text)
+        return
     result = run(args.seeds, args.backends, args.variants, args.turn_margin_s, args.no_odometry_study, args.no_odometry_seeds,
                  with_bound=not args.no_bound)
     text = json.dumps(result, indent=2)

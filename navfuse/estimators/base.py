@@ -208,6 +208,11 @@ class EstimatorConfig(BaseModel):
     #: The 5 s lag measured best for the factor graph without odometry (dev seeds 11–20, RMSE mean 25.4 m;
     #: 2 s: 29.6 m, 10 s: 27.1 m).
     smoother_lag_s: float = Field(5.0, gt=0)
+    #: Factor-graph lag while no odometry has been fused for ``smoother_lag_s``, s (``None``: always
+    #: ``smoother_lag_s``). Without a velocity aid the fixed lag's marginal prior, frozen at the
+    #: linearisation point of its time, is what made the smoother inconsistent (module doc of
+    #: ``navfuse.estimators.factor_graph``, "Lag").
+    smoother_lag_without_odometry_s: float | None = Field(20.0, gt=0)
     #: ESKF: propagate the covariance once every N IMU samples with the summed Φ/Q (``eskf`` only).
     eskf_covariance_decimation: int = Field(10, ge=1, le=100)
     #: Model Earth rotation (gyro Earth-rate compensation and Coriolis); the IMU reports inertial rates.

@@ -260,6 +260,8 @@ class FactorGraphEstimator(Estimator):
         self._diverged = False
         self._reset_rule = FixResetRule(self.config.reset)
         self._t_last_fix_fused = -np.inf
+        self._t_last_odometry = -np.inf
+        self._lag_s = self._wanted_lag_s(-np.inf)
 
     # ----------------------------------------------------------------------------------
     # setup
@@ -288,7 +290,27 @@ class FactorGraphEstimator(Estimator):
         isam_params.relinearizeSkip = ISAM2_RELINEARIZE_SKIP
         isam_params.setFactorization(ISAM2_FACTORIZATION)
         isam_params.findUnusedFactorSlots = True  # reuse removed factors' slots: flat memory
-        return gtsam.IncrementalFixedLagSmoother(self.config.smoother_lag_s, isam_params)
+        return gtsam.IncrementalFixedLagSmoother(self._lag_s, isam_params)
+
+    def _wanted_lag_s(self, t: float) -> float:
+        """The smoother lag at ``t``: ``smoother_lag_s`` while odometry was fused within the last
+        ``smoother_lag_s``, else ``smoother_lag_without_odometry_s`` (module doc, "Lag")."""
+        long_lag = self.config.smoother_lag_without_odometry_s
+        if long_lag is None or t - self._t_last_odometry <= self.config.smoother_lag_s:
+            return self.config.smoother_lag_s
+        return long_lag
+
+    def _adapt_lag(self) -> None:
+        lag = self._wanted_lag_s(self._t_imu)
+        if lag != self._lag_s:
+            self._smoother.setSmootherLag(lag)
+            self._lag_s = lag
+            self.counters["smoother_lag_change"] += 1
+
+    @property
+    def smoother_lag_s(self) -> float:
+        """The smoother lag in force, s."""
+        return self._lag_s
 
     @property
     def initialized(self) -> bool:
@@ -411,6 +433,7 @@ class FactorGraphEstimator(Estimator):
         self._extend_sensor_bias(j, t, graph, values, timestamps)
         self._add_pending_factors(graph, upto=j)
         last_good = (self._state_k, self._bias_k, self._cov_k, predicted)
+        self._adapt_lag()
         try:
             self._smoother.update(graph, values, timestamps)
             self._key_index = j
@@ -537,7 +560,7 @@ class FactorGraphEstimator(Estimator):
         return ned_covariance_from_joint(R_nb, tangent)
 
     def _prune_key_times(self) -> None:
-        oldest = self._t_imu - self.config.smoother_lag_s + self._keyframe_dt
+        oldest = self._t_imu - self._lag_s + self._keyframe_dt
         for k in [k for k, t in self._key_times.items() if t < oldest]:
             del self._key_times[k]
             self._key_segment.pop(k, None)
@@ -861,7 +884,10 @@ class FactorGraphEstimator(Estimator):
         R_nb, _, v_ned, P, _ = self._state_for(index, t)
         m = odo_aid.odometry_measurement(t, v_b, sigma, R_nb, v_ned)
         noise = self._gtsam.noiseModel.Diagonal.Sigmas(sigma)
-        return self._gate_and_queue(m, P, index, self.config.aid_gate.probability, v_b, noise)
+        status = self._gate_and_queue(m, P, index, self.config.aid_gate.probability, v_b, noise)
+        if status.fused:
+            self._t_last_odometry = max(self._t_last_odometry, float(t))
+        return status
 
     # ----------------------------------------------------------------------------------
     # output
@@ -908,7 +934,7 @@ class FactorGraphEstimator(Estimator):
         times = sorted(self._key_times.items(), key=lambda kv: kv[1])
         if t < times[0][1]:
             raise ValueError(f"estimate_at: t={t:.6f} s is before the smoother's oldest keyframe ({times[0][1]:.6f} s; "
-                             f"smoother_lag_s={self.config.smoother_lag_s})")
+                             f"smoother lag {self._lag_s:g} s)")
         before = max(i for i, (_, tk) in enumerate(times) if tk <= t)
         first = self._key_estimate(times[before][0], times[before][1])
         second = self._key_estimate(*times[before + 1]) if before + 1 < len(times) else self.estimate()
