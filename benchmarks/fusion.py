@@ -140,6 +140,7 @@ def run(seeds: list[int], backends: list[str], progress: bool, gtsam_cost_durati
                 "nees_in_band_fraction": m["consistency"]["nees_in_band_fraction"],
                 "no_odometry_horizontal_rmse_m": no_odo["fused"]["horizontal_rmse_m"],
                 "no_odometry_horizontal_max_m": no_odo["fused"]["horizontal_max_m"],
+                "no_odometry_nees_in_band_fraction": no_odo["consistency"]["nees_in_band_fraction"],
                 "error_after_60s_without_fixes_m": m["fused"].get("error_after_60s_without_fixes_m"),
                 "ate_rmse_m": m["fused"]["ate_rmse_m"],
                 "resets": m["estimator"]["reset_counter"],
