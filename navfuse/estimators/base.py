@@ -205,8 +205,9 @@ class EstimatorConfig(BaseModel):
     fix_update_at_once: bool = False
     #: Factor-graph keyframe rate, Hz, and smoother lag, s (``gtsam`` only).
     keyframe_rate_hz: float = Field(10.0, gt=0)
-    #: The 5 s lag measured best for the factor graph without odometry (dev seeds 11–20, RMSE mean 25.4 m;
-    #: 2 s: 29.6 m, 10 s: 27.1 m).
+    #: The lag while odometry is fused (with odometry the two backends agree within centimetres at 5 s).
+    #: A single fixed lag measured without odometry on dev seeds 11–20 (120 s dropouts, before the wind fix):
+    #: 5 s 25.4 m RMSE mean, 2 s 29.6 m, 10 s 27.1 m.
     smoother_lag_s: float = Field(5.0, gt=0)
     #: Factor-graph lag while no odometry has been fused for ``smoother_lag_s``, s (``None``: always
     #: ``smoother_lag_s``). Without a velocity aid the fixed lag's marginal prior, frozen at the

@@ -48,6 +48,27 @@ Graph
   at every update made the smoother re-order the tree so that, with the sensor-bias
   keys, updates degraded from 0.4 ms to ~9 ms in stretches (see ``_expiry_stamp``).
 
+Lag
+---
+``smoother_lag_s`` (5 s) while odometry is fused; once none has been fused for that long,
+``smoother_lag_without_odometry_s`` (20 s, ``IncrementalFixedLagSmoother.setSmootherLag`` at
+the next keyframe; back to 5 s with the next odometry — a one-off larger marginalisation).
+The cause of the factor graph's inconsistency without odometry, traced on the acceptance
+study's seed 1 (1 Hz fixes, two 60 s dropouts, baro and heading, no odometry): through the
+first dropout the ESKF's tilt σ grows 0.38 → 0.76° (north) and 0.39 → 0.73° (east) — what the
+gyro-bias random walk gives, √(q² T³/3) = 0.6° in 60 s for q = 3.9e-5 rad/s²/√Hz — while the
+5 s fixed-lag smoother's stays at 0.37 → 0.40° and 0.37 → 0.37°: information the data do not
+hold, which every marginalisation freezes into the prior on the oldest keyframe at the
+linearisation point of its time (the known inconsistency of fixed-lag smoothers; first-estimate
+Jacobians would be the full cure, and the Python ``IncrementalFixedLagSmoother`` has none). It
+ended the dropout 179 m off at a claimed σ_h of 108 m with 6.7 m/s of velocity error (ESKF
+78 / 133 m, 3.4 m/s) and made 26.4 m RMSE against the ESKF's 15.9 m. With a 20 s lag the east
+tilt σ grows as the ESKF's (0.36 → 0.72°), the dropout ends 69 m off at σ_h 112 m, and the RMSE
+is 15.7 m, NEES in band 0.939 (ESKF 0.943), at 2.7× the CPU (112 vs 42 s for the 600 s
+flight). With odometry the velocity aid observes what the marginal prior would otherwise
+over-state, the two backends agree within centimetres at 5 s, and the lag stays 5 s
+(``lag_changes`` counts the switches).
+
 Covariance
 ----------
 iSAM2's joint marginal of a keyframe's ``X`` (tangent ``[δθ_b, δt_b]``), ``V`` and ``B``
@@ -262,6 +283,8 @@ class FactorGraphEstimator(Estimator):
         self._t_last_fix_fused = -np.inf
         self._t_last_odometry = -np.inf
         self._lag_s = self._wanted_lag_s(-np.inf)
+        #: How often the smoother lag switched (module doc, "Lag").
+        self.lag_changes = 0
 
     # ----------------------------------------------------------------------------------
     # setup
@@ -305,7 +328,7 @@ class FactorGraphEstimator(Estimator):
         if lag != self._lag_s:
             self._smoother.setSmootherLag(lag)
             self._lag_s = lag
-            self.counters["smoother_lag_change"] += 1
+            self.lag_changes += 1
 
     @property
     def smoother_lag_s(self) -> float:
