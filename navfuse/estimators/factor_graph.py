@@ -50,9 +50,10 @@ Graph
 
 Lag
 ---
-``smoother_lag_s`` (5 s) while odometry is fused; once none has been fused for that long,
-``smoother_lag_without_odometry_s`` (20 s, ``IncrementalFixedLagSmoother.setSmootherLag`` at
-the next keyframe; back to 5 s with the next odometry — a one-off larger marginalisation).
+``smoother_lag_s`` (5 s) while odometry is fused; with ``smoother_lag_without_odometry_s`` set
+(e.g. 20 s; off by default until the fusion benchmark's five seeds are re-run with it), that lag
+once none has been fused for ``smoother_lag_s`` (``IncrementalFixedLagSmoother.setSmootherLag``
+at the next keyframe; back to 5 s with the next odometry — a one-off larger marginalisation).
 The cause of the factor graph's inconsistency without odometry, traced on the acceptance
 study's seed 1 (1 Hz fixes, two 60 s dropouts, baro and heading, no odometry): through the
 first dropout the ESKF's tilt σ grows 0.38 → 0.76° (north) and 0.39 → 0.73° (east) — what the
@@ -66,8 +67,9 @@ ended the dropout 179 m off at a claimed σ_h of 108 m with 6.7 m/s of velocity 
 tilt σ grows as the ESKF's (0.36 → 0.72°), the dropout ends 69 m off at σ_h 112 m, and the RMSE
 is 15.7 m, NEES in band 0.939 (ESKF 0.943), at 2.7× the CPU (112 vs 42 s for the 600 s
 flight). With odometry the velocity aid observes what the marginal prior would otherwise
-over-state, the two backends agree within centimetres at 5 s, and the lag stays 5 s
-(``lag_changes`` counts the switches).
+over-state, the two backends agree within centimetres at 5 s, and from the first odometry
+sample the lag is 5 s, before any key is old enough to leave the window, so the estimates are
+those of the plain 5 s smoother bit for bit (``lag_changes`` counts the switches).
 
 Covariance
 ----------

@@ -1,5 +1,5 @@
-"""The smoother lag follows the velocity aid: 5 s while odometry is fused, 20 s without it
-(``EstimatorConfig.smoother_lag_without_odometry_s``; the factor-graph module doc, "Lag")."""
+"""The smoother lag follows the velocity aid: 5 s while odometry is fused, 20 s without it when
+``EstimatorConfig.smoother_lag_without_odometry_s`` is 20 (the factor-graph module doc, "Lag")."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ def test_with_odometry_the_lag_is_5_s_and_the_estimates_are_those_of_the_fixed_5
     those of a smoother built without the longer lag (``smoother_lag_without_odometry_s=None``)."""
     log = flight_120s
     fixes = [f for f in truth_fixes(log, every_s=1.0) if f.t < 30.0]
-    adaptive, fixed = make_estimator(log), make_estimator(log, smoother_lag_without_odometry_s=None)
+    adaptive, fixed = make_estimator(log, smoother_lag_without_odometry_s=20.0), make_estimator(log)
     for est in (adaptive, fixed):
         initialize_from_truth(est, log)
         replay(est, log, fixes, until_s=30.0)
@@ -32,7 +32,7 @@ def test_with_odometry_the_lag_is_5_s_and_the_estimates_are_those_of_the_fixed_5
 def test_without_odometry_the_smoother_keeps_20_s(flight_120s, make_estimator):
     """Baro and fixes only: the window spans 20 s (keys up to 20 s + the 1 s batch old), not 5 s."""
     log = flight_120s
-    est = make_estimator(log)
+    est = make_estimator(log, smoother_lag_without_odometry_s=20.0)
     initialize_from_truth(est, log)
     replay(est, log, truth_fixes(log, every_s=1.0), aids=("baro",), until_s=30.0)
     assert est.smoother_lag_s == 20.0 and est.lag_changes == 0
