@@ -18,7 +18,8 @@ same for the error's trailing 20 s RMS — with IMU and 0.2 Hz fixes alone the s
 error itself crosses 9 m now and then), ``good_fixes_rejected_after_
 reacquisition`` (fraction of inlier fixes rejected after that time) and the longest run of
 inlier rejections (s, outliers in between do not end a run, a fused inlier does), horizontal
-RMSE outside and inside the dropout (after the denial), NEES in band, resets; the
+RMSE outside and inside the dropout (after the denial), NEES in band, resets,
+``fraction_of_time_above_3sigma_fix_after_dropout`` (of the estimates from the dropout's end on); the
 ``no_initialize`` run reports ``converged_within_s`` (time from the first fix until the error
 is first < 10 m), ``converged_stays_within_s`` (… and stays there until the dropout) and
 ``converged_rms20_within_s`` (its trailing 20 s RMS does).
