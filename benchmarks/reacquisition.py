@@ -246,7 +246,7 @@ def _summary(rows: list[dict]) -> dict:
     for key, v0 in rows[0].items():
         if not isinstance(v0, (int, float)) or isinstance(v0, bool):
             continue
-        vals = np.array([r[key] for r in rows], dtype=float)
+        vals = np.array([r.get(key, np.nan) for r in rows], dtype=float)  # rows of older runs may lack a key
         worst = np.nanmin(vals) if key.endswith("fraction") else np.nanmax(vals)
         out[key] = {"mean": float(np.nanmean(vals)), "worst": float(worst)}
     return out
