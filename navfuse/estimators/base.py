@@ -213,8 +213,8 @@ class EstimatorConfig(BaseModel):
     #: ``smoother_lag_s``). Without a velocity aid the fixed lag's marginal prior, frozen at the
     #: linearisation point of its time, is what made the smoother inconsistent (module doc of
     #: ``navfuse.estimators.factor_graph``, "Lag"): 20 s measured on seed 1 of the fusion study without
-    #: odometry, 26.4 → 15.7 m RMSE (ESKF 15.9 m). Off by default until ``benchmarks/fusion.py`` is re-run
-    #: on its five seeds with 20 s (its seeds 2, 3, 5 were already better than the ESKF's at 5 s).
+    #: odometry, 26.4 → 15.7 m RMSE (ESKF 15.9 m), but seed 2 11.4 → 37.2 m (ESKF 25.3 m): off by default,
+    #: not a cure.
     smoother_lag_without_odometry_s: float | None = Field(None, gt=0)
     #: ESKF: propagate the covariance once every N IMU samples with the summed Φ/Q (``eskf`` only).
     eskf_covariance_decimation: int = Field(10, ge=1, le=100)

@@ -51,7 +51,7 @@ Graph
 Lag
 ---
 ``smoother_lag_s`` (5 s) while odometry is fused; with ``smoother_lag_without_odometry_s`` set
-(e.g. 20 s; off by default until the fusion benchmark's five seeds are re-run with it), that lag
+(e.g. 20 s; off by default: it helps seed 1 and hurts seed 2, below), that lag
 once none has been fused for ``smoother_lag_s`` (``IncrementalFixedLagSmoother.setSmootherLag``
 at the next keyframe; back to 5 s with the next odometry — a one-off larger marginalisation).
 The cause of the factor graph's inconsistency without odometry, traced on the acceptance
@@ -66,7 +66,9 @@ ended the dropout 179 m off at a claimed σ_h of 108 m with 6.7 m/s of velocity 
 78 / 133 m, 3.4 m/s) and made 26.4 m RMSE against the ESKF's 15.9 m. With a 20 s lag the east
 tilt σ grows as the ESKF's (0.36 → 0.72°), the dropout ends 69 m off at σ_h 112 m, and the RMSE
 is 15.7 m, NEES in band 0.939 (ESKF 0.943), at 2.7× the CPU (112 vs 42 s for the 600 s
-flight). With odometry the velocity aid observes what the marginal prior would otherwise
+flight). But on seed 2 the 20 s lag makes 37.2 m (NEES in band 0.952) where the 5 s lag makes
+11.4 m and the ESKF 25.3 m: a longer lag is not the cure, and what else differs on seed 2 is
+not traced. With odometry the velocity aid observes what the marginal prior would otherwise
 over-state, the two backends agree within centimetres at 5 s, and from the first odometry
 sample the lag is 5 s, before any key is old enough to leave the window, so the estimates are
 those of the plain 5 s smoother bit for bit (``lag_changes`` counts the switches).
