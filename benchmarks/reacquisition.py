@@ -18,10 +18,20 @@ same for the error's trailing 20 s RMS — with IMU and 0.2 Hz fixes alone the s
 error itself crosses 9 m now and then), ``good_fixes_rejected_after_
 reacquisition`` (fraction of inlier fixes rejected after that time) and the longest run of
 inlier rejections (s, outliers in between do not end a run, a fused inlier does), horizontal
-RMSE outside and inside the dropout (after the denial), NEES in band, resets; the
+RMSE outside and inside the dropout (after the denial), NEES in band, resets,
+``fraction_of_time_above_3sigma_fix_after_dropout`` (of the estimates from the dropout's end on); the
 ``no_initialize`` run reports ``converged_within_s`` (time from the first fix until the error
 is first < 10 m), ``converged_stays_within_s`` (… and stays there until the dropout) and
 ``converged_rms20_within_s`` (its trailing 20 s RMS does).
+
+Per ``consumer`` and ``tactical`` run, ``sensor_bound``: the same scores for what the run's own
+measurements allow — the perfect-attitude linear filter of ``benchmarks/fusion_bound.py``
+(told the true attitude at every IMU sample, outliers removed by their truth label, fixes at
+their time of validity, the IMU's true white-noise and bias-random-walk densities: the
+minimum-variance causal estimator of position, velocity and accelerometer bias on these data),
+with ``expected_horizontal_rmse_outside_dropout_m`` from its covariance. The real estimators
+must also estimate attitude and reject the outliers, so they can only do worse; a target below
+the bound is beyond the sensors, not the estimator (``--no-bound`` leaves it out).
 
 ``--no-odometry-study`` adds the fusion acceptance study without odometry (1 Hz fixes σ 5 m,
 two 60 s dropouts, baro and heading on) for both backends.
@@ -36,6 +46,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -173,6 +184,27 @@ def good_fix_rejections(result, t_from: float) -> tuple[float, float]:
     return float(np.mean(rejected)), float(longest)
 
 
+def sensor_bound(result, dropout: tuple[float, float]) -> dict:
+    """What the run's own measurements allow: the perfect-attitude linear filter of
+    ``benchmarks/fusion_bound.py`` (true attitude at every IMU sample, outliers removed by their
+    truth label, fixes at their time of validity, the IMU's true noise model: the minimum-variance
+    causal estimator of ``[p, v, b_a]`` for these data) scored as the estimators are."""
+    from fusion_bound import perfect_attitude_series
+
+    t, err2, var = perfect_attitude_series(result.flight, result, result.config)
+    err = np.sqrt(err2)
+    inside = (t >= dropout[0]) & (t < dropout[1])
+    rms20 = _moving_rms(t, err, 20.0)
+    return {
+        "horizontal_rmse_outside_dropout_m": float(np.sqrt(np.mean(err2[~inside]))),
+        "expected_horizontal_rmse_outside_dropout_m": float(np.sqrt(np.mean(var[~inside]))),
+        "horizontal_rmse_inside_dropout_m": float(np.sqrt(np.mean(err2[inside]))),
+        "reacquired_within_s": _stays_below_from(t, err, 3.0 * FIX_SIGMA_M, dropout[1]) - dropout[1],
+        "reacquired_rms20_within_s": _stays_below_from(t, rms20, 3.0 * FIX_SIGMA_M, dropout[1] + 20.0) - dropout[1],
+        "fraction_of_time_above_3sigma_fix_after_dropout": float(np.mean(err[t >= dropout[1]] >= 3.0 * FIX_SIGMA_M)),
+    }
+
+
 def score(result, dropout: tuple[float, float], no_initialize: bool = False) -> dict:
     from navfuse.metrics import study_metrics
 
@@ -205,6 +237,7 @@ def score(result, dropout: tuple[float, float], no_initialize: bool = False) -> 
         row["converged_within_s"] = float(t[np.argmax(err < 10.0)]) - first_fix if np.any(err < 10.0) else math.inf
         row["converged_stays_within_s"] = _stays_below_from(t, err, 10.0, float(t[0]), dropout[0]) - first_fix
         row["converged_rms20_within_s"] = _stays_below_from(t, rms20, 10.0, float(t[0]) + 20.0, dropout[0]) - first_fix
+    row["fraction_of_time_above_3sigma_fix_after_dropout"] = float(np.mean(err[t >= dropout[1]] >= 3.0 * FIX_SIGMA_M))
     return row
 
 
@@ -213,7 +246,7 @@ def _summary(rows: list[dict]) -> dict:
     for key, v0 in rows[0].items():
         if not isinstance(v0, (int, float)) or isinstance(v0, bool):
             continue
-        vals = np.array([r[key] for r in rows], dtype=float)
+        vals = np.array([r.get(key, np.nan) for r in rows], dtype=float)  # rows of older runs may lack a key
         worst = np.nanmin(vals) if key.endswith("fraction") else np.nanmax(vals)
         out[key] = {"mean": float(np.nanmean(vals)), "worst": float(worst)}
     return out
@@ -246,7 +279,7 @@ VARIANTS = ("consumer", "tactical", "confidence_0.5", "no_initialize")
 
 
 def run(seeds: list[int], backends: list[str], variants: list[str], turn_margin_s: float, no_odometry: bool,
-        no_odometry_seeds: list[int] | None = None) -> dict:
+        no_odometry_seeds: list[int] | None = None, with_bound: bool = True) -> dict:
     from navfuse.runner import run_study
 
     out: dict = {
@@ -256,7 +289,9 @@ def run(seeds: list[int], backends: list[str], variants: list[str], turn_margin_
                      f"dropout ending {turn_margin_s} s before the first turn after 200 s"),
         "backends": {},
     }
+    cpu0, wall0, load0 = time.process_time(), time.perf_counter(), list(os.getloadavg())
     flights: dict = {}
+    bounds: dict = {}  # (seed, grade) → sensor_bound (the same data for every backend)
     for backend in backends:
         out["backends"][backend] = {}
         for variant in variants:
@@ -271,10 +306,17 @@ def run(seeds: list[int], backends: list[str], variants: list[str], turn_margin_
                 if variant == "no_initialize":
                     row = score(run_without_initialize(cfg, flight), dropout, no_initialize=True)
                 else:
-                    row = score(run_study(cfg, flight_log=flight), dropout)
+                    result = run_study(cfg, flight_log=flight)
+                    row = score(result, dropout)
+                    if with_bound and variant in ("consumer", "tactical"):
+                        if (seed, grade) not in bounds:
+                            bounds[(seed, grade)] = sensor_bound(result, dropout)
+                        row["sensor_bound"] = bounds[(seed, grade)]
                 rows.append({"seed": seed, **row})
                 print(json.dumps({"backend": backend, "variant": variant, **rows[-1]}), file=sys.stderr, flush=True)
             out["backends"][backend][variant] = {"per_seed": rows, "summary": _summary(rows)}
+            if all("sensor_bound" in r for r in rows):
+                out["backends"][backend][variant]["sensor_bound_summary"] = _summary([r["sensor_bound"] for r in rows])
         by = out["backends"][backend]
         if "consumer" in by and "confidence_0.5" in by:
             a = by["consumer"]["summary"]["horizontal_rmse_outside_dropout_m"]["mean"]
@@ -282,6 +324,41 @@ def run(seeds: list[int], backends: list[str], variants: list[str], turn_margin_
             by["confidence_0.5_rmse_ratio"] = b / a
     if no_odometry:
         out["no_odometry_acceptance_study"] = no_odometry_study(no_odometry_seeds or seeds, backends, flights)
+    out["timing"] = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0,
+                     "load_average_start": load0, "load_average_end": list(os.getloadavg())}
+    return out
+
+
+def merge(parts: list[dict]) -> dict:
+    """One result from runs of disjoint seed sets (the same settings): per-seed rows joined in
+    seed order, summaries recomputed from them."""
+    out = {k: v for k, v in parts[0].items() if k not in ("backends", "no_odometry_acceptance_study", "seeds")}
+    out["seeds"] = sorted(s for p in parts for s in p["seeds"])
+    out["backends"] = {}
+    for part in parts:
+        for backend, variants in part.get("backends", {}).items():
+            for variant, block in variants.items():
+                if isinstance(block, dict) and "per_seed" in block:
+                    rows = out["backends"].setdefault(backend, {}).setdefault(variant, {"per_seed": []})["per_seed"]
+                    rows.extend(block["per_seed"])
+    for backend, variants in out["backends"].items():
+        for variant, block in variants.items():
+            block["per_seed"].sort(key=lambda r: r["seed"])
+            block["summary"] = _summary(block["per_seed"])
+            if all("sensor_bound" in r for r in block["per_seed"]):
+                block["sensor_bound_summary"] = _summary([r["sensor_bound"] for r in block["per_seed"]])
+        if "consumer" in variants and "confidence_0.5" in variants:
+            variants["confidence_0.5_rmse_ratio"] = (variants["confidence_0.5"]["summary"]["horizontal_rmse_outside_dropout_m"]["mean"]
+                                                     / variants["consumer"]["summary"]["horizontal_rmse_outside_dropout_m"]["mean"])
+    studies = [p["no_odometry_acceptance_study"] for p in parts if "no_odometry_acceptance_study" in p]
+    if studies:
+        out["no_odometry_acceptance_study"] = {}
+        for study in studies:
+            for backend, block in study.items():
+                out["no_odometry_acceptance_study"].setdefault(backend, {"per_seed": []})["per_seed"].extend(block["per_seed"])
+        for block in out["no_odometry_acceptance_study"].values():
+            block["per_seed"].sort(key=lambda r: r["seed"])
+            block["summary"] = _summary(block["per_seed"])
     return out
 
 
@@ -293,9 +370,21 @@ def main() -> None:
     ap.add_argument("--turn-margin-s", type=float, default=5.0)
     ap.add_argument("--no-odometry-study", action="store_true")
     ap.add_argument("--no-odometry-seeds", type=int, nargs="+", default=None, help="seeds of that study (default --seeds)")
+    ap.add_argument("--no-bound", action="store_true", help="leave out the perfect-attitude sensor bound per run")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--merge", type=Path, nargs="+", default=None,
+                    help="join these result files (disjoint seeds, same settings) instead of running")
     args = ap.parse_args()
-    result = run(args.seeds, args.backends, args.variants, args.turn_margin_s, args.no_odometry_study, args.no_odometry_seeds)
+    if args.merge:
+        result = merge([json.loads(p.read_text()) for p in args.merge])
+        result["merged_from"] = [str(p) for p in args.merge]
+        text = json.dumps(result, indent=2)
+        print(text)
+        if args.out is not None:
+            args.out.write_text(text)
+        return
+    result = run(args.seeds, args.backends, args.variants, args.turn_margin_s, args.no_odometry_study, args.no_odometry_seeds,
+                 with_bound=not args.no_bound)
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:

@@ -48,6 +48,31 @@ Graph
   at every update made the smoother re-order the tree so that, with the sensor-bias
   keys, updates degraded from 0.4 ms to ~9 ms in stretches (see ``_expiry_stamp``).
 
+Lag
+---
+``smoother_lag_s`` (5 s) while odometry is fused; with ``smoother_lag_without_odometry_s`` set
+(e.g. 20 s; off by default: it helps seed 1 and hurts seed 2, below), that lag
+once none has been fused for ``smoother_lag_s`` (``IncrementalFixedLagSmoother.setSmootherLag``
+at the next keyframe; back to 5 s with the next odometry — a one-off larger marginalisation).
+The cause of the factor graph's inconsistency without odometry, traced on the acceptance
+study's seed 1 (1 Hz fixes, two 60 s dropouts, baro and heading, no odometry): through the
+first dropout the ESKF's tilt σ grows 0.38 → 0.76° (north) and 0.39 → 0.73° (east) — what the
+gyro-bias random walk gives, √(q² T³/3) = 0.6° in 60 s for q = 3.9e-5 rad/s²/√Hz — while the
+5 s fixed-lag smoother's stays at 0.37 → 0.40° and 0.37 → 0.37°: information the data do not
+hold, which every marginalisation freezes into the prior on the oldest keyframe at the
+linearisation point of its time (the known inconsistency of fixed-lag smoothers; first-estimate
+Jacobians would be the full cure, and the Python ``IncrementalFixedLagSmoother`` has none). It
+ended the dropout 179 m off at a claimed σ_h of 108 m with 6.7 m/s of velocity error (ESKF
+78 / 133 m, 3.4 m/s) and made 26.4 m RMSE against the ESKF's 15.9 m. With a 20 s lag the east
+tilt σ grows as the ESKF's (0.36 → 0.72°), the dropout ends 69 m off at σ_h 112 m, and the RMSE
+is 15.7 m, NEES in band 0.939 (ESKF 0.943), at 2.7× the CPU (112 vs 42 s for the 600 s
+flight). But on seed 2 the 20 s lag makes 37.2 m (NEES in band 0.952) where the 5 s lag makes
+11.4 m and the ESKF 25.3 m: a longer lag is not the cure, and what else differs on seed 2 is
+not traced. With odometry the velocity aid observes what the marginal prior would otherwise
+over-state, the two backends agree within centimetres at 5 s, and from the first odometry
+sample the lag is 5 s, before any key is old enough to leave the window, so the estimates are
+those of the plain 5 s smoother bit for bit (``lag_changes`` counts the switches).
+
 Covariance
 ----------
 iSAM2's joint marginal of a keyframe's ``X`` (tangent ``[δθ_b, δt_b]``), ``V`` and ``B``
@@ -260,6 +285,10 @@ class FactorGraphEstimator(Estimator):
         self._diverged = False
         self._reset_rule = FixResetRule(self.config.reset)
         self._t_last_fix_fused = -np.inf
+        self._t_last_odometry = -np.inf
+        self._lag_s = self._wanted_lag_s(-np.inf)
+        #: How often the smoother lag switched (module doc, "Lag").
+        self.lag_changes = 0
 
     # ----------------------------------------------------------------------------------
     # setup
@@ -288,7 +317,27 @@ class FactorGraphEstimator(Estimator):
         isam_params.relinearizeSkip = ISAM2_RELINEARIZE_SKIP
         isam_params.setFactorization(ISAM2_FACTORIZATION)
         isam_params.findUnusedFactorSlots = True  # reuse removed factors' slots: flat memory
-        return gtsam.IncrementalFixedLagSmoother(self.config.smoother_lag_s, isam_params)
+        return gtsam.IncrementalFixedLagSmoother(self._lag_s, isam_params)
+
+    def _wanted_lag_s(self, t: float) -> float:
+        """The smoother lag at ``t``: ``smoother_lag_s`` while odometry was fused within the last
+        ``smoother_lag_s``, else ``smoother_lag_without_odometry_s`` (module doc, "Lag")."""
+        long_lag = self.config.smoother_lag_without_odometry_s
+        if long_lag is None or t - self._t_last_odometry <= self.config.smoother_lag_s:
+            return self.config.smoother_lag_s
+        return long_lag
+
+    def _adapt_lag(self) -> None:
+        lag = self._wanted_lag_s(self._t_imu)
+        if lag != self._lag_s:
+            self._smoother.setSmootherLag(lag)
+            self._lag_s = lag
+            self.lag_changes += 1
+
+    @property
+    def smoother_lag_s(self) -> float:
+        """The smoother lag in force, s."""
+        return self._lag_s
 
     @property
     def initialized(self) -> bool:
@@ -411,6 +460,7 @@ class FactorGraphEstimator(Estimator):
         self._extend_sensor_bias(j, t, graph, values, timestamps)
         self._add_pending_factors(graph, upto=j)
         last_good = (self._state_k, self._bias_k, self._cov_k, predicted)
+        self._adapt_lag()
         try:
             self._smoother.update(graph, values, timestamps)
             self._key_index = j
@@ -537,7 +587,7 @@ class FactorGraphEstimator(Estimator):
         return ned_covariance_from_joint(R_nb, tangent)
 
     def _prune_key_times(self) -> None:
-        oldest = self._t_imu - self.config.smoother_lag_s + self._keyframe_dt
+        oldest = self._t_imu - self._lag_s + self._keyframe_dt
         for k in [k for k, t in self._key_times.items() if t < oldest]:
             del self._key_times[k]
             self._key_segment.pop(k, None)
@@ -861,7 +911,10 @@ class FactorGraphEstimator(Estimator):
         R_nb, _, v_ned, P, _ = self._state_for(index, t)
         m = odo_aid.odometry_measurement(t, v_b, sigma, R_nb, v_ned)
         noise = self._gtsam.noiseModel.Diagonal.Sigmas(sigma)
-        return self._gate_and_queue(m, P, index, self.config.aid_gate.probability, v_b, noise)
+        status = self._gate_and_queue(m, P, index, self.config.aid_gate.probability, v_b, noise)
+        if status.fused:
+            self._t_last_odometry = max(self._t_last_odometry, float(t))
+        return status
 
     # ----------------------------------------------------------------------------------
     # output
@@ -908,7 +961,7 @@ class FactorGraphEstimator(Estimator):
         times = sorted(self._key_times.items(), key=lambda kv: kv[1])
         if t < times[0][1]:
             raise ValueError(f"estimate_at: t={t:.6f} s is before the smoother's oldest keyframe ({times[0][1]:.6f} s; "
-                             f"smoother_lag_s={self.config.smoother_lag_s})")
+                             f"smoother lag {self._lag_s:g} s)")
         before = max(i for i, (_, tk) in enumerate(times) if tk <= t)
         first = self._key_estimate(times[before][0], times[before][1])
         second = self._key_estimate(*times[before + 1]) if before + 1 < len(times) else self.estimate()
