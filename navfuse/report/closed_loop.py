@@ -68,9 +68,43 @@ def map_background(world, box_ne: tuple[float, float, float, float], gsd_m: floa
     return rgb, extent, "map imagery"
 
 
+def corridor_background(map_path: str | Path, box_ne: tuple[float, float, float, float], gsd_m: float,
+                        origin=None) -> tuple[np.ndarray | None, tuple | None, str]:
+    """(RGBA, (east_min, east_max, north_min, north_max), note) of a CVGL run's registration map
+    — the corridor mosaic of the gallery tiles it already built (:func:`navfuse.closed_loop.map_from_tiles`,
+    saved as :meth:`mgs2net.localize.GeoMap.save`) — cropped to ``box_ne`` (north_min, north_max,
+    east_min, east_max, m) and thinned to about ``gsd_m``; pixels no tile covers are transparent.
+    ``None`` with the reason when the file cannot be used (missing, another origin, outside the box)."""
+    path = Path(map_path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            n_max, e_min, g, width, height = (float(x) for x in f["window"])
+            map_origin = tuple(float(x) for x in f["origin"])
+            if origin is not None and not np.allclose(map_origin, (origin.lat_deg, origin.lon_deg, origin.h_m), atol=1e-9):
+                return None, None, f"corridor mosaic left out: {path.name} is on another origin"
+            n0, n1, e0, e1 = box_ne
+            r0, r1 = max(0, int(np.floor((n_max - n1) / g))), min(int(height), int(np.ceil((n_max - n0) / g)))
+            c0, c1 = max(0, int(np.floor((e0 - e_min) / g))), min(int(width), int(np.ceil((e1 - e_min) / g)))
+            if r1 <= r0 or c1 <= c0:
+                return None, None, "corridor mosaic left out: it lies outside the track's box"
+            step = max(1, int(round(gsd_m / g)))
+            rgb = f["rgb"][r0:r1:step, c0:c1:step]
+            valid = f["valid"][r0:r1:step, c0:c1:step] if "valid" in f else np.ones(rgb.shape[:2], bool)
+    except (OSError, KeyError, ValueError) as err:
+        return None, None, f"corridor mosaic left out: {path}: {err}"
+    rgba = np.dstack([rgb, np.where(valid, 255, 0).astype(np.uint8)])
+    rows, cols = rgb.shape[0] * step, rgb.shape[1] * step
+    extent = (e_min + c0 * g, e_min + (c0 + cols) * g, n_max - (r0 + rows) * g, n_max - r0 * g)
+    return rgba, extent, f"CVGL corridor mosaic, {100.0 * float(valid.mean()):.0f} % of the box"
+
+
 def plot_ground_track(est: np.ndarray, fixes: list[dict], windows, scenario, path: Path, world=None,
-                      report=None) -> tuple[Path, str]:
-    """The ground track over the map (see module doc); returns the path and a note on the imagery."""
+                      report=None, corridor_map: str | Path | None = None) -> tuple[Path, str]:
+    """The ground track over the map (see module doc); returns the path and a note on the imagery.
+
+    The world's imagery is read when the track's box is at most ``report.map_max_km2``; beyond
+    that (or without a world), a CVGL run's ``corridor_map`` — the mosaic of the gallery tiles
+    the run built, covering the stretch flown while denied — is drawn instead."""
     fig = _figure((8.5, 8))
     ax = fig.subplots()
     tr, fu, dr = est["truth_p_ned"], est["fused_p_ned"], est["imu_only_p_ned"]
@@ -83,6 +117,13 @@ def plot_ground_track(est: np.ndarray, fixes: list[dict], windows, scenario, pat
         rgb, extent, note = map_background(world, box, report.map_gsd_m, report.map_max_km2)
         if rgb is not None:
             ax.imshow(rgb, extent=extent, origin="upper", zorder=0, alpha=0.85)
+    if (report is None or report.map_background) and corridor_map is not None and (world is None or "left out" in note
+                                                                                   or note == "no map"):
+        gsd = report.map_gsd_m if report is not None else 6.0
+        rgba, extent, corridor_note = corridor_background(corridor_map, box, gsd, getattr(world, "origin", None))
+        if rgba is not None:
+            ax.imshow(rgba, extent=extent, origin="upper", zorder=0, alpha=0.85)
+            note = corridor_note
     r = scenario.route
     route = np.array([r.start_ne_m, *r.waypoints_ne_m] + ([r.waypoints_ne_m[0]] if r.loop else []), float)
     ax.plot(route[:, 1], route[:, 0], ":", c="white", lw=2.5, zorder=1)
@@ -250,7 +291,7 @@ def write_run_report(run_dir: str | Path, config=None) -> dict[str, Path]:
             except Exception:  # the track is drawn without imagery; the note says so
                 world = None
         paths["ground_track_png"], note = plot_ground_track(est, fixes, windows, scenario, run_dir / "ground_track.png",
-                                                            world, config.report)
+                                                            world, config.report, metrics.get("fix_map"))
         paths["errors_png"] = plot_errors(est, windows, run_dir / "errors.png")
         paths["nees_png"] = plot_nees(est, windows, run_dir / "nees.png")
         paths["cross_track_png"] = plot_cross_track(est, windows, scenario, run_dir / "cross_track.png")
