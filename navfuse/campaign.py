@@ -17,7 +17,7 @@ with ``"status"`` ``"complete"`` or ``"flight_error"``) and does not repeat them
 runs and runs that raised run again. Runs go to ``dask.distributed`` — a ``LocalCluster`` of one single-threaded worker
 per core by default, or an existing scheduler (``tcp://HOST:8786``); each run limits its
 threads to one (:func:`navfuse.closed_loop.configure_threads`). The table of all runs is
-``table.csv`` (and ``table.parquet`` when pyarrow is installed), ``summary.json`` holds
+``table.csv`` and ``table.parquet`` (the same rows), ``summary.json`` holds
 mean/worst per parameter point and the failure rate, and three plots show the error
 distributions, drift against distance flown, and the failure rate.
 """
@@ -368,13 +368,8 @@ def _write_outputs(out: Path, spec: CampaignSpec, runs, rows: dict[str, dict]):
     df = pd.DataFrame(ordered)
     paths: dict[str, Path] = {"table_csv": out / "table.csv"}
     df.to_csv(paths["table_csv"], index=False)
-    try:
-        import pyarrow  # noqa: F401
-
-        paths["table_parquet"] = out / "table.parquet"
-        df.to_parquet(paths["table_parquet"], index=False)
-    except ImportError:
-        pass
+    paths["table_parquet"] = out / "table.parquet"
+    df.to_parquet(paths["table_parquet"], index=False, engine="pyarrow")
     params = sorted({k for r in runs for k in r["params"]})
     summary = summarize(ordered, params, len(runs))
     paths["summary"] = out / "summary.json"

@@ -37,6 +37,16 @@ def check_table(out: Path, result: dict) -> None:
         assert row["fused_horizontal_rmse_m"] == m["fused"]["horizontal_rmse_m"]
         assert row["imu_only_horizontal_rmse_m"] == m["imu_only"]["horizontal_rmse_m"]
         assert m["duration_s"] == 15.0 and m["seed"] == row["seed"]
+    # the Parquet table holds the same rows, column types kept (read by pyarrow itself, not pandas' CSV path)
+    import pyarrow.parquet as pq
+
+    parquet = pq.read_table(out / "table.parquet")
+    assert parquet.num_rows == 4 and parquet.column_names == list(table.columns)
+    assert parquet.schema.field("seed").type == "int64"
+    pq_rows = {r["id"]: r for r in parquet.to_pylist()}
+    for _, row in table.iterrows():
+        assert pq_rows[row["id"]]["fused_horizontal_rmse_m"] == row["fused_horizontal_rmse_m"]
+        assert pq_rows[row["id"]]["seed"] == row["seed"]
     by_sigma = table.groupby("fix_source.parametric.sigma_m")["fused_horizontal_rmse_m"].mean()
     assert by_sigma[8.0] > by_sigma[2.0]
     for name in ("errors.png", "drift_vs_distance.png", "failure_rate.png", "summary.json"):
