@@ -35,6 +35,7 @@ The run folder::
 from __future__ import annotations
 
 import csv
+import dataclasses
 import heapq
 import json
 import math
@@ -704,12 +705,122 @@ def build_cvgl_source(config: RunConfig, scenario, world):
     return CvglFixSource.from_config(cfg, world, None)
 
 
+class _TimedRender:
+    """Wraps a rendering source's ``render``: keeps the last frame (the report's strip saves it
+    instead of rendering the exposure again) and adds the calling thread's CPU seconds."""
+
+    def __init__(self, render) -> None:
+        self._render = render
+        self.cpu_s = 0.0
+        self.calls = 0
+        self.last: tuple[float, Any] | None = None
+
+    def __call__(self, t_exposure: float, truth_sample):
+        c0 = time.thread_time()
+        try:
+            out = self._render(t_exposure, truth_sample)
+        finally:
+            self.cpu_s += time.thread_time() - c0
+            self.calls += 1
+        self.last = (float(t_exposure), out[0])
+        return out
+
+
+@dataclass
+class _FixJob:
+    t_exposure: float
+    #: sim time by which the outcome must be known: exposure + the source's declared latency
+    deadline: float
+    truth_row: Any
+    sample: bool
+    future: Any = None
+    result: Any = None
+
+
+class FixJobs:
+    """The fix source's exposures, computed in order in one worker thread (``threaded``) while
+    the flight and the estimator go on, or inline.
+
+    An exposure's outcome is needed only when its fix can reach the estimator: at
+    ``t_exposure + latency_s`` (the source's declared latency, ``source.config.latency_s``;
+    0 when it declares none, which makes the job inline in effect). The loop collects a job
+    before it feeds the step in which that time falls, so the estimator sees every fix at
+    the same point of its input stream as when the exposure is computed inline: same seed,
+    same result. Rendering (numba), the model (torch) and registration (OpenCV) release the
+    GIL for most of their time, so they run beside JSBSim and the estimator.
+    """
+
+    def __init__(self, source, origin, run: "ClosedLoopRun", threaded: bool) -> None:
+        self.source, self.origin, self.run = source, origin, run
+        self.latency_s = float(getattr(getattr(source, "config", None), "latency_s", 0.0) or 0.0)
+        self.render = None
+        if callable(getattr(source, "render", None)):
+            self.render = _TimedRender(source.render)
+            source.render = self.render  # the source's observe calls it through the instance
+        self.cpu_s = 0.0  # worker CPU of the whole job (render, localisation, sample frame)
+        self.frame_cpu_s = 0.0  # of which the report's sample frames
+        self.wait_s = 0.0  # wall time the loop waited for a job
+        self.jobs: list[_FixJob] = []
+        self._pool = None
+        #: a worker thread only when a fix cannot arrive at its exposure (latency > 0)
+        self.threaded = bool(threaded and self.latency_s > 0.0)
+        if self.threaded:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navfuse-fix")
+
+    def _work(self, job: _FixJob, estimate):
+        c0 = time.thread_time()
+        outcome = self.source.observe(job.t_exposure, job.truth_row, estimate, self.origin)
+        if job.sample:
+            c1 = time.thread_time()
+            self.run._sample_frame(self.source, job.t_exposure, job.truth_row, outcome, self.render)
+            self.frame_cpu_s += time.thread_time() - c1
+        self.cpu_s += time.thread_time() - c0
+        return outcome
+
+    def submit(self, t_exposure: float, truth_row, estimate, sample: bool) -> None:
+        job = _FixJob(float(t_exposure), float(t_exposure) + self.latency_s, truth_row, sample)
+        if estimate is not None:  # a snapshot: the estimator goes on while the job runs
+            estimate = dataclasses.replace(estimate, p_ned=np.array(estimate.p_ned, float), v_ned=np.array(estimate.v_ned, float),
+                                           q_nb=np.array(estimate.q_nb, float), cov=np.array(estimate.cov, float))
+        if self._pool is None:
+            job.result = self._work(job, estimate)
+        else:
+            job.future = self._pool.submit(self._work, job, estimate)
+        self.jobs.append(job)
+
+    def due(self, t_now: float, everything: bool = False) -> list[tuple[_FixJob, Any]]:
+        """(job, outcome) of the jobs whose fix can arrive by ``t_now`` (all with ``everything``), in exposure order."""
+        out = []
+        while self.jobs and (everything or self.jobs[0].deadline <= t_now + 1e-9):
+            job = self.jobs.pop(0)
+            if job.future is not None:
+                w0 = time.perf_counter()
+                job.result = job.future.result()
+                self.wait_s += time.perf_counter() - w0
+            fix = job.result.fix
+            if fix is not None and fix.t_arrival < job.deadline - 1e-9:
+                raise RuntimeError(f"fix source {getattr(self.source, 'name', self.source)!r}: a fix of t = {fix.t:.3f} s "
+                                   f"arrives at {fix.t_arrival:.3f} s, before its declared latency "
+                                   f"({self.latency_s} s) allows")
+            out.append((job, job.result))
+        return out
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
 class ClosedLoopRun:
     """One closed-loop (or ``open_loop``) flight of a :class:`RunConfig`, written into ``out_dir``."""
 
     def __init__(self, config: RunConfig, out_dir: str | Path, *, open_loop: bool | None = None,
-                 fix_source=None, progress: bool = False, cores: int | None = None) -> None:
+                 fix_source=None, progress: bool = False, cores: int | None = None, fix_thread: bool = True) -> None:
         self.config = config
+        #: compute each exposure's fix in a worker thread while the flight goes on (see :class:`FixJobs`)
+        self.fix_thread = fix_thread
         self.out_dir = Path(out_dir)
         self.closed = config.closed_loop if open_loop is None else not open_loop
         self.progress = progress
@@ -753,7 +864,7 @@ class ClosedLoopRun:
         (out / "config.json").write_text(json.dumps(
             {"study": cfg.model_dump(mode="json"), "scenario": sc.as_dict(), "closed_loop": self.closed,
              "threads": self.threads}, indent=2, default=_json_default))
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         est_cfg = self._estimator_config()
         fused = create(self.origin, est_cfg)
         imu_only = create(self.origin, est_cfg.model_copy(update={"backend": "eskf"}))
@@ -773,6 +884,7 @@ class ClosedLoopRun:
         if streamer is not None:  # the geoid window is read now, not in the first published estimate
             streamer.encoder.prepare(self.origin.lat_deg, self.origin.lon_deg)
 
+        jobs = FixJobs(source, self.origin, self, self.fix_thread)
         first = sim.run_until(0.0)  # the initial state row
         t0_row = first.truth[0]
         P0 = initial_covariance(InitSigma(), est_cfg.imu)
@@ -797,66 +909,98 @@ class ClosedLoopRun:
         stats = {"exposures": 0, "fixes_delivered": 0, "fixes_accepted": 0, "gnss_fixes": 0, "reasons": {},
                  "sim_s": 0.0, "estimator_s": 0.0, "fix_source_s": 0.0, "aid_log_rows": 0,
                  "last_fused_fix_t": None}
+        #: CPU seconds of the loop's thread per component (the fix worker's are in ``jobs``)
+        cpu = {"flight": 0.0, "estimator": 0.0, "logging": 0.0, "gnss": 0.0}
         bar = self._bar(duration)
         last_bar_t = 0.0
         status, flight_error = "complete", ""
         t_now = 0.0
+        setup_wall, setup_cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        loop_wall0, loop_cpu0 = time.perf_counter(), time.process_time()
+
+        def collect(everything: bool = False) -> None:
+            """Outcomes of the exposures whose fixes can arrive by now, queued until they arrive."""
+            nonlocal seq
+            for job, outcome in jobs.due(t_now, everything):
+                if outcome.fix is None:
+                    stats["reasons"][outcome.reason] = stats["reasons"].get(outcome.reason, 0) + 1
+                    fix_fh.write(json.dumps(_fix_line(outcome, None, job.truth_row["p_ned"], self.origin),
+                                            default=_json_default) + "\n")
+                    continue
+                heapq.heappush(pending, (outcome.fix.t_arrival, seq, "fix", outcome.fix, outcome,
+                                         np.asarray(job.truth_row["p_ned"], float).copy()))
+                seq += 1
+
         try:
             while not sim.done:
                 t_target = min(sim.t + nav_period, duration)
                 if ask_i < len(ask) and ask[ask_i][0] < t_target - 1e-9:
                     t_target = max(ask[ask_i][0], sim.t + sim.dt_s)
-                w0 = time.perf_counter()
+                w0, c0 = time.perf_counter(), time.thread_time()
                 chunk = sim.run_until(t_target)
-                w1 = time.perf_counter()
+                w1, c1 = time.perf_counter(), time.thread_time()
                 stats["sim_s"] += w1 - w0
+                cpu["flight"] += c1 - c0
                 for name, w in streams.items():
                     w.write(getattr(chunk, name))
+                c2 = time.thread_time()
+                cpu["logging"] += c2 - c1
                 if len(chunk.imu) == 0:
                     break
                 t_now = float(chunk.imu["t"][-1])
+                collect()  # before the estimator takes this step's inputs: a fix due in it is queued
+                w1, c2 = time.perf_counter(), time.thread_time()
                 events = self._chunk_events(chunk, pending, t_now)
                 rows = self._feed(chunk, events, fused, imu_only, fix_fh, stats, next_rec, rec_dt)
+                c3 = time.thread_time()
+                cpu["estimator"] += c3 - c2
                 if rows is not None and len(rows):
                     est_writer.write(rows)
                     next_rec = float(rows["t"][-1]) + rec_dt
                     if streamer is not None:
                         streamer.publish(fused.estimate(), fix_t=stats["last_fused_fix_t"])
                 stats["estimator_s"] += time.perf_counter() - w1
+                cpu["logging"] += time.thread_time() - c3
                 # exposures due now: ask the sources with the state the estimator has at that time
                 while ask_i < len(ask) and ask[ask_i][0] <= t_now + 1e-9:
                     t_exp, _, kind = ask[ask_i]
                     ask_i += 1
-                    truth_row = chunk.truth[min(int(np.searchsorted(chunk.truth["t"], t_exp - 1e-9)), len(chunk.truth) - 1)]
-                    w2 = time.perf_counter()
+                    k = min(int(np.searchsorted(chunk.truth["t"], t_exp - 1e-9)), len(chunk.truth) - 1)
+                    truth_row = chunk.truth[k : k + 1].copy()[0]
+                    w2, c4 = time.perf_counter(), time.thread_time()
                     if kind == "gnss":
                         outcome = gnss.observe(t_exp, truth_row, None, self.origin)
-                    else:
-                        estimate = fused.estimate_at(min(t_exp, t_now)) if fused.initialized else None
-                        outcome = source.observe(t_exp, truth_row, estimate, self.origin)
-                        stats["exposures"] += 1
-                        stats["fix_source_s"] += time.perf_counter() - w2
-                        if stats["exposures"] % sample_every == 1 % sample_every:
-                            self._sample_frame(source, t_exp, truth_row, outcome)
-                    if outcome.fix is None:
-                        stats["reasons"][outcome.reason] = stats["reasons"].get(outcome.reason, 0) + 1
-                        if kind == "fix":
-                            fix_fh.write(json.dumps(_fix_line(outcome, None, truth_row["p_ned"], self.origin),
-                                                    default=_json_default) + "\n")
+                        cpu["gnss"] += time.thread_time() - c4
+                        if outcome.fix is None:
+                            stats["reasons"][outcome.reason] = stats["reasons"].get(outcome.reason, 0) + 1
+                        else:
+                            heapq.heappush(pending, (outcome.fix.t_arrival, seq, kind, outcome.fix, outcome,
+                                                     np.asarray(truth_row["p_ned"], float).copy()))
+                            seq += 1
                         continue
-                    heapq.heappush(pending, (outcome.fix.t_arrival, seq, kind, outcome.fix, outcome,
-                                             np.asarray(truth_row["p_ned"], float).copy()))
-                    seq += 1
+                    estimate = fused.estimate_at(min(t_exp, t_now)) if fused.initialized else None
+                    cpu["estimator"] += time.thread_time() - c4
+                    stats["exposures"] += 1
+                    jobs.submit(t_exp, truth_row, estimate, stats["exposures"] % sample_every == 1 % sample_every)
+                    stats["fix_source_s"] += time.perf_counter() - w2
+                c5 = time.thread_time()
                 self._drain_aid_log(fused, aid_csv, stats)
                 imu_only.aid_log.clear()
                 if bar is not None and t_now - last_bar_t >= 1.0:
                     self._bar_update(bar, t_now, last_bar_t, stats, fused, chunk)
                     last_bar_t = t_now
+                cpu["logging"] += time.thread_time() - c5
         except KeyboardInterrupt:
             status = "interrupted"
         except FlightError as err:  # the aircraft left the envelope (drift into the ground, a NaN state)
             status, flight_error = "flight_error", str(err)
         finally:
+            try:
+                if status == "complete":
+                    collect(everything=True)  # exposures still in the worker when the flight ended
+            finally:
+                jobs.close()
+            loop_wall, loop_cpu = time.perf_counter() - loop_wall0, time.process_time() - loop_cpu0
             if bar is not None:
                 bar.close()
             for heap_item in pending:  # fixes still in flight when the flight ended
@@ -884,6 +1028,7 @@ class ClosedLoopRun:
         metrics.update({
             "status": status, "error": flight_error, "t_reached_s": t_now, "duration_s": duration, "closed_loop": self.closed,
             "fix_source": cfg.fix_source.kind, "backend": est_cfg.backend, "seed": sc.seed,
+            "fix_map": getattr(getattr(source, "config", None), "map", None),
             "route": {"waypoints_reached": meta["route"]["waypoints_reached"]},
             "navigation_bad_samples": meta["navigation_bad_samples"],
             "estimator": {"counters": dict(fused.counters), "reset_counter": int(fused.reset_counter),
@@ -891,6 +1036,7 @@ class ClosedLoopRun:
             "timing": {"wall_s": wall, "realtime_factor": t_now / wall if wall > 0 else float("nan"),
                        "sim_s": stats["sim_s"], "estimator_s": stats["estimator_s"],
                        "fix_source_s": stats["fix_source_s"],
+                       **self._cpu_breakdown(t_now, cpu, jobs, setup_wall, setup_cpu, loop_wall, loop_cpu),
                        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                        "threads": self.threads, "pid": os.getpid()},
         })
@@ -899,9 +1045,28 @@ class ClosedLoopRun:
         return RunResult(out, metrics, paths)
 
     # ---------------------------------------------------------------- helpers
-    def _sample_frame(self, source, t: float, truth_row, outcome) -> None:
+    @staticmethod
+    def _cpu_breakdown(t_sim: float, cpu: dict, jobs: FixJobs, setup_wall: float, setup_cpu: float, loop_wall: float,
+                       loop_cpu: float) -> dict[str, Any]:
+        """CPU seconds per simulated second of each part of the loop (thread CPU time), the loop's
+        own real-time factor (set-up — world, model, gallery — excluded) and its CPU utilisation."""
+        parts = {**cpu, "fix_source": jobs.cpu_s}
+        if jobs.render is not None:
+            parts["render"] = jobs.render.cpu_s
+            parts["fix_source"] = jobs.cpu_s - jobs.render.cpu_s - jobs.frame_cpu_s
+            parts["report_frames"] = jobs.frame_cpu_s
+        per_s = {k: v / t_sim if t_sim > 0 else float("nan") for k, v in parts.items()}
+        return {"setup_wall_s": setup_wall, "setup_cpu_s": setup_cpu, "loop_wall_s": loop_wall, "loop_cpu_s": loop_cpu,
+                "loop_realtime_factor": t_sim / loop_wall if loop_wall > 0 else float("nan"),
+                "loop_cpu_per_sim_s": loop_cpu / t_sim if t_sim > 0 else float("nan"),
+                "cpu_s": parts, "cpu_per_sim_s": per_s, "renders": jobs.render.calls if jobs.render is not None else 0,
+                "fix_thread": jobs.threaded, "fix_wait_s": jobs.wait_s, "load_avg": list(os.getloadavg())}
+
+    def _sample_frame(self, source, t: float, truth_row, outcome, render: "_TimedRender | None" = None) -> None:
         """For a rendering source (CVGL): save this exposure's frame and its matched gallery tile under
-        ``frames/`` and name them in the outcome's details (the report's frame strip)."""
+        ``frames/`` and name them in the outcome's details (the report's frame strip). The frame is the
+        one the exposure rendered (``render.last``); the tile is the gallery's own image when its
+        tile folder sits beside the gallery cache, else read from the world."""
         if not hasattr(source, "render"):
             return
         from PIL import Image
@@ -909,23 +1074,40 @@ class ClosedLoopRun:
         folder = self.out_dir / "frames"
         folder.mkdir(exist_ok=True)
         try:
-            rgb, _, _ = source.render(t, truth_row)
+            if render is not None and render.last is not None and abs(render.last[0] - t) < 1e-9:
+                rgb = render.last[1]
+            else:
+                rgb, _, _ = source.render(t, truth_row)
             name = f"frame_{t:08.2f}.png"
             Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(folder / name)
             outcome.details["frame_png"] = f"frames/{name}"
             tile_id = outcome.fix.provenance.tile_id if outcome.fix is not None else None
             gallery = getattr(getattr(source, "localizer", None), "gallery", None)
             if tile_id is not None and gallery is not None and tile_id in gallery.tile_ids:
-                from sim.world.georef import GroundWindow
+                tile = self._gallery_tile_image(source, gallery, tile_id)
+                if tile is None:
+                    from sim.world.georef import GroundWindow
 
-                n, e = gallery.centres_ne_m[gallery.tile_ids.index(tile_id)]
-                size = float(gallery.tile_size_m)
-                win = GroundWindow.centred(self.origin, float(n), float(e), size, size / 256.0)
-                tile = source.source.read(win, "satellite").rgb
-                Image.fromarray(tile).save(folder / f"tile_{t:08.2f}.png")
+                    n, e = gallery.centres_ne_m[gallery.tile_ids.index(tile_id)]
+                    size = float(gallery.tile_size_m)
+                    win = GroundWindow.centred(self.origin, float(n), float(e), size, size / 256.0)
+                    tile = source.source.read(win, "satellite").rgb
+                Image.fromarray(np.asarray(tile, dtype=np.uint8)).save(folder / f"tile_{t:08.2f}.png")
                 outcome.details["tile_png"] = f"frames/tile_{t:08.2f}.png"
         except Exception as err:  # a sample frame is for people; the flight goes on without it
             outcome.details["frame_error"] = f"{type(err).__name__}: {err}"
+
+    @staticmethod
+    def _gallery_tile_image(source, gallery, tile_id: str):
+        """The gallery tile's image from ``tiles-<key>/`` beside the gallery cache, or None."""
+        from PIL import Image
+
+        key = gallery.metadata.get("tiles_key")
+        path = getattr(getattr(source, "config", None), "gallery", None)
+        if not key or not path:
+            return None
+        image = Path(path).parent / f"tiles-{key}" / "tiles" / f"{tile_id}.jpg"
+        return np.asarray(Image.open(image).convert("RGB")) if image.is_file() else None
 
     def _open_mavlink(self):
         if self.config.mavlink is None:
