@@ -139,3 +139,24 @@ def cfg_origin():
     from navfuse.records import GeoOrigin
 
     return GeoOrigin(60.1699, 24.9384, 0.0)  # the default scenario's origin
+
+
+def test_fix_worker_thread_leaves_the_run_unchanged(biased_runs, tmp_path):
+    """Fixes computed in the worker thread (the default) are collected before the step their latency
+    reaches: the inline run of the same study gives the same estimates to the last bit and the same fix log."""
+    from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
+
+    threaded = biased_runs[True]
+    assert threaded.metrics["timing"]["fix_thread"] is True
+    inline = ClosedLoopRun(run_config_from_dict({**BIASED_STUDY, "closed_loop": True}), tmp_path, fix_thread=False).run()
+    assert inline.metrics["timing"]["fix_thread"] is False
+    a, b = np.load(threaded.out_dir / "estimates.npy"), np.load(inline.out_dir / "estimates.npy")
+    assert a.shape == b.shape and a.tobytes() == b.tobytes()
+    assert (threaded.out_dir / "fixes.jsonl").read_text() == (inline.out_dir / "fixes.jsonl").read_text()
+    # the CPU breakdown covers the loop: its parts sum to at most the process CPU of the loop
+    t = inline.metrics["timing"]
+    parts = t["cpu_s"]
+    assert {"flight", "estimator", "logging", "fix_source"} <= set(parts) and all(v >= 0 for v in parts.values())
+    assert parts["flight"] > 0 and parts["estimator"] > 0
+    assert sum(parts.values()) <= t["loop_cpu_s"] + 0.05
+    assert t["cpu_per_sim_s"]["estimator"] == pytest.approx(parts["estimator"] / inline.metrics["t_reached_s"])
