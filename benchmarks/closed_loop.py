@@ -16,6 +16,14 @@ JSBSim + guidance + sensors, no estimator) over the same duration.
 
     python benchmarks/closed_loop.py --seeds 1 2 3 4 5 --backends eskf gtsam --out docs/results/closed_loop.json
 
+Where a simulated second goes (``--profile``): one CVGL closed-loop flight (``--profile-duration``,
+GNSS lost at half of it) in this process with each exposure's fix in the worker thread, and the same
+flight inline as the baseline; thread CPU seconds per simulated second of each part (JSBSim + guidance
++ sensors, the estimators, logging, rendering, the CVGL fix), and the real-time factor that CPU allows
+(:func:`realtime_bound`).
+
+    python benchmarks/closed_loop.py --profile --out docs/results/closed_loop_profile.json
+
 Prints the JSON (and writes it with ``--out``). Not part of the test suite.
 """
 
@@ -96,6 +104,62 @@ def _rss_run(duration_s: float, seed: int) -> dict:
         return json.loads((Path(tmp) / "run" / "metrics.json").read_text())["timing"]
 
 
+def realtime_bound(timing: dict, exposures: int, rate_hz: float, latency_s: float, step_s: float, cores: int) -> dict:
+    """The real-time factor the measured CPU allows while fixes are computed (GNSS denied).
+
+    ``C_loop``: the loop thread's CPU per simulated second (flight, estimators, logging, GNSS);
+    ``C_fix``: one exposure's CPU (render + localisation + the report's sample frames), on the
+    one thread the fix runs on. Two bounds, both must hold:
+
+    * **cores**: everything fits on the cores, RTF ≤ cores / (C_loop + rate·C_fix);
+    * **chain**: exposure k+1 is rendered at the pose the flight reaches at t_k+1, which follows
+      guidance by the estimate that took fix k at t_k + latency: fix k overlaps at most the loop's
+      work up to the step in which its latency falls (⌈latency/step⌉·step of flight), so per
+      exposure period wall ≥ C_fix + C_loop·(1/rate − overlap): RTF ≤ (1/rate) / that.
+    """
+    cpu = timing["cpu_s"]
+    t_sim = timing["loop_cpu_s"] / timing["loop_cpu_per_sim_s"] if timing["loop_cpu_per_sim_s"] else float("nan")
+    c_loop = sum(cpu.get(k, 0.0) for k in ("flight", "estimator", "logging", "gnss")) / t_sim
+    c_fix = sum(cpu.get(k, 0.0) for k in ("render", "fix_source", "report_frames")) / max(exposures, 1)
+    period = 1.0 / rate_hz
+    overlap = min(period, float(np.ceil(latency_s / step_s - 1e-9)) * step_s)
+    cores_bound = cores / (c_loop + rate_hz * c_fix)
+    chain_bound = period / (c_fix + c_loop * (period - overlap))
+    return {"cores": cores, "c_loop_cpu_per_sim_s": c_loop, "c_fix_cpu_per_exposure_s": c_fix,
+            "c_render_cpu_per_exposure_s": cpu.get("render", 0.0) / max(exposures, 1),
+            "c_localize_cpu_per_exposure_s": cpu.get("fix_source", 0.0) / max(exposures, 1),
+            "overlap_s": overlap, "rtf_bound_cores": cores_bound, "rtf_bound_chain": chain_bound,
+            "rtf_bound": min(cores_bound, chain_bound),
+            "c_fix_for_rtf_10_s": period / 10.0 - c_loop * (period - overlap),
+            # the loop is one Python thread: without any fix it is bound by its own CPU
+            "rtf_bound_without_fixes": 1.0 / c_loop}
+
+
+def _profile(duration_s: float, seed: int, cores: int) -> dict:
+    """One CVGL closed-loop flight with the fix worker thread and the same flight inline (the baseline)."""
+    from navfuse.closed_loop import DEFAULT_STEP_S, ClosedLoopRun, run_config_from_dict
+
+    study = {"duration_s": duration_s, "seed": seed, "gnss_denied": [[duration_s / 2.0, None]],
+             "fix_source": {"kind": "cvgl"}, "report": {"plots": False, "html": False}}
+    out: dict = {"duration_s": duration_s, "seed": seed, "denied_from_s": duration_s / 2.0, "cores": cores}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, threaded in (("threaded", True), ("inline", False)):
+            cfg = run_config_from_dict(study)
+            c0 = time.process_time()
+            m = ClosedLoopRun(cfg, Path(tmp) / name, cores=cores, fix_thread=threaded).run().metrics
+            t = m["timing"]
+            from navfuse.fixsources.cvgl import CvglSourceConfig
+
+            latency = float(cfg.fix_source.cvgl.options.get("latency_s", CvglSourceConfig.model_fields["latency_s"].default))
+            out[name] = {"horizontal_rmse_m": m["fused"]["horizontal_rmse_m"], "fix_availability": m["fixes"]["fix_availability"],
+                         "exposures": m["fixes"]["exposures"], "process_cpu_s": time.process_time() - c0, "timing": t,
+                         "bound": realtime_bound(t, m["fixes"]["exposures"], cfg.camera.rate_hz, latency,
+                                                 DEFAULT_STEP_S["c172x"], cores)}
+    out["same_result"] = out["threaded"]["horizontal_rmse_m"] == out["inline"]["horizontal_rmse_m"]
+    out["loop_wall_ratio_inline_over_threaded"] = out["inline"]["timing"]["loop_wall_s"] / out["threaded"]["timing"]["loop_wall_s"]
+    return out
+
+
 def _flight_only_rtf(duration_s: float, seed: int) -> float:
     from sim.flight.simulator import simulate
     from sim.scenario import load_scenario
@@ -122,6 +186,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=len(os.sched_getaffinity(0)))
     ap.add_argument("--work", type=Path, default=Path("out/bench_closed_loop"), help="campaign folders (runs reused)")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--profile", action="store_true", help="only the CPU profile of one CVGL flight (see module doc)")
+    ap.add_argument("--profile-duration", type=float, default=120.0)
+    ap.add_argument("--cores", type=int, default=1, help="thread budget of the profiled flight")
     args = ap.parse_args(argv)
 
     sys.path.insert(0, str(ROOT))
@@ -138,6 +205,17 @@ def main(argv=None) -> int:
         "cvgl": "run" if ok else f"not run: {why}", "scenarios": {},
     }
     t0 = time.perf_counter()
+    if args.profile:
+        result.pop("scenarios")
+        result["profile"] = _profile(args.profile_duration, args.seeds[0], args.cores)
+        result["load_avg_at_end"] = os.getloadavg()
+        result["wall_s"] = time.perf_counter() - t0
+        text = json.dumps(result, indent=2)
+        print(text)
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(text + "\n")
+        return 0
     for name in args.scenarios:
         camp = _campaign(name, SCENARIOS[name], args.seeds, args.backends, sources, args.duration, args.work, args.workers,
                          [x == "closed" for x in args.loops])
