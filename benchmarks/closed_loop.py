@@ -183,6 +183,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rss-short-s", type=float, default=600.0)
     ap.add_argument("--rss-long-s", type=float, default=3600.0)
     ap.add_argument("--no-rss", action="store_true", help="skip the two memory flights")
+    ap.add_argument("--rss-only", action="store_true", help="only the two memory flights")
     ap.add_argument("--workers", type=int, default=len(os.sched_getaffinity(0)))
     ap.add_argument("--work", type=Path, default=Path("out/bench_closed_loop"), help="campaign folders (runs reused)")
     ap.add_argument("--out", type=Path, default=None)
@@ -216,12 +217,13 @@ def main(argv=None) -> int:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(text + "\n")
         return 0
-    for name in args.scenarios:
+    for name in ([] if args.rss_only else args.scenarios):
         camp = _campaign(name, SCENARIOS[name], args.seeds, args.backends, sources, args.duration, args.work, args.workers,
                          [x == "closed" for x in args.loops])
         result["scenarios"][name] = _aggregate(camp["rows"], sources)
     dur = args.duration or 600.0
-    result["flight_only_realtime_factor"] = _flight_only_rtf(dur, args.seeds[0])
+    if not args.rss_only:
+        result["flight_only_realtime_factor"] = _flight_only_rtf(dur, args.seeds[0])
     if not args.no_rss:
         short, long_ = _rss_run(args.rss_short_s, args.seeds[0]), _rss_run(args.rss_long_s, args.seeds[0])
         result["memory"] = {"short_s": args.rss_short_s, "long_s": args.rss_long_s,
