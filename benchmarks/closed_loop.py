@@ -88,6 +88,8 @@ def _aggregate(rows: list[dict], sources) -> dict:
                 block[f"{src}_cross_track_rmse_m_mean"] = float(np.mean([r["cross_track_rmse_m"] for r in rs]))
                 block[f"{src}_fix_availability_mean"] = float(np.mean([r["fix_availability"] for r in rs]))
                 block[f"{src}_realtime_factor_mean"] = float(np.mean([r["realtime_factor"] for r in rs]))
+                # CPU seconds the loop (set-up excluded) spent per simulated second, the load-independent speed
+                block[f"{src}_loop_cpu_per_sim_s_mean"] = float(np.mean([r.get("loop_cpu_per_sim_s", float("nan")) for r in rs]))
                 block[f"{src}_imu_only_horizontal_rmse_m_mean"] = float(np.mean([r["imu_only_horizontal_rmse_m"] for r in rs]))
                 block["seeds"] = sorted(r["seed"] for r in rs)
             out[f"{backend}_{'closed' if closed else 'open'}_loop"] = block

@@ -226,6 +226,8 @@ METRIC_COLUMNS = {
     "nees_in_band_fraction": ("consistency", "nees_in_band_fraction"),
     "fix_availability": ("fixes", "fix_availability"),
     "realtime_factor": ("timing", "realtime_factor"),
+    "loop_realtime_factor": ("timing", "loop_realtime_factor"),
+    "loop_cpu_per_sim_s": ("timing", "loop_cpu_per_sim_s"),
     "wall_s": ("timing", "wall_s"),
     "peak_rss_mb": ("timing", "peak_rss_mb"),
 }
