@@ -203,10 +203,11 @@ def planned_runs(spec: CampaignSpec, base: Path) -> list[dict[str, Any]]:
                 data = set_dotted(data, key, value)
             data = set_dotted(data, "seed", seed)
             try:
-                run_config_from_dict(data, source=f"campaign run {params} seed {seed}", base=base)
+                config = run_config_from_dict(data, source=f"campaign run {params} seed {seed}", base=base)
             except RunConfigError as err:
                 raise CampaignError(str(err)) from err
-            runs.append({"id": rid, "seed": seed, "params": params, "study": data})
+            runs.append({"id": rid, "seed": seed, "params": params, "study": data,
+                         "config": json.loads(json.dumps(config.model_dump(mode="json"), default=str))})
     return runs
 
 
@@ -253,6 +254,16 @@ def finished_metrics(run_dir: Path) -> dict[str, Any] | None:
         return None
     # a flight that left the envelope is finished too: the same seed would leave it again
     return metrics if metrics.get("status") in ("complete", "flight_error") else None
+
+
+def _same_study(run_dir: Path, config: dict[str, Any]) -> bool:
+    """Whether a run folder's ``config.json`` holds the validated study ``config`` (a run's id names
+    only its parameters and seed; the study around them — overrides, the base study — may change)."""
+    try:
+        stored = json.loads((run_dir / "config.json").read_text())["study"]
+    except (OSError, json.JSONDecodeError, KeyError):
+        return False
+    return json.loads(json.dumps(stored, default=str)) == config
 
 
 def execute_run(study: dict[str, Any], run_dir: str, report: bool) -> dict[str, Any]:
@@ -326,6 +337,8 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, base: Path | None =
     todo = []
     for r in runs:
         done = finished_metrics(out / "runs" / r["id"])
+        if done is not None and not _same_study(out / "runs" / r["id"], r["config"]):
+            done = None  # the folder holds this point and seed of another study (other overrides): fly it again
         if done is not None:
             rows[r["id"]] = _row(r, done, _status(done, spec), reused=True)
         else:

@@ -33,3 +33,20 @@ def test_interrupted_campaign_resumes_without_rerunning_finished_runs(tmp_path):
     check_table(tmp_path, result)
     again = run_campaign(SPEC, tmp_path)  # nothing left to run: no cluster is even started
     assert again["executed"] == 0 and again["reused"] == 4
+
+
+def test_changed_study_is_flown_again_not_reused(tmp_path):
+    """A run's id names its parameters and seed; the same folder under another override (here the
+    flight's length) holds another flight, so it is flown again, and reused only when unchanged."""
+    one = SPEC.model_copy(update={"seeds": [1], "grid": {"fix_source.parametric.sigma_m": [2.0]},
+                                  "overrides": {"duration_s": 9.0}})
+    first = run_campaign(one, tmp_path, workers=1)
+    assert first["executed"] == 1
+    same = run_campaign(one, tmp_path, workers=1)
+    assert same["executed"] == 0 and same["reused"] == 1
+    longer = run_campaign(one.model_copy(update={"overrides": {"duration_s": 10.0}}), tmp_path, workers=1)
+    assert longer["executed"] == 1 and longer["reused"] == 0
+    import json
+
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    assert json.loads((run_dir / "metrics.json").read_text())["duration_s"] == 10.0
