@@ -20,7 +20,9 @@ Where a simulated second goes (``--profile``): one CVGL closed-loop flight (``--
 GNSS lost at half of it) in this process with each exposure's fix in the worker thread, and the same
 flight inline as the baseline; thread CPU seconds per simulated second of each part (JSBSim + guidance
 + sensors, the estimators, logging, rendering, the CVGL fix), and the real-time factor that CPU allows
-(:func:`realtime_bound`).
+(:func:`realtime_bound`). Both flights give the same result; the inline one, second in the process, finds
+the terrain the first rasterised in the world's tile cache, so the pair also measures the fix on new and
+on already seen terrain.
 
     python benchmarks/closed_loop.py --profile --out docs/results/closed_loop_profile.json
 
