@@ -142,9 +142,12 @@ def default_area(source: TileSource, margin_m: float = 0.0) -> tuple[float, floa
 def _atomic_write(path: Path, write) -> None:
     """Write through ``write(tmp_path)`` and rename onto ``path`` (never a half file)."""
     import os
+    import threading
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    # One temporary name per process and thread: campaign workers building the same cached gallery
+    # at once must not rename each other's half-written files.
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}-{threading.get_ident()}.tmp{path.suffix}")
     write(tmp)
     os.replace(tmp, path)
 
