@@ -147,13 +147,16 @@ def _largest_divisor_at_most(n: int, cap: int) -> int:
 
 
 def model_fingerprint(model) -> str:
-    """SHA-256 (first 16 hex) of a model's configuration and weights: galleries are keyed by it."""
+    """SHA-256 (first 16 hex) of a model's configuration and weights: galleries and fix
+    calibrations are keyed by it. Only the configuration fields that differ from their defaults
+    enter it, so a field added to the schema later (at a default that keeps the old behaviour)
+    does not orphan the galleries and calibrations of existing checkpoints."""
     import torch
 
     h = hashlib.sha256()
     config = getattr(model, "config", None)
     if config is not None:
-        h.update(config.model_dump_json().encode())
+        h.update(config.model_dump_json(exclude_defaults=True).encode())
     with torch.no_grad():
         for name, tensor in sorted(model.state_dict().items()):
             h.update(name.encode())
