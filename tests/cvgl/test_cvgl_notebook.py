@@ -34,6 +34,7 @@ def test_cvgl_notebook_retrieves_and_registers_its_frames(tmp_path):
     assert len(ns["ground_errors"]) == 4 and max(ns["ground_errors"]) < 3.0
     # M_geo = (1 − M_edge)·gate·M_dom + μ·M_edge with gate, masks in [0, 1] and μ < 1: in [0, 1]
     assert len(ns["masks"]) == 4 and all(m.shape == (8, 8) and m.min() >= 0.0 and m.max() <= 1.0 for m in ns["masks"])
-    # the calibrated confidence does not decrease with the margin (an isotonic map)
-    pairs = sorted((m, r["outcome"].fix.confidence) for m, r in zip(ns["frame_margins"], results))
+    # the margin-only calibrated confidence does not decrease with the margin (an isotonic map); the fix's
+    # own confidence also weighs the registration, so it need not be monotone in the margin alone
+    pairs = sorted((m, r["details"]["margin_confidence"]) for m, r in zip(ns["frame_margins"], results))
     assert all(b[1] >= a[1] for a, b in zip(pairs[:-1], pairs[1:]))
