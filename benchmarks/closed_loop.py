@@ -108,6 +108,16 @@ def _rss_run(duration_s: float, seed: int) -> dict:
         return json.loads((Path(tmp) / "run" / "metrics.json").read_text())["timing"]
 
 
+def _emit(result: dict, out: Path | None) -> int:
+    """Print the result's JSON and write it to ``out`` when given."""
+    text = json.dumps(result, indent=2)
+    print(text)
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+    return 0
+
+
 def realtime_bound(timing: dict, exposures: int, rate_hz: float, latency_s: float, step_s: float, cores: int) -> dict:
     """The real-time factor the measured CPU allows while fixes are computed (GNSS denied).
 
@@ -215,12 +225,7 @@ def main(argv=None) -> int:
         result["profile"] = _profile(args.profile_duration, args.seeds[0], args.cores)
         result["load_avg_at_end"] = os.getloadavg()
         result["wall_s"] = time.perf_counter() - t0
-        text = json.dumps(result, indent=2)
-        print(text)
-        if args.out:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(text + "\n")
-        return 0
+        return _emit(result, args.out)
     for name in ([] if args.rss_only else args.scenarios):
         camp = _campaign(name, SCENARIOS[name], args.seeds, args.backends, sources, args.duration, args.work, args.workers,
                          [x == "closed" for x in args.loops])
@@ -235,12 +240,7 @@ def main(argv=None) -> int:
                             "ratio": long_["peak_rss_mb"] / short["peak_rss_mb"],
                             "realtime_factor_short": short["realtime_factor"], "realtime_factor_long": long_["realtime_factor"]}
     result["wall_s"] = time.perf_counter() - t0
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
-    return 0
+    return _emit(result, args.out)
 
 
 if __name__ == "__main__":

@@ -378,18 +378,20 @@ def main() -> None:
     if args.merge:
         result = merge([json.loads(p.read_text()) for p in args.merge])
         result["merged_from"] = [str(p) for p in args.merge]
-        text = json.dumps(result, indent=2)
-        print(text)
-        if args.out is not None:
-            args.out.write_text(text)
+        _emit(result, args.out)
         return
     result = run(args.seeds, args.backends, args.variants, args.turn_margin_s, args.no_odometry_study, args.no_odometry_seeds,
                  with_bound=not args.no_bound)
+    _emit(result, args.out)
+
+
+def _emit(result: dict, out: Path | None) -> None:
+    """Print the result's JSON and write it to ``out`` when given."""
     text = json.dumps(result, indent=2)
     print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
 
 
 if __name__ == "__main__":

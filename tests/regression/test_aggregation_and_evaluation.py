@@ -85,6 +85,21 @@ def _write(path, rgb):
     Image.fromarray(np.full((16, 16, 3), rgb, np.uint8)).save(path)
 
 
+def _write_three_class_split(root):
+    """Classes A, B, C of single-colour 16 px images: drone A red, B blue + green, C green-red;
+    satellite A red, B blue, C green (each in its query and gallery folder)."""
+    red, green, blue, green_red = (255, 0, 0), (0, 255, 0), (0, 0, 255), (60, 255, 0)
+    drone = {"A": [red], "B": [blue, green], "C": [green_red]}
+    satellite = {"A": red, "B": blue, "C": green}
+    for group in ("query_drone", "gallery_drone"):
+        for cid, colours in drone.items():
+            for j, rgb in enumerate(colours):
+                _write(root / group / cid / f"{j}.png", rgb)
+    for group in ("query_satellite", "gallery_satellite"):
+        for cid, rgb in satellite.items():
+            _write(root / group / cid / "0.png", rgb)
+
+
 class _MeanColour(torch.nn.Module):
     """A fixed descriptor: the image's mean (normalised) colour — identical images give
     identical descriptors, different colours different ones, so rankings are known by hand."""
@@ -108,16 +123,7 @@ def test_each_retrieval_direction_uses_its_own_queries_and_gallery(tmp_path):
     from mgs2net.data.university1652 import read_retrieval_split
     from mgs2net.evaluate import evaluate_split
 
-    red, green, blue, green_red = (255, 0, 0), (0, 255, 0), (0, 0, 255), (60, 255, 0)
-    drone = {"A": [red], "B": [blue, green], "C": [green_red]}
-    satellite = {"A": red, "B": blue, "C": green}
-    for group in ("query_drone", "gallery_drone"):
-        for cid, colours in drone.items():
-            for j, rgb in enumerate(colours):
-                _write(tmp_path / group / cid / f"{j}.png", rgb)
-    for group in ("query_satellite", "gallery_satellite"):
-        for cid, rgb in satellite.items():
-            _write(tmp_path / group / cid / "0.png", rgb)
+    _write_three_class_split(tmp_path)
     result = evaluate_split(_MeanColour(), read_retrieval_split(tmp_path), 16, None)
     assert result["counts"] == {"query_drone": 4, "gallery_satellite": 3, "query_satellite": 3, "gallery_drone": 4}
     assert result["drone_to_satellite"]["R@1"] == pytest.approx(3 / 4)

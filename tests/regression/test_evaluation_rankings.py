@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from .test_aggregation_and_evaluation import _MeanColour, _write
+from .test_aggregation_and_evaluation import _MeanColour, _write_three_class_split
 
 
 def _item(name, cid):
@@ -57,16 +57,7 @@ def test_evaluate_split_rankings_follow_each_directions_own_queries_and_gallery(
     from mgs2net.data.university1652 import read_retrieval_split
     from mgs2net.evaluate import evaluate_split
 
-    red, green, blue, green_red = (255, 0, 0), (0, 255, 0), (0, 0, 255), (60, 255, 0)
-    drone = {"A": [red], "B": [blue, green], "C": [green_red]}
-    satellite = {"A": red, "B": blue, "C": green}
-    for group in ("query_drone", "gallery_drone"):
-        for cid, colours in drone.items():
-            for j, rgb in enumerate(colours):
-                _write(tmp_path / group / cid / f"{j}.png", rgb)
-    for group in ("query_satellite", "gallery_satellite"):
-        for cid, rgb in satellite.items():
-            _write(tmp_path / group / cid / "0.png", rgb)
+    _write_three_class_split(tmp_path)
     split = read_retrieval_split(tmp_path)
     plain = evaluate_split(_MeanColour(), split, 16, None)
     assert all("CMC" not in plain[d] and "rankings" not in plain[d] for d in ("drone_to_satellite", "satellite_to_drone"))
