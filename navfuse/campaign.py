@@ -292,7 +292,8 @@ def on_cluster(fn: Callable, tasks: list[tuple], *, scheduler: str | None = None
 
     A ``LocalCluster`` of ``workers`` single-threaded worker processes (default: one per core), or
     the scheduler at ``scheduler``. When the caller stops iterating (a KeyboardInterrupt, an
-    exception), the unfinished tasks are cancelled and the cluster is closed.
+    exception), the tasks not yet started are cancelled and the cluster is closed; a task already
+    running on a worker thread is not killed: closing the worker waits for it to return.
     """
     from dask.distributed import as_completed
 
@@ -325,7 +326,9 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, base: Path | None =
     """Run (or resume) ``spec`` into ``out_dir``; returns ``{"rows", "summary", "paths", "executed", "reused"}``.
 
     ``on_result(row)`` is called as each run finishes (a progress line, or a test's hook).
-    A KeyboardInterrupt cancels the runs not yet finished and still writes the table of those that did.
+    A KeyboardInterrupt cancels the runs not yet started and still writes the table of those that
+    finished; runs already flying finish into their folders while the workers close, and a resume
+    reuses them.
     """
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)

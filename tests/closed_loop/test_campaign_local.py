@@ -18,13 +18,15 @@ def test_grid_times_seeds_gives_four_distinct_runs(tmp_path):
 
 
 def test_interrupted_campaign_resumes_without_rerunning_finished_runs(tmp_path):
+    """Interrupted on one worker after its first result: the runs not started are never flown; the
+    one already flying (if the worker had started the second) finishes and is kept."""
     def stop_after_first(row):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        run_campaign(SPEC, tmp_path, workers=2, on_result=stop_after_first)
+        run_campaign(SPEC, tmp_path, workers=1, on_result=stop_after_first)
     before = finished(tmp_path)
-    assert 1 <= len(before) < 4
+    assert 1 <= len(before) <= 2
     result = run_campaign(SPEC, tmp_path, workers=2)
     assert result["reused"] == len(before) and result["executed"] == 4 - len(before)
     after = finished(tmp_path)
