@@ -16,14 +16,16 @@ outside the denial windows. Beside the fused estimator runs an IMU-only one (the
 ESKF fed the same GNSS fixes and nothing else), the reference for what the aiding bought.
 
 Nothing grows with flight time: every stream goes to disk as it is produced
-(:class:`StreamWriter`: raw rows appended, turned into ``.npy`` when the run closes), the
-estimators' aid logs are drained into ``aid_log.csv`` after each step, and the fix log is
-JSON lines. A Ctrl-C ends the loop at a step boundary; the folder is closed the same way
+(:class:`StreamWriter`: rows appended behind a ``.npy`` header whose row count is written
+when the run closes), the estimators' aid logs are drained into ``aid_log.csv`` and the
+IMU's bias truth into ``flight/imu_bias.npy`` after each step, the fix log is JSON lines,
+and the metrics are computed from those files a chunk at a time (:func:`run_metrics`). A Ctrl-C ends the loop at a step boundary; the folder is closed the same way
 (``metrics.json`` says ``"status": "interrupted"`` and the time reached).
 
 The run folder::
 
     flight/{truth,imu,baro,heading,airspeed,odometry}.npy + flight/metadata.json
+    flight/imu_bias.npy  the IMU's total biases once per second (evaluation truth)
     estimates.npy      truth, fused (state, 3×3 position covariance, 15 variances), IMU-only, at estimate_rate_hz
     aid_log.csv        every aiding update of the fused estimator (PX4 EKF2-style status)
     fixes.jsonl        one line per exposure: fix or reason, accepted/rejected, provenance, truth error
@@ -459,8 +461,10 @@ def configure_threads(cores: int | None = None) -> dict[str, int]:
 
 
 class StreamWriter:
-    """Appends rows of one structured dtype to ``PATH.part`` as they come; :meth:`close` turns
-    the file into ``PATH`` (a standard ``.npy``) by a streamed copy — memory stays constant."""
+    """Appends rows of one structured dtype to ``PATH.part`` as they come, behind a ``.npy``
+    header of fixed size; :meth:`close` writes the row count into that header and renames the
+    file to ``PATH`` (a standard ``.npy``). Nothing is kept or copied: memory stays constant
+    however long the stream."""
 
     def __init__(self, path: Path, dtype: np.dtype) -> None:
         self.path = Path(path)
@@ -468,6 +472,8 @@ class StreamWriter:
         self._part = self.path.with_name(self.path.name + ".part")
         self._fh = self._part.open("wb")
         self.rows = 0
+        self._header_len = len(_npy_header(self.dtype, 0))
+        self._fh.write(_npy_header(self.dtype, 0, self._header_len))
 
     def write(self, rows: np.ndarray) -> None:
         if len(rows):
@@ -475,18 +481,51 @@ class StreamWriter:
             self.rows += len(rows)
 
     def close(self) -> Path:
-        from numpy.lib import format as npy
-
         if self._fh.closed:
             return self.path
+        self._fh.seek(0)
+        self._fh.write(_npy_header(self.dtype, self.rows, self._header_len))
         self._fh.close()
-        with self.path.open("wb") as out, self._part.open("rb") as src:
-            npy.write_array_header_1_0(out, {"descr": npy.dtype_to_descr(self.dtype), "fortran_order": False,
-                                             "shape": (self.rows,)})
-            while chunk := src.read(1 << 22):
-                out.write(chunk)
-        self._part.unlink()
+        os.replace(self._part, self.path)
         return self.path
+
+
+def _npy_header(dtype: np.dtype, rows: int, length: int | None = None) -> bytes:
+    """A version 1.0 ``.npy`` header of a 1-d array of ``rows`` rows of ``dtype``, padded with spaces
+    to ``length`` bytes (default: the multiple of 64 that holds any row count up to 20 digits)."""
+    from numpy.lib import format as npy
+
+    text = repr({"descr": npy.dtype_to_descr(dtype), "fortran_order": False, "shape": (int(rows),)})
+    if length is None:
+        longest = len(text) - len(str(int(rows))) + 20
+        length = -(-(10 + longest + 1) // 64) * 64
+    body = text.ljust(length - 10 - 1) + "\n"
+    if 10 + len(body) != length:
+        raise ValueError(f"npy header of {rows} rows does not fit in {length} bytes")
+    return b"\x93NUMPY\x01\x00" + len(body).to_bytes(2, "little") + body.encode("latin1")
+
+
+def iter_npy_rows(path: str | Path, chunk_rows: int = 1024):
+    """The rows of a 1-d ``.npy`` file, ``chunk_rows`` at a time, read through one reused buffer
+    (memory stays constant however long the file; each chunk is valid until the next is read)."""
+    from numpy.lib import format as npy
+
+    with Path(path).open("rb") as fh:
+        version = npy.read_magic(fh)
+        read_header = npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0
+        shape, fortran, dtype = read_header(fh)
+        if len(shape) != 1 or fortran:
+            raise ValueError(f"{path}: expected a 1-d C-ordered array, got shape {shape}")
+        left = shape[0]
+        buf = bytearray(max(1, min(chunk_rows, left)) * dtype.itemsize)
+        view = memoryview(buf)
+        while left > 0:
+            n = min(chunk_rows, left)
+            got = fh.readinto(view[: n * dtype.itemsize])
+            if got != n * dtype.itemsize:
+                raise ValueError(f"{path}: file ends {left} rows before its header's {shape[0]}")
+            yield np.frombuffer(buf, dtype=dtype, count=n)
+            left -= n
 
 
 #: One row of ``estimates.npy``: truth, fused and IMU-only at the estimate rate.
@@ -499,6 +538,21 @@ ESTIMATE_DTYPE = np.dtype([
     ("imu_only_p_ned", "f8", (3,)), ("imu_only_v_ned", "f8", (3,)), ("imu_only_cov_p", "f8", (3, 3)),
     ("denied", "?"),
 ])
+
+
+#: One row of ``flight/imu_bias.npy``: the IMU's total biases once per second (evaluation truth).
+IMU_BIAS_DTYPE = np.dtype([("t", "f8"), ("b_g", "f8", (3,)), ("b_a", "f8", (3,))])
+
+
+def _drain_bias_history(imu_model, writer: StreamWriter | None) -> None:
+    """Move the IMU model's once-a-second bias rows (``ImuModel.bias_history``) to ``writer``."""
+    if writer is None or not imu_model.bias_history:
+        return
+    h = np.asarray(imu_model.bias_history, float)
+    rows = np.zeros(len(h), IMU_BIAS_DTYPE)
+    rows["t"], rows["b_g"], rows["b_a"] = h[:, 0], h[:, 1:4], h[:, 4:7]
+    writer.write(rows)
+    imu_model.bias_history.clear()
 
 
 def _fix_line(outcome, status, p_true_ned: np.ndarray, origin) -> dict[str, Any]:
@@ -875,6 +929,8 @@ class ClosedLoopRun:
         streams = {name: StreamWriter(out / "flight" / f"{name}.npy", dt)
                    for name, dt in {"truth": TRUTH_DTYPE, **STREAM_DTYPES}.items()}
         est_writer = StreamWriter(out / "estimates.npy", ESTIMATE_DTYPE)
+        imu_model = sim.sensors.models.get("imu")
+        bias_writer = StreamWriter(out / "flight" / "imu_bias.npy", IMU_BIAS_DTYPE) if imu_model is not None else None
         aid_fh = (out / "aid_log.csv").open("w", newline="")
         aid_csv = csv.writer(aid_fh)
         aid_csv.writerow(["t", "source", "fused", "reason", "test_ratio", "observation", "observation_variance",
@@ -985,6 +1041,7 @@ class ClosedLoopRun:
                     stats["fix_source_s"] += time.perf_counter() - w2
                 c5 = time.thread_time()
                 self._drain_aid_log(fused, aid_csv, stats)
+                _drain_bias_history(imu_model, bias_writer)
                 imu_only.aid_log.clear()
                 if bar is not None and t_now - last_bar_t >= 1.0:
                     self._bar_update(bar, t_now, last_bar_t, stats, fused, chunk)
@@ -1014,17 +1071,23 @@ class ClosedLoopRun:
             fix_fh.close()
             paths = {name: w.close() for name, w in streams.items()}
             paths["estimates"] = est_writer.close()
+            if bias_writer is not None:
+                _drain_bias_history(imu_model, bias_writer)
+                paths["imu_bias"] = bias_writer.close()
             if streamer is not None:
                 streamer.link.close()
             meta = sim.metadata()
             meta["origin"] = self.origin.as_dict()
+            imu_meta = meta.get("sensor_constants_truth", {}).get("imu")
+            if imu_meta is not None:  # streamed to flight/imu_bias.npy instead of kept in memory
+                imu_meta.pop("bias_history", None)
+                imu_meta.pop("bias_history_columns", None)
+                imu_meta["bias_history_file"] = "imu_bias.npy"
             (out / "flight" / "metadata.json").write_text(json.dumps(meta, indent=2, default=_json_default))
             (out / "events.json").write_text(json.dumps(
                 [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in fused.events], indent=2))
         wall = time.perf_counter() - wall0
-        estimates = np.load(paths["estimates"])
-        fix_lines = read_fix_log(out / "fixes.jsonl")
-        metrics = run_metrics(estimates, fix_lines, self.denied_windows(), sc, stats)
+        metrics = run_metrics(paths["estimates"], out / "fixes.jsonl", self.denied_windows(), sc, stats)
         metrics.update({
             "status": status, "error": flight_error, "t_reached_s": t_now, "duration_s": duration, "closed_loop": self.closed,
             "fix_source": cfg.fix_source.kind, "backend": est_cfg.backend, "seed": sc.seed,
@@ -1212,16 +1275,19 @@ class ClosedLoopRun:
         bar.update(round(t_now) - round(last_t))
 
 
-def read_fix_log(path: str | Path) -> list[dict[str, Any]]:
-    """The lines of a run's ``fixes.jsonl`` (a torn last line of an interrupted run is skipped)."""
-    lines = []
+def iter_fix_log(path: str | Path):
+    """The lines of a run's ``fixes.jsonl``, one at a time (a torn last line of an interrupted run is skipped)."""
     with Path(path).open() as fh:
         for raw in fh:
             try:
-                lines.append(json.loads(raw))
+                yield json.loads(raw)
             except json.JSONDecodeError:
                 continue
-    return lines
+
+
+def read_fix_log(path: str | Path) -> list[dict[str, Any]]:
+    """The lines of a run's ``fixes.jsonl`` (a torn last line of an interrupted run is skipped)."""
+    return list(iter_fix_log(path))
 
 
 def cross_track_m(p_ne: np.ndarray, scenario) -> np.ndarray:
@@ -1242,8 +1308,59 @@ def cross_track_m(p_ne: np.ndarray, scenario) -> np.ndarray:
     return np.min(np.hypot(*(p - closest).transpose(2, 0, 1)), axis=1)
 
 
-def run_metrics(est: np.ndarray, fix_lines: list[dict], windows, scenario, stats: dict) -> dict[str, Any]:
-    """Metrics of a run over its GNSS-denied samples (JSON-ready).
+class _Moments:
+    """Running count, Σx², max and last value of a series fed in chunks."""
+
+    def __init__(self) -> None:
+        self.n, self.sum2, self.max, self.last = 0, 0.0, -math.inf, math.nan
+
+    def add(self, x: np.ndarray) -> None:
+        if len(x):
+            self.n += len(x)
+            self.sum2 += float(np.sum(np.square(x, dtype=float)))
+            self.max = max(self.max, float(np.max(x)))
+            self.last = float(x[-1])
+
+    @property
+    def rms(self) -> float:
+        return math.sqrt(self.sum2 / self.n) if self.n else math.nan
+
+    @property
+    def maximum(self) -> float:
+        return self.max if self.n else math.nan
+
+
+class _ErrorBlock:
+    """The ``fused``/``imu_only`` block of :func:`run_metrics`, accumulated over chunks of denied samples."""
+
+    def __init__(self) -> None:
+        self.h, self.v = _Moments(), _Moments()
+        self.flown = 0.0
+        self._prev_ne: np.ndarray | None = None  # the last denied truth position (distance across chunks)
+
+    def add(self, p: np.ndarray, p_true: np.ndarray) -> None:
+        from navfuse import metrics as M
+
+        if not len(p):
+            return
+        h, v = M.horizontal_vertical_error(p, p_true)
+        self.h.add(h)
+        self.v.add(v)
+        ne = p_true[:, :2] if self._prev_ne is None else np.vstack([self._prev_ne, p_true[:, :2]])
+        self.flown += M.distance_flown(ne) if len(ne) > 1 else 0.0
+        self._prev_ne = p_true[-1:, :2].copy()
+
+    def as_dict(self) -> dict[str, float]:
+        final = self.h.last if self.h.n else math.nan
+        return {"horizontal_rmse_m": self.h.rms, "horizontal_max_m": self.h.maximum, "vertical_rmse_m": self.v.rms,
+                "final_horizontal_m": final, "distance_flown_m": self.flown,
+                "drift_pct_of_distance": 100.0 * final / self.flown if self.flown > 0 and self.h.n else math.nan}
+
+
+def run_metrics(estimates: str | Path, fixes: str | Path, windows, scenario, stats: dict,
+                chunk_rows: int = 1024) -> dict[str, Any]:
+    """Metrics of a run over its GNSS-denied samples (JSON-ready), read from its ``estimates.npy``
+    and ``fixes.jsonl`` (``chunk_rows`` rows at a time: memory does not grow with flight time).
 
     ``fused``/``imu_only``: horizontal RMSE and max, vertical RMSE, final error, drift as %
     of the distance flown while denied. ``cross_track``: the truth's distance to the route
@@ -1254,55 +1371,77 @@ def run_metrics(est: np.ndarray, fix_lines: list[dict], windows, scenario, stats
     """
     from navfuse import metrics as M
 
-    m = est["denied"] if len(est) else np.zeros(0, bool)
-    t = est["t"]
-    eh, ev = M.horizontal_vertical_error(est["fused_p_ned"], est["truth_p_ned"]) if len(est) else (np.zeros(0), np.zeros(0))
-    dh, dv = M.horizontal_vertical_error(est["imu_only_p_ned"], est["truth_p_ned"]) if len(est) else (np.zeros(0), np.zeros(0))
-
-    def block(h, v):
-        h, v = h[m], v[m]
-        flown = M.distance_flown(est["truth_p_ned"][m]) if np.any(m) else 0.0
-        return {"horizontal_rmse_m": M.rmse(h), "horizontal_max_m": float(np.max(h)) if len(h) else float("nan"),
-                "vertical_rmse_m": M.rmse(v), "final_horizontal_m": float(h[-1]) if len(h) else float("nan"),
-                "distance_flown_m": flown,
-                "drift_pct_of_distance": 100.0 * float(h[-1]) / flown if flown > 0 and len(h) else float("nan")}
-
-    xt = cross_track_m(est["truth_p_ned"][:, :2], scenario) if len(est) else np.zeros(0)
     lo, hi = M.nees_band()
-    nees = M.position_nees(est["fused_p_ned"][m], est["truth_p_ned"][m], est["fused_cov_p"][m]) if np.any(m) else np.zeros(0)
-    delivered = [x for x in fix_lines if "t_arrival" in x and x.get("reason") != "not_delivered"]
-    fix_err = np.array([x["truth_error_m"] for x in delivered])
-    inlier = np.array([not x.get("truth_outlier") for x in delivered], bool)
-    exposures = len(fix_lines)
-    accepted = sum(1 for x in fix_lines if x.get("accepted"))
+    fused, imu_only = _ErrorBlock(), _ErrorBlock()
+    xt_denied, xt_before = _Moments(), _Moments()
+    nees_n, nees_sum, nees_in, var_h_sum = 0, 0.0, 0, 0.0
+    for chunk in iter_npy_rows(estimates, chunk_rows):
+        m = chunk["denied"]
+        xt = cross_track_m(chunk["truth_p_ned"][:, :2], scenario)
+        xt_denied.add(xt[m])
+        xt_before.add(xt[~m])
+        if not np.any(m):
+            continue
+        d = chunk[m]
+        fused.add(d["fused_p_ned"], d["truth_p_ned"])
+        imu_only.add(d["imu_only_p_ned"], d["truth_p_ned"])
+        nees = M.position_nees(d["fused_p_ned"], d["truth_p_ned"], d["fused_cov_p"])
+        nees_n += len(nees)
+        nees_sum += float(np.sum(nees))
+        nees_in += int(np.sum((nees >= lo) & (nees <= hi)))
+        var_h_sum += float(np.sum(d["fused_var"][:, 0] + d["fused_var"][:, 1]))
+    exposures = accepted = delivered = delivered_accepted = 0
+    fix_err, inlier_err = _Moments(), _Moments()
     reasons: dict[str, int] = {}
-    for x in fix_lines:
+    for x in iter_fix_log(fixes):
+        exposures += 1
+        accepted += int(bool(x.get("accepted")))
         if x.get("reason"):
             reasons[x["reason"]] = reasons.get(x["reason"], 0) + 1
+        if "t_arrival" in x and x.get("reason") != "not_delivered":
+            delivered += 1
+            delivered_accepted += int(bool(x.get("accepted")))
+            fix_err.add(np.array([x["truth_error_m"]], float))
+            if not x.get("truth_outlier"):
+                inlier_err.add(np.array([x["truth_error_m"]], float))
     return {
         "denied_windows_s": [list(w) for w in windows],
-        "denied_samples": int(np.sum(m)),
-        "fused": block(eh, ev),
-        "imu_only": block(dh, dv),
-        "cross_track": {"rmse_m": M.rmse(xt[m]), "max_m": float(np.max(xt[m])) if np.any(m) else float("nan"),
-                        "rmse_before_denial_m": M.rmse(xt[~m])},
-        "consistency": {"nees_band": [lo, hi], "nees_mean": float(np.mean(nees)) if len(nees) else float("nan"),
-                        "nees_in_band_fraction": float(np.mean((nees >= lo) & (nees <= hi))) if len(nees) else float("nan"),
-                        "predicted_horizontal_rms_m": float(np.sqrt(np.mean(est["fused_var"][m, 0] + est["fused_var"][m, 1])))
-                        if np.any(m) else float("nan")},
-        "fixes": {"exposures": exposures, "delivered": len(delivered), "accepted": accepted,
-                  "rejected": len(delivered) - sum(1 for x in delivered if x.get("accepted")),
-                  "fix_availability": accepted / exposures if exposures else float("nan"),
-                  "horizontal_rmse_m": M.rmse(fix_err), "inlier_horizontal_rmse_m": M.rmse(fix_err[inlier]) if len(fix_err) else float("nan"),
+        "denied_samples": nees_n,
+        "fused": fused.as_dict(),
+        "imu_only": imu_only.as_dict(),
+        "cross_track": {"rmse_m": xt_denied.rms, "max_m": xt_denied.maximum, "rmse_before_denial_m": xt_before.rms},
+        "consistency": {"nees_band": [lo, hi], "nees_mean": nees_sum / nees_n if nees_n else math.nan,
+                        "nees_in_band_fraction": nees_in / nees_n if nees_n else math.nan,
+                        "predicted_horizontal_rms_m": math.sqrt(var_h_sum / nees_n) if nees_n else math.nan},
+        "fixes": {"exposures": exposures, "delivered": delivered, "accepted": accepted,
+                  "rejected": delivered - delivered_accepted,
+                  "fix_availability": accepted / exposures if exposures else math.nan,
+                  "horizontal_rmse_m": fix_err.rms, "inlier_horizontal_rmse_m": inlier_err.rms,
                   "reasons": reasons},
         "gnss_fixes": stats.get("gnss_fixes", 0),
         "aid_log_rows": stats.get("aid_log_rows", 0),
     }
 
 
-def load_estimates(run_dir: str | Path) -> np.ndarray:
-    """``estimates.npy`` of a run folder (ESTIMATE_DTYPE)."""
-    return np.load(Path(run_dir) / "estimates.npy")
+def load_estimates(run_dir: str | Path, max_rows: int | None = None) -> np.ndarray:
+    """``estimates.npy`` of a run folder (ESTIMATE_DTYPE); with ``max_rows``, every k-th row
+    (k = ⌈rows / max_rows⌉, the first row kept), read a chunk at a time: the report of a long
+    flight holds at most ``max_rows`` rows."""
+    from numpy.lib import format as npy
+
+    path = Path(run_dir) / "estimates.npy"
+    if max_rows is None:
+        return np.load(path)
+    with path.open("rb") as fh:
+        version = npy.read_magic(fh)
+        shape = (npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0)(fh)[0]
+    stride = max(1, -(-shape[0] // max(1, int(max_rows))))
+    if stride == 1:
+        return np.load(path)
+    parts = []
+    for chunk in iter_npy_rows(path, stride * max(1, 1024 // stride)):  # a multiple of the stride: the phase stays 0
+        parts.append(chunk[::stride].copy())
+    return np.concatenate(parts) if parts else np.zeros(0, ESTIMATE_DTYPE)
 
 
 def run_study_file(config: RunConfig, out_dir: str | Path, *, open_loop: bool | None = None, progress: bool = False,

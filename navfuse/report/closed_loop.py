@@ -266,19 +266,35 @@ def plot_frames(fixes: list[dict], run_dir: Path, path: Path, n: int = 6) -> Pat
     return path
 
 
+#: Estimate rows the plots draw at most: a longer flight's estimates are drawn every k-th row
+#: (the metrics are computed from every row). 20 000 rows: 33 min at the default 10 Hz.
+REPORT_MAX_ROWS = 20_000
+
+#: The keys of a ``fixes.jsonl`` line the plots read (the rest of a line stays on disk).
+_PLOTTED_FIX_KEYS = ("t", "t_arrival", "p_ne_m", "confidence", "accepted", "reason", "truth_error_m")
+
+
+def _plotted_fix(line: dict) -> dict:
+    out = {k: line[k] for k in _PLOTTED_FIX_KEYS if k in line}
+    details = line.get("details")
+    if isinstance(details, dict):
+        out["details"] = {k: details[k] for k in ("frame_png", "tile_png") if k in details}
+    return out
+
+
 def write_run_report(run_dir: str | Path, config=None) -> dict[str, Path]:
     """Plots and ``report.html`` of a run folder (config: the :class:`~navfuse.closed_loop.RunConfig`,
     default the folder's ``config.json``)."""
-    from navfuse.closed_loop import RunConfig, load_run_scenario, make_world, read_fix_log
+    from navfuse.closed_loop import RunConfig, iter_fix_log, load_estimates, load_run_scenario, make_world
     from navfuse.report.html import write_html
 
     run_dir = Path(run_dir)
     if config is None:
         config = RunConfig.model_validate(json.loads((run_dir / "config.json").read_text())["study"])
     scenario = load_run_scenario(config)
-    est = np.load(run_dir / "estimates.npy")
+    est = load_estimates(run_dir, max_rows=REPORT_MAX_ROWS)
     metrics: dict[str, Any] = json.loads((run_dir / "metrics.json").read_text())
-    fixes = read_fix_log(run_dir / "fixes.jsonl")
+    fixes = [_plotted_fix(x) for x in iter_fix_log(run_dir / "fixes.jsonl")]
     windows = [tuple(w) for w in metrics["denied_windows_s"]]
     paths: dict[str, Path] = {}
     if len(est) < 2:
