@@ -20,6 +20,7 @@ state (``"noise_too_optimistic"``, ``"noise_too_pessimistic"``, ``"noise_consist
 from __future__ import annotations
 
 from collections import deque
+from functools import lru_cache
 
 import numpy as np
 from scipy.stats import chi2
@@ -58,4 +59,10 @@ class NisMonitor:
         if len(self._nis_per_dof) < self.window:
             return float("nan")
         k = int(np.median(self._dof))
-        return float(np.median(self._nis_per_dof) / (chi2.median(k) / k))
+        return float(np.median(self._nis_per_dof) / (_chi2_median(k) / k))
+
+
+@lru_cache(maxsize=64)
+def _chi2_median(dof: int) -> float:
+    """χ²_dof median (cached: scipy's costs ≈ 0.1 ms, asked once per fix)."""
+    return float(chi2.median(dof))

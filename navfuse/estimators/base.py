@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections import Counter, deque
+from functools import lru_cache
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -241,8 +242,10 @@ class EstimatorConfig(BaseModel):
     self_init: SelfInitConfig = SelfInitConfig()
 
 
+@lru_cache(maxsize=256)
 def chi2_threshold(dof: int, probability: float) -> float:
-    """χ²_dof quantile at ``probability``: the gate on the normalised innovation squared."""
+    """χ²_dof quantile at ``probability``: the gate on the normalised innovation squared (cached:
+    scipy's ``ppf`` costs ≈ 0.1 ms, and every fix asks it again)."""
     return float(chi2.ppf(probability, dof))
 
 

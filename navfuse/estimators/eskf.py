@@ -738,14 +738,17 @@ class EskfEstimator(Estimator):
     # ------------------------------------------------------------------ health, resets
 
     def _check_health(self, where: str) -> bool:
-        d = np.diag(self._P)
-        if not np.all(np.isfinite(self._P)) or not all(math.isfinite(c) for c in self._x):
+        # the states' sum is finite exactly when every state is (they are far below the ~1e308 where
+        # a finite sum could overflow); the method forms skip numpy's dispatch (called ~130 times per s)
+        if not np.isfinite(self._P).all() or not math.isfinite(sum(self._x)):
             return self._declare_divergence(self._t, f"non-finite state or covariance after {where}")
-        if np.any(d <= 0.0):
+        d = self._P.diagonal()
+        if float(d.min()) <= 0.0:
             return self._declare_divergence(self._t, f"non-positive covariance diagonal after {where}")
-        sigma_h = math.sqrt(d[0] + d[1])
+        d0, d1, d2 = float(d[0]), float(d[1]), float(d[2])
+        sigma_h = math.sqrt(d0 + d1)
         if not self._replaying:
-            self._check_vertical(self._t, float(d[2]))
+            self._check_vertical(self._t, d2)
         if sigma_h > self.config.max_position_sigma_m:
             return self._declare_divergence(self._t, f"horizontal σ {sigma_h:.0f} m beyond bound after {where}")
         if not self._diverged and not self._replaying:
