@@ -73,3 +73,110 @@ def test_a_fix_heading_across_the_antimeridian_of_yaw_has_the_short_innovation()
     m = fix_heading_measurement(0.0, math.radians(179.0), sigma, 4.0, euler_to_rot(0.0, 0.0, math.radians(-179.0)))
     assert math.degrees(m.y[0]) == pytest.approx(-2.0, abs=1e-9)
     assert m.R[0, 0] == pytest.approx(4.0 * sigma**2) and m.R_gate[0, 0] == pytest.approx(sigma**2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Survivors of a second sample (``--sample 70 --sample-seed 2``) and the rest of the first one.
+
+
+def test_the_nis_monitor_waits_for_twenty_fixes_and_flags_beyond_three_times_or_below_a_fifth_of_the_chi2_median():
+    """The documented defaults (window 20, factors 3 and 0.2). χ²₂ is exponential with mean 2, so its
+    median is 2·ln 2 = 1.3863 and the median per degree of freedom ln 2 = 0.6931: 20 fixes of NIS
+    2·ln 2·r give the ratio r."""
+    from navfuse.aiding.consistency import NisMonitor
+
+    def fed(r):
+        m = NisMonitor()
+        changes = [m.add(2.0 * math.log(2.0) * r, 2) for _ in range(20)]
+        return m, changes
+
+    m, changes = fed(1.0)
+    assert changes[:19] == [None] * 19 and changes[19] == "consistent"
+    assert m.ratio == pytest.approx(1.0, rel=1e-12)
+    assert fed(3.05)[1][19] == "too_optimistic" and fed(2.95)[1][19] == "consistent"
+    assert fed(0.19)[1][19] == "too_pessimistic" and fed(0.21)[1][19] == "consistent"
+    partial = NisMonitor()
+    for _ in range(19):
+        partial.add(1.0, 2)
+    assert math.isnan(partial.ratio)
+
+
+@pytest.mark.parametrize("lat, lon, origin_lat, origin_lon", [
+    (90.0, 0.0, 89.995, 0.0),      # the north pole, 556 m from the origin
+    (-90.0, 0.0, -89.995, 0.0),
+    (0.0, 180.0, 0.0, 179.995),    # the antimeridian, 557 m east of the origin
+    (0.0, -180.0, 0.0, -179.995),
+])
+def test_a_fix_on_the_pole_or_the_antimeridian_is_inside_the_valid_range(lat, lon, origin_lat, origin_lon):
+    """Latitude ±90° and longitude ±180° are valid coordinates (closed ranges); 0.005° is 556 m."""
+    from navfuse.aiding.fix import check_fix
+    from navfuse.records import Fix, FixProvenance
+
+    origin = GeoOrigin(origin_lat, origin_lon, 0.0)
+    assert check_fix(Fix(1.0, 1.0, lat, lon, np.eye(2), 1.0, FixProvenance("test")), origin, 1000.0) is None
+    beyond = Fix(1.0, 1.0, lat * 1.0001 if lat else 0.0, lon * 1.0001 if not lat else 0.0, np.eye(2), 1.0,
+                 FixProvenance("test"))
+    assert check_fix(beyond, origin, 1000.0) == "fix_outside_map"
+
+
+def _rule(**kw):
+    from navfuse.aiding.reset import FixResetRule
+    from navfuse.estimators.base import ResetConfig
+
+    return FixResetRule(ResetConfig(**kw))
+
+
+def _gate_rejection(t):
+    from navfuse.records import AidStatus
+
+    return AidStatus(t=t, source="fix", observation=np.zeros(2), observation_variance=np.ones(2), innovation=np.zeros(2), innovation_variance=np.ones(2),
+                     test_ratio=5.0, fused=False, reason="gate")
+
+
+def _quadratic_run(accel_n, t_now=None, **kw):
+    """Rejected fixes at t = 0…4 s with innovations y(t) = (20 + ½·a·t², −10 + 3·t) m, exact, σ 0.1 m:
+    an acceleration error a north, a velocity error of 3 m/s east. Returns what each fix said."""
+    rule = _rule(consistency_m=0.01, **kw)
+    out = []
+    for t in range(5):
+        y = np.array([20.0 + 0.5 * accel_n * t * t, -10.0 + 3.0 * t])
+        out.append(rule.observe(_gate_rejection(float(t)), float(t), y, 0.01 * np.eye(2), t_now=t_now))
+    return out
+
+
+def test_a_quadratic_drift_of_the_rejected_fixes_resets_position_velocity_and_acceleration():
+    """a = 1.2 m/s²: neither an offset nor a line explains five fixes 0.1 m apart from a parabola (the
+    line through 0.6·t² misses by 1.2 m), the parabola does. At the last fix (t_ref = 4 s) the shift
+    is (29.6, 2) m, the velocity (4.8, 3) m/s, the acceleration (1.2, 0) m/s²; at 6 s, (41.6, 8) m and
+    (7.2, 3) m/s. Applied at t_now = 6 s the velocity covariance is wider than at t_ref (the
+    curvature's uncertainty grows it)."""
+    out = _quadratic_run(1.2)
+    assert out[:4] == [None] * 4
+    a = out[4]
+    assert a.order == 2 and a.n_fixes == 5 and a.t_ref == 4.0
+    assert a.shift_ne == pytest.approx([29.6, 2.0], abs=1e-9)
+    assert a.shift_v_ne == pytest.approx([4.8, 3.0], abs=1e-9)
+    assert a.accel_ne == pytest.approx([1.2, 0.0], abs=1e-9)
+    assert a.position_shift_at(6.0) == pytest.approx([41.6, 8.0], abs=1e-9)
+    assert a.velocity_shift_at(6.0) == pytest.approx([7.2, 3.0], abs=1e-9)
+    later = _quadratic_run(1.2, t_now=6.0)[4]
+    assert np.all(np.diag(later.R_v_ne) > np.diag(a.R_v_ne) * 1.5)
+
+
+def test_a_quadratic_drift_beyond_the_plausible_curvature_is_no_reset():
+    """The same run with 4 m/s²: above max_drift_accel 3 m/s², and neither an offset nor a line
+    explains it, so no reset; with the limit at 5 m/s² it is one."""
+    assert _quadratic_run(4.0) == [None] * 5
+    relaxed = _quadratic_run(4.0, max_drift_accel_mps2=5.0)[4]
+    assert relaxed is not None and relaxed.order == 2 and relaxed.accel_ne == pytest.approx([4.0, 0.0], abs=1e-9)
+
+
+def test_rejections_exactly_window_s_apart_stay_in_one_run():
+    """window_s 10 s: fixes at 0 and 10 s belong to one run (older than 10 s is forgotten, not 10 s)."""
+    rule = _rule(window_s=10.0, min_span_s=10.0, min_fixes=3)
+    assert rule.observe(_gate_rejection(0.0), 0.0, np.array([30.0, 0.0]), np.eye(2)) is None
+    assert rule.observe(_gate_rejection(5.0), 5.0, np.array([30.0, 0.0]), np.eye(2)) is None
+    reset = rule.observe(_gate_rejection(10.0), 10.0, np.array([30.0, 0.0]), np.eye(2))
+    assert reset is not None and reset.n_fixes == 3 and reset.order == 0
+    assert reset.shift_ne == pytest.approx([30.0, 0.0], abs=1e-9)
+    assert reset.detail.startswith("3 fixes over 10.0 s agreed on a offset")
