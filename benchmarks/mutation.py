@@ -81,6 +81,12 @@ EQUIVALENT: list[tuple[str, str]] = [
      "i.e. a frame file name containing a line break"),
     (r"if not rate or rate < 0:",
      "rate == 0 is the only value where '< 0' and '<= 0' differ, and 'not rate' already refuses it"),
+    # navfuse/aiding
+    (r"return np\.asarray\(p\[:2\], \)$",
+     "fix_position_ne: GeoOrigin.to_ned already returns float64 (astype(float)), so the dtype changes nothing"),
+    (r"np\.array\(innovation_ne\[:3\], dtype=float\)",
+     "the reset rule reads a rejected fix's innovation per horizontal axis only (it.y[0], it.y[1]): a third "
+     "(altitude) entry kept in it is never read"),
     # mgs2net/model/salad.py
     (r'einsum\("BLN,BMN->BLM"',
      "einsum subscripts are letters: upper case names the same axes"),

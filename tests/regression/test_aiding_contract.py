@@ -180,3 +180,51 @@ def test_rejections_exactly_window_s_apart_stay_in_one_run():
     assert reset is not None and reset.n_fixes == 3 and reset.order == 0
     assert reset.shift_ne == pytest.approx([30.0, 0.0], abs=1e-9)
     assert reset.detail.startswith("3 fixes over 10.0 s agreed on a offset")
+    # the weighted mean of three fixes of variance R + consistency_m² = 1 + 25 m²: (26 / 3) m²
+    assert reset.R_ne == pytest.approx(np.eye(2) * 26.0 / 3.0, rel=1e-12)
+
+
+def test_the_offset_covariance_adds_the_model_error_to_each_fix():
+    """consistency_m 2 m, fixes σ² 1 m²: each counts with 1 + 4 m², three of them 5/3 m²."""
+    rule = _rule(consistency_m=2.0)
+    out = [rule.observe(_gate_rejection(t), t, np.array([-40.0, 12.0]), np.eye(2)) for t in (0.0, 2.0, 4.0)]
+    assert out[:2] == [None, None]
+    assert out[2].R_ne == pytest.approx(np.eye(2) * 5.0 / 3.0, rel=1e-12)
+    assert out[2].shift_ne == pytest.approx([-40.0, 12.0], abs=1e-9)
+
+
+def test_an_outlier_inside_a_run_of_agreeing_rejections_is_left_out():
+    """Rejected fixes 30 m north at t = 0, 1, 3, 4 s and one 300 m north at t = 2 s (a wrong match):
+    at t = 4 s the four agree on the 30 m offset once the outlier is dropped."""
+    rule = _rule()
+    out = [rule.observe(_gate_rejection(float(t)), float(t), np.array([300.0 if t == 2 else 30.0, 0.0]), np.eye(2))
+           for t in range(5)]
+    assert out[:4] == [None] * 4
+    assert out[4].n_fixes == 4 and out[4].order == 0
+    assert out[4].shift_ne == pytest.approx([30.0, 0.0], abs=1e-9)
+
+
+def test_an_odometry_velocity_or_a_lever_arm_with_a_nan_is_bad_input():
+    from navfuse.aiding.ground_point import check_ground_point
+    from navfuse.aiding.odometry import check_odometry
+    from navfuse.records import GroundPointObservation
+
+    assert check_odometry(1.0, [10.0, 0.0, 0.0], [0.1] * 3) is None
+    assert check_odometry(1.0, [np.nan, 0.0, 0.0], [0.1] * 3) == "odometry_nonfinite"
+    assert check_odometry(np.nan, [10.0, 0.0, 0.0], [0.1] * 3) == "odometry_nonfinite"
+
+    def obs(lever):
+        return GroundPointObservation(ORIGIN.lat_deg, ORIGIN.lon_deg, 20.0, np.eye(2), np.array([0.0, 0.0, 1.0]),
+                                      np.eye(3), np.asarray(lever, dtype=float), False)
+
+    assert check_ground_point(obs([0.1, 0.0, 0.2])) is None
+    assert check_ground_point(obs([np.nan, 0.0, 0.2])) == "ground_point_nonfinite"
+
+
+def test_a_covariance_asymmetric_beyond_1e_9_is_refused():
+    """Symmetric to rtol 1e-6 and atol 1e-9 m²: an off-diagonal pair (5e-9, 0) is not symmetric,
+    (5e-10, 0) is (rounding)."""
+    from navfuse.aiding.fix import is_valid_covariance
+
+    assert is_valid_covariance([[1.0, 5e-10], [0.0, 1.0]], 2)
+    assert not is_valid_covariance([[1.0, 5e-9], [0.0, 1.0]], 2)
