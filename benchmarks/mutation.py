@@ -56,7 +56,7 @@ MODULES: dict[str, list[str]] = {
                             "tests/regression/test_evaluation_rankings.py"],
     "sim/camera": ["tests/sim_world/test_camera.py", "tests/sim_world/test_ortho_effects.py",
                    "tests/regression/test_frame_directions.py", "tests/regression/test_newer_directions.py",
-                   "tests/regression/test_camera_contract.py"],
+                   "tests/regression/test_camera_contract.py", "tests/regression/test_camera_geometry_contract.py"],
     "navfuse/aiding": ["tests/estimators/test_aiding.py", "tests/estimators/test_heading_floor.py",
                        "tests/estimators/test_ground_point.py", "tests/estimators_gtsam/test_factors.py",
                        "tests/estimators_gtsam/test_gating.py", "tests/regression/test_newer_directions.py",
@@ -66,11 +66,13 @@ MODULES: dict[str, list[str]] = {
     "navfuse/estimators": ["tests/estimators/test_eskf.py", "tests/estimators/test_imu_noise.py",
                            "tests/estimators_gtsam/test_factors.py", "tests/estimators_gtsam/test_tracking.py",
                            "tests/regression/test_earth_physics.py", "tests/regression/test_eskf_process_noise.py",
+                           "tests/regression/test_estimator_contract.py",
                            "-k", "not ten_minutes and not jsbsim_flight and not slow_30m_fix_bias"],
 }
 
-#: Survivors recognised as equivalent mutants: (regex on the mutated line, why no test can kill it).
-EQUIVALENT: list[tuple[str, str]] = [
+#: Survivors recognised as equivalent mutants: (regex on the mutated line, why no test can kill it[, the
+#: function it is limited to]).
+EQUIVALENT: list[tuple[str, ...]] = [
     (r"np\.asarray\([^()]*dtype=None\)|np\.asarray\(\w+, \)",
      "np.asarray without dtype=float: every caller's result goes through float arithmetic (+ 0.5, * gsd), "
      "so int and float inputs give the same numbers"),
@@ -87,6 +89,27 @@ EQUIVALENT: list[tuple[str, str]] = [
     (r"np\.array\(innovation_ne\[:3\], dtype=float\)",
      "the reset rule reads a rejected fix's innovation per horizontal axis only (it.y[0], it.y[1]): a third "
      "(altitude) entry kept in it is never read"),
+    # navfuse/estimators
+    (r"x\[6\], x\[7\], x\[8\], x\[9\] = .*\w \/ inv",
+     "the attitude update multiplies by the exact quaternion exponential, so |q| = 1 to rounding and inv = 1/|q| is "
+     "1 ± 1e-16: dividing one component by it instead of multiplying changes q by that rounding"),
+    (r'getattr\(self, "_t_imu", None\)',
+     "_t_imu is set by initialize(), and _estimate_time raises RuntimeError before reading it when not initialised"),
+    # sim/camera
+    (r"rel = \[0\.0, 0\.5, 2\.0, 5\.0, .*\]$|np\.clip\(\(dist - np\.sqrt\(3\.0\)\) \* cell_m",
+     "the clearance maps only let the ray march skip space: other height levels or a more conservative clearance "
+     "(√3 instead of √2 cells) give the same hits in more steps (tests/sim_world/test_camera.py checks the march against "
+     "a brute-force one)"),
+    (r"^return False$",  # only in _numba_available (function-scoped: the third element)
+     "_numba_available → False: the torch caster renders the same frame as the compiled one "
+     "(tests/sim_world/test_camera.py::test_numba_and_torch_renderers_give_the_same_frame), only slower", "_numba_available"),
+    (r"\.reshape\(-2(, 3)?\)",
+     "numpy reads any negative size in reshape as 'the rest', like -1"),
+    (r"torch\.where\(rx < \+1e-12, fx / \(-rx\)",
+     "for |rx| < 1e-12 cells per unit t both branches give a step of at least 1e9 or fx·1e12, and the 1e-3/‖r‖ term "
+     "adds ≥ 1e6: the ray leaves the window either way (rx ≥ 1e-12 takes the first branch unchanged)"),
+    (r"valid = \(w >= 0\) & \(u >= -0\.5\)",
+     "w == 0 (a ground point on the horizon line) gives u, v = ±inf or nan, which fail the bounds that follow"),
     # mgs2net/model/salad.py
     (r'einsum\("BLN,BMN->BLM"',
      "einsum subscripts are letters: upper case names the same axes"),
@@ -222,8 +245,10 @@ def _mutated_lines(work: Path, rel: str, mutant: str, cache: dict) -> str | None
     return " / ".join(plus) if plus else None
 
 
-def _equivalent(mutated: str | None) -> str | None:
-    for pattern, why in EQUIVALENT:
+def _equivalent(mutated: str | None, function: str | None = None) -> str | None:
+    for pattern, why, *only in EQUIVALENT:
+        if only and (function or "").split(".")[-1].lstrip("_") != only[0].lstrip("_"):
+            continue
         if mutated and re.search(pattern, mutated):
             return why
     return None
@@ -269,7 +294,7 @@ def mutate_module(module: str, tests: list[str], budget_s: float, max_children: 
         cache: dict = {}
         for r in survivors[:show_diffs]:
             r["mutated"] = _mutated_lines(work, r["file"], r["mutant"], cache)
-            r["equivalent"] = _equivalent(r["mutated"])
+            r["equivalent"] = _equivalent(r["mutated"], r["function"])
         killed = sum(r["status"] in KILLED for r in rows)
         survived = len(survivors)
         equivalent = sum(bool(r.get("equivalent")) for r in survivors)

@@ -86,6 +86,22 @@ def test_rays_above_the_horizon_reach_max_range_horizontally():
     assert w.north_max_m - pose.p_ned[0] == pytest.approx(510.0, abs=1.01)
 
 
+def test_no_side_of_the_view_window_lies_beyond_max_range_and_margin():
+    """A 120° wide-angle frame 80° from nadir, heading north, max_range 500 m: its side rays near
+    the horizon point 60°+ off north; each reaches at most 500 m horizontally, so the window extends
+    at most 510 m (+ a pixel) east and west of the camera — and does reach the full range north."""
+    from sim.camera.model import intrinsics_from_fov, look_at_pose
+    from sim.camera.render import view_window
+
+    k = intrinsics_from_fov(65, 49, math.radians(120.0))
+    pose = look_at_pose((0.0, 0.0), 100.0, math.radians(80.0), 0.0, k)
+    w = view_window(pose, ORIGIN, 1.0, max_range_m=500.0)
+    c = pose.p_ned
+    assert w.east_max_m - c[1] <= 511.0 and c[1] - w.east_min_m <= 511.0
+    assert w.east_max_m - c[1] > 400.0  # the side rays do reach far east
+    assert w.north_max_m - c[0] <= 511.0
+
+
 def _terrain(dsm, facade=None, gsd=2.0):
     from sim.camera.render import Terrain
     from sim.world.base import OrthoRaster
@@ -98,8 +114,9 @@ def _terrain(dsm, facade=None, gsd=2.0):
 
 
 @pytest.mark.parametrize("compiled", [True, False])
-def test_terrain_normals_of_a_plane_and_the_facade_mask(compiled, monkeypatch):
-    """A plane rising 0.5 m per metre east and 0.25 m per metre south (2 m cells): upward normal
+@pytest.mark.parametrize("gsd", [0.5, 2.0])
+def test_terrain_normals_of_a_plane_and_the_facade_mask(compiled, gsd, monkeypatch):
+    """A plane rising 0.5 m per metre east and 0.25 m per metre south (0.5 and 2 m cells): upward normal
     (−∂h/∂n, −∂h/∂e, −1)/‖·‖ = (0.25, −0.5, −1)/1.1456 inside; on the last row and column the
     smaller one-sided difference is the 0 of the repeated edge. A facade colour of DN 1 in one
     channel is a facade. The same with the compiled kernels and with the numpy fallback."""
@@ -108,10 +125,10 @@ def test_terrain_normals_of_a_plane_and_the_facade_mask(compiled, monkeypatch):
     if not compiled:
         monkeypatch.setattr(render, "_numba_available", lambda: False)
     rows, cols = np.mgrid[0:6, 0:7].astype(float)
-    dsm = 0.5 * cols * 2.0 + 0.25 * rows * 2.0
+    dsm = 0.5 * cols * gsd + 0.25 * rows * gsd
     facade = np.zeros((6, 7, 3), np.uint8)
     facade[2, 3, 1] = 1
-    t = _terrain(dsm, facade)
+    t = _terrain(dsm, facade, gsd)
     n = np.array([0.25, -0.5, -1.0]) / math.sqrt(0.25**2 + 0.5**2 + 1.0)
     assert t.normal_np[1:5, 1:6] == pytest.approx(np.broadcast_to(n, (4, 5, 3)), abs=1e-6)
     edge = np.array([0.25, 0.0, -1.0]) / math.sqrt(0.25**2 + 1.0)
@@ -146,3 +163,33 @@ def test_a_view_larger_than_a_bounded_map_is_cut_to_the_map_plus_the_margin(tmp_
     token = _clip_to_map(off, src)
     assert (token.width, token.height) == (2, 2)
     assert token.north_max_m == pytest.approx(n1) and token.east_min_m == pytest.approx(e1)
+
+
+def test_render_view_of_a_bounded_map_sees_map_ground_inside_no_data_outside_and_sky_beyond_range(tmp_path):
+    """The 600 × 900 m GeoTIFF map (3 m pixels, its north-east quarter no-data). A nadir frame from
+    100 m over the centre of its south-west quarter sees only map ground; 2 km east of the map, none (the token window: no-data grey, never ground); a
+    frame tilted 75° from nadir with max_range 150 m: pixels whose ground point lies more than
+    150 + 10 m away horizontally are sky (infinite depth, no normal), the nearer ones ground."""
+    from sim.camera.model import intrinsics_from_fov, look_at_pose, pixel_rays_ned
+    from sim.camera.render import render_view
+    from sim.world import example_map as em
+    from sim.world.sources import make_source
+
+    ortho, dsm = em.write_geotiffs(tmp_path, gsd_m=3.0)
+    src = make_source("geotiff", None, ortho, dsm)
+    n0, n1, e0, e1 = src.extent_ne()
+    centre = (n0 + 0.25 * (n1 - n0), e0 + 0.25 * (e1 - e0))
+    k = intrinsics_from_fov(48, 24, math.radians(100.0))
+    inside = render_view(src, look_at_pose(centre, 100.0, 0.0, 0.0, k), gsd_m=3.0)
+    assert inside.valid.all() and np.isfinite(inside.depth_m).all()
+    off = render_view(src, look_at_pose((centre[0], e1 + 2000.0), 100.0, 0.0, 0.0, k), gsd_m=3.0)
+    assert not off.valid.any()
+    pose = look_at_pose(centre, 30.0, math.radians(70.0), 0.0, k)
+    far = render_view(src, pose, gsd_m=3.0, max_range_m=150.0)
+    rays = pixel_rays_ned(pose)
+    reach = np.hypot(rays[..., 0], rays[..., 1]) * np.where(np.isfinite(far.depth_m), far.depth_m, 0.0)
+    sky = ~np.isfinite(far.depth_m)
+    assert sky[0].all() and not sky[-1, 24].any()  # the top row looks above the horizon, the bottom centre ≈ 40 m away
+    assert 0.1 < sky.mean() < 0.9
+    assert reach.max() <= 160.0 + 1e-6
+    assert np.all(far.normal_ned[sky] == 0.0) and not far.valid[sky].any()

@@ -142,3 +142,158 @@ def test_an_estimator_starts_itself_from_fixes_and_an_imu_at_rest():
         e = est.estimate()
         assert e.p_ned[:2] == pytest.approx([40.0, 0.0], abs=0.5)
         assert e.v_ned[:2] == pytest.approx([10.0, 0.0], abs=0.2)
+
+
+# ---------------------------------------------------------------------------------------------
+# The filters themselves: a level, stationary IMU (gravity at 60.17° N, 9.8189 m/s²), no Earth rate.
+
+F_REST = np.array([0.0, 0.0, -9.8189])
+
+
+def _started(backend, p_ned=(0.0, 0.0, -100.0), var=(1.0, 1.0, 100.0), **cfg):
+    from navfuse.estimators import create
+    from navfuse.estimators.base import EstimatorConfig
+
+    est = create(ORIGIN, EstimatorConfig(backend=backend, earth_rotation=False, **cfg))
+    P = np.diag([*var, 0.01, 0.01, 0.01, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-10, 1e-10, 1e-10])
+    est.initialize(0.0, np.array(p_ned, float), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), P)
+    return est
+
+
+def _fix(t, north=0.0, east=0.0, **kw):
+    from navfuse.records import Fix, FixProvenance
+
+    lat, lon, _ = ORIGIN.to_geodetic(np.array([north, east, 0.0]))
+    cov = kw.pop("cov", np.eye(2))
+    return Fix(t, t, float(lat), float(lon), cov, kw.pop("confidence", 1.0), FixProvenance("test"), **kw)
+
+
+def _fly(est, t0, t1):
+    from navfuse.records import ImuSample
+
+    for k in range(int(round(t0 * 100)) + 1, int(round(t1 * 100)) + 1):
+        est.feed_imu(ImuSample(k / 100.0, F_REST, np.zeros(3)))
+
+
+def test_a_freshly_started_filter_reports_no_body_rate():
+    est = _started("eskf")
+    assert est.estimate().omega_b.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_a_fix_altitude_corrects_the_height_by_the_scalar_kalman_gain():
+    """Height prior 120 m (d = −100 m over an origin 20 m high) with σ² 100 m², a fix over the
+    origin reading 130 m with σ² 1 m²: the height moves by 10·100/101 = 9.90 m (its gradient
+    at the origin is (0, 0, −1)); the variance becomes 100·1/101 = 0.990 m²."""
+    est = _started("eskf")
+    _fly(est, 0.0, 0.01)
+    status = est.feed_fix(_fix(0.01, alt_m=130.0, alt_var_m2=1.0))
+    assert status.fused and len(status.innovation) == 3
+    assert status.innovation[2] == pytest.approx(10.0, abs=1e-3)
+    e = est.estimate()
+    assert -e.p_ned[2] + 20.0 == pytest.approx(120.0 + 10.0 * 100.0 / 101.0, abs=2e-3)
+    assert e.cov[2, 2] == pytest.approx(100.0 / 101.0, rel=2e-3)
+
+
+@pytest.mark.parametrize("backend", ["eskf", "gtsam"])
+def test_a_run_of_agreeing_rejected_fixes_200_m_east_resets_the_position_east(backend):
+    """Fixes 200 m east of a filter sure of its position to 1 m, every second: each is refused by
+    the gate; the fifth (4 s of agreeing rejections, the ResetConfig defaults) resets the position
+    200 m east — north and down untouched — and counts one reset."""
+    est = _started(backend)
+    reasons = []
+    for t in range(1, 6):
+        _fly(est, t - 1.0, float(t))
+        reasons.append(est.feed_fix(_fix(float(t), 0.0, 200.0)).reason)
+    _fly(est, 5.0, 5.5)
+    assert reasons == ["gate"] * 4 + ["reset_to_fixes"]
+    assert est.reset_counter == 1
+    assert [e.kind for e in est.events].count("reset_to_fixes") == 1
+    e = est.estimate()
+    assert e.p_ned == pytest.approx([0.0, 200.0, -100.0], abs=1.0)
+    assert e.reset_counter == 1
+
+
+@pytest.mark.parametrize("backend", ["eskf", "gtsam"])
+def test_a_fix_heading_is_fused_at_its_confidence_inflation_and_a_bad_one_is_counted(backend):
+    """Yaw 0.1 rad, σ 0.05 rad, confidence 0.5: fused with σ²/0.5 = 5e-3 rad² (R = σ²·min(1/c, 25)).
+    A fix heading with a non-finite σ is refused as bad input and counted, the position still fused."""
+    from navfuse.aiding.heading import FIX_HEADING_SOURCE
+
+    est = _started(backend)
+    _fly(est, 0.0, 0.2)
+    est.feed_fix(_fix(0.2, confidence=0.5, yaw_rad=0.1, yaw_sigma_rad=0.05))
+    heading = [s for s in est.aid_log if s.source == FIX_HEADING_SOURCE]
+    assert len(heading) == 1 and heading[0].fused
+    assert heading[0].observation_variance[0] == pytest.approx(0.05**2 / 0.5, rel=1e-9)
+    _fly(est, 0.2, 0.4)
+    position = est.feed_fix(_fix(0.4, yaw_rad=0.1, yaw_sigma_rad=float("nan")))
+    heading = [s for s in est.aid_log if s.source == FIX_HEADING_SOURCE]
+    assert position.fused
+    assert len(heading) == 2 and not heading[1].fused and heading[1].reason == "bad_input:heading_bad_sigma"
+    assert est.counters["heading_bad_sigma"] == 1
+
+
+def test_initialising_from_given_fixes_skips_those_beyond_the_map_and_says_how_it_levelled():
+    """Fixes at 10 m/s north from t = 0 to 4 s, and one 5 km east (beyond max_fix_distance_m
+    2 km): the far one is not used (four fixes), the filter levels from the buffered IMU."""
+    from navfuse.estimators import create
+    from navfuse.estimators.base import EstimatorConfig
+
+    est = create(ORIGIN, EstimatorConfig(backend="eskf", earth_rotation=False, max_fix_distance_m=2000.0))
+    _fly(est, 0.0, 4.0)
+    fixes = [_fix(float(t), 10.0 * t, 0.0, cov=np.eye(2) * 4.0) for t in (0, 1, 3, 4)] + [_fix(2.0, 20.0, 5000.0)]
+    assert est.initialize_from_fixes(fixes)
+    assert est.events[-1].detail == "from 4 fixes, levelled from the IMU"
+    e = est.estimate()
+    assert e.p_ned[:2] == pytest.approx([40.0, 0.0], abs=0.2)
+
+
+@pytest.mark.parametrize("axis", ["roll", "pitch"])
+def test_a_constant_roll_or_pitch_rate_leaves_a_stationary_filter_at_rest(axis):
+    """The IMU of a body rolling at 1 rad/s about its nose without moving reads ω = (1, 0, 0) and
+    f_b(t) = −R_nb(t)ᵀ(0, 0, g) = (0, −g sin t, −g cos t); pitching, ω = (0, 1, 0) and
+    f_b = (g sin t, 0, −g cos t). Over 1 s at 100 Hz the strapdown (the specific force rotated to
+    mid-interval) keeps the velocity below 1 cm/s and the angle at 1 rad."""
+    from navfuse.records import ImuSample
+    from sim.camera.model import quat_to_rot
+
+    est = _started("eskf", var=(1.0, 1.0, 1.0))
+    g = 9.8189
+    for k in range(1, 101):
+        t = k / 100.0
+        tm = t - 0.005  # the sample describes the interval (t − dt, t]: its mid-interval attitude
+        if axis == "roll":
+            f, w = [0.0, -g * math.sin(tm), -g * math.cos(tm)], [1.0, 0.0, 0.0]
+        else:
+            f, w = [g * math.sin(tm), 0.0, -g * math.cos(tm)], [0.0, 1.0, 0.0]
+        est.feed_imu(ImuSample(t, np.array(f), np.array(w)))
+    e = est.estimate()
+    assert np.linalg.norm(e.v_ned) < 0.01
+    R = quat_to_rot(e.q_nb)
+    angle = math.atan2(R[2, 1], R[2, 2]) if axis == "roll" else -math.asin(R[2, 0])
+    assert angle == pytest.approx(1.0, abs=1e-9)
+
+
+def test_the_factor_graph_covariance_between_keyframes_is_symmetric_and_grows_with_white_acceleration():
+    """0.05 s after the start (half a 10 Hz keyframe interval) the factor graph reports the
+    covariance of its pending preintegration: symmetric, and on the velocity diagonal the white
+    acceleration's σ_a²·t (σ_a 0.1 m/s²/√Hz: 5e-4 m²/s²) over the started 0.01 m²/s²."""
+    from navfuse.estimators.base import ImuNoise
+
+    noise = ImuNoise(accel_noise=0.1, gyro_noise=1e-9, gyro_bias_rw=1e-12, accel_bias_rw=1e-12)
+    est = _started("gtsam", imu=noise)
+    _fly(est, 0.0, 0.05)
+    P = est.estimate().cov
+    assert np.max(np.abs(P - P.T)) <= 1e-12 * np.max(np.abs(P))
+    assert np.diag(P)[3:6] == pytest.approx([0.01 + 0.01 * 0.05] * 3, rel=2e-3)
+
+
+def test_the_analytic_flight_carries_aid_streams_at_the_aid_rate():
+    """10 s at 200 Hz (t = 0 … 10 s, both ends: 2001 samples) with aids at 10 Hz: every 20th IMU
+    time, 101 samples each, from t = 0 to 10 s."""
+    from navfuse.estimators.factor_graph_analytic import analytic_flight
+
+    log = analytic_flight(10.0)
+    for stream in (log.baro, log.heading, log.odometry, log.airspeed):
+        assert len(stream) == 101 and len(log.imu) == 2001
+        assert stream["t"][:3] == pytest.approx(log.imu["t"][[0, 20, 40]])
