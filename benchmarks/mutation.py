@@ -62,12 +62,15 @@ MODULES: dict[str, list[str]] = {
                        "tests/estimators_gtsam/test_gating.py", "tests/regression/test_newer_directions.py",
                        "tests/regression/test_aiding_contract.py",
                        "-k", "not slow_30m_fix_bias and not wrong_roll_prior"],
-    # the flights of ten minutes and the JSBSim replay (30-140 s each here) are left out: every mutant runs its tests
+    # the flights of ten minutes, the JSBSim replay and the wrong-roll-prior flights (30-140 s each here) are left
+    # out: every mutant runs its tests; the rest (ground point, re-acquisition, bad input, lag) take ≤ 4 s each
     "navfuse/estimators": ["tests/estimators/test_eskf.py", "tests/estimators/test_imu_noise.py",
                            "tests/estimators_gtsam/test_factors.py", "tests/estimators_gtsam/test_tracking.py",
                            "tests/regression/test_earth_physics.py", "tests/regression/test_eskf_process_noise.py",
-                           "tests/regression/test_estimator_contract.py",
-                           "-k", "not ten_minutes and not jsbsim_flight and not slow_30m_fix_bias"],
+                           "tests/regression/test_estimator_contract.py", "tests/estimators/test_ground_point.py",
+                           "tests/estimators/test_reacquisition.py", "tests/estimators_gtsam/test_reacquisition.py",
+                           "tests/estimators_gtsam/test_bad_input.py", "tests/estimators_gtsam/test_lag.py",
+                           "-k", "not ten_minutes and not jsbsim_flight and not slow_30m_fix_bias and not wrong_roll_prior"],
 }
 
 #: Survivors recognised as equivalent mutants: (regex on the mutated line, why no test can kill it[, the
