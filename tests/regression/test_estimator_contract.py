@@ -297,3 +297,29 @@ def test_the_analytic_flight_carries_aid_streams_at_the_aid_rate():
     for stream in (log.baro, log.heading, log.odometry, log.airspeed):
         assert len(stream) == 101 and len(log.imu) == 2001
         assert stream["t"][:3] == pytest.approx(log.imu["t"][[0, 20, 40]])
+
+
+def test_three_baro_samples_on_one_keyframe_weigh_as_one_of_a_third_the_variance():
+    """Least squares: three independent readings of σ 1 m of the same height carry the information
+    of one reading of σ 1/√3 m. The factor graph fed three baro samples per keyframe (at the
+    keyframe time and ±20 ms) and one fed a single sample of σ 1/√3 m at the keyframe end with
+    the same height and the same down variance (to 1e-6)."""
+    def run(triple):
+        est = _started("gtsam", var=(1.0, 1.0, 100.0))
+        t = 0.0
+        for k in range(1, 11):
+            tk = k / 10.0
+            _fly(est, t, tk + 0.03)
+            t = tk + 0.03
+            if triple:
+                for dt in (-0.02, 0.0, 0.02):
+                    assert est.feed_baro(tk + dt, 125.0, 1.0).reason in ("", "queued"), k
+            else:
+                est.feed_baro(tk, 125.0, 1.0 / math.sqrt(3.0))
+        _fly(est, t, 1.5)
+        assert est.counters.get("imu_time_backwards", 0) == 0
+        return est.estimate()
+
+    a, b = run(True), run(False)
+    assert a.p_ned[2] == pytest.approx(b.p_ned[2], abs=1e-6)
+    assert a.cov[2, 2] == pytest.approx(b.cov[2, 2], rel=1e-6)
