@@ -190,8 +190,9 @@ class FixResetRule:
         R_v = np.diag(cov[1, 1, :])
         accel = 2.0 * coef[2] if order >= 2 else np.zeros(2)
         t_apply = t_ref if t_now is None else float(t_now)
-        if order >= 2:  # the velocity error at the backend's time, with the slope's uncertainty grown by the curvature's
-            R_v = R_v + np.diag(4.0 * cov[2, 2, :]) * (t_apply - t_ref) ** 2
+        if order >= 2:  # the slope c1 + 2·c2·τ at the backend's time τ = t_apply − t_ref: variance gᵀCg, g = (0, 1, 2τ)
+            tau = t_apply - t_ref
+            R_v = R_v + np.diag(4.0 * tau * cov[1, 2, :] + 4.0 * cov[2, 2, :] * tau**2)
         return FixReset(coef[0], R_pos, detail + f", {float(np.hypot(*coef[1])):.1f} m/s", t_ref=t_ref,
                         shift_v_ne=coef[1], R_v_ne=R_v, accel_ne=accel, order=order, n_fixes=len(subset),
                         reopen_attitude=reopen)

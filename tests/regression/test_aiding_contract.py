@@ -159,8 +159,35 @@ def test_a_quadratic_drift_of_the_rejected_fixes_resets_position_velocity_and_ac
     assert a.accel_ne == pytest.approx([1.2, 0.0], abs=1e-9)
     assert a.position_shift_at(6.0) == pytest.approx([41.6, 8.0], abs=1e-9)
     assert a.velocity_shift_at(6.0) == pytest.approx([7.2, 3.0], abs=1e-9)
+    assert a.detail == "5 fixes over 4.0 s agreed on a quadratic drift; shifted 29.7 m, 5.7 m/s"
     later = _quadratic_run(1.2, t_now=6.0)[4]
     assert np.all(np.diag(later.R_v_ne) > np.diag(a.R_v_ne) * 1.5)
+
+
+@pytest.mark.parametrize("t_now", [4.0, 4.5, 6.0])
+def test_the_velocity_covariance_of_a_quadratic_reset_is_that_of_the_parabola_slope_at_the_apply_time(t_now):
+    """The slope of the fitted parabola c0 + c1·τ + c2·τ² at τ = t_now − t_ref is c1 + 2c2·τ, of
+    variance gᵀCg with g = (0, 1, 2τ) and C the coefficients' covariance — here from numpy.polyfit
+    (weights 1/σ, σ² = 0.01 + 0.01² m² per fix, the reported variance plus consistency_m²). Its cross
+    term 4τ·cov(c1, c2) is positive when the fit ends at t_ref (it once was left out: half the
+    variance at τ = 2 s)."""
+    reset = _quadratic_run(1.2, t_now=t_now)[4]
+    tau = np.arange(5.0) - 4.0
+    _, C = np.polyfit(tau, 0.0 * tau, 2, w=np.full(5, 1.0 / math.sqrt(0.01 + 0.01**2)), cov="unscaled")
+    C = C[::-1, ::-1]  # c0, c1, c2
+    g = np.array([0.0, 1.0, 2.0 * (t_now - 4.0)])
+    assert np.diag(reset.R_v_ne) == pytest.approx([g @ C @ g] * 2, rel=1e-9)
+
+
+def test_reacquisition_needs_both_the_gap_and_the_shift():
+    """Defaults: a gap of at least 20 s *and* an innovation beyond 50 m."""
+    from navfuse.aiding.reset import reacquisition_due
+    from navfuse.estimators.base import ResetConfig
+
+    rule = ResetConfig()
+    assert reacquisition_due(20.0, np.array([40.0, 40.0]), rule)  # 56.6 m after 20 s
+    assert not reacquisition_due(19.0, np.array([40.0, 40.0]), rule)
+    assert not reacquisition_due(60.0, np.array([30.0, 30.0]), rule)  # 42.4 m
 
 
 def test_a_quadratic_drift_beyond_the_plausible_curvature_is_no_reset():
@@ -212,6 +239,7 @@ def test_an_odometry_velocity_or_a_lever_arm_with_a_nan_is_bad_input():
     assert check_odometry(1.0, [10.0, 0.0, 0.0], [0.1] * 3) is None
     assert check_odometry(1.0, [np.nan, 0.0, 0.0], [0.1] * 3) == "odometry_nonfinite"
     assert check_odometry(np.nan, [10.0, 0.0, 0.0], [0.1] * 3) == "odometry_nonfinite"
+    assert check_odometry(1.0, [10.0, 0.0, 0.0], [0.1, 0.0, 0.1]) == "odometry_bad_sigma"
 
     def obs(lever):
         return GroundPointObservation(ORIGIN.lat_deg, ORIGIN.lon_deg, 20.0, np.eye(2), np.array([0.0, 0.0, 1.0]),
