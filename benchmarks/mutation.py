@@ -99,10 +99,12 @@ EQUIVALENT: list[tuple[str, ...]] = [
     (r'getattr\(self, "_t_imu", None\)',
      "_t_imu is set by initialize(), and _estimate_time raises RuntimeError before reading it when not initialised"),
     # sim/camera
-    (r"rel = \[0\.0, 0\.5, 2\.0, 5\.0, .*\]$|np\.clip\(\(dist - np\.sqrt\(3\.0\)\) \* cell_m",
+    (r"^rel = \[0\.0, .*\]$|np\.clip\(\(dist - np\.sqrt\(3\.0\)\) \* cell_m",
      "the clearance maps only let the ray march skip space: other height levels or a more conservative clearance "
      "(√3 instead of √2 cells) give the same hits in more steps (tests/sim_world/test_camera.py checks the march against "
-     "a brute-force one)"),
+     "a brute-force one); the first level (the DSM minimum) is not covered by this", "_build_clearance"),
+    (r"np\.asarray\(sky_rgb, None\)",
+     "the sky colour is a tuple of floats (SKY_RGB), so np.asarray gives float64 without the dtype"),
     (r"^return False$",  # only in _numba_available (function-scoped: the third element)
      "_numba_available → False: the torch caster renders the same frame as the compiled one "
      "(tests/sim_world/test_camera.py::test_numba_and_torch_renderers_give_the_same_frame), only slower", "_numba_available"),

@@ -193,3 +193,61 @@ def test_render_view_of_a_bounded_map_sees_map_ground_inside_no_data_outside_and
     assert 0.1 < sky.mean() < 0.9
     assert reach.max() <= 160.0 + 1e-6
     assert np.all(far.normal_ned[sky] == 0.0) and not far.valid[sky].any()
+
+
+def _boxes(gsd, size_m=60.0, seed=5):
+    from sim.world.array_source import ArraySource
+    from sim.world.georef import GroundWindow
+
+    rng = np.random.default_rng(seed)
+    win = GroundWindow.centred(ORIGIN, 0.0, 0.0, size_m, gsd)
+    dsm = np.zeros((win.height, win.width), np.float32)
+    n = win.height
+    for _ in range(25):  # boxes 1-4 m across, 1-15 m high
+        r, c = rng.integers(0, n - 20, 2)
+        dsm[r : r + rng.integers(5, 20), c : c + rng.integers(5, 20)] = rng.uniform(1, 15)
+    return ArraySource(win, np.zeros((win.height, win.width, 3), np.uint8), dsm)
+
+
+def test_the_accelerated_march_on_a_fine_20_cm_dsm_finds_the_brute_force_first_hit():
+    """Boxes on a 0.2 m DSM (the clearance cells are 0.8 m: a clearance in metres, not in cells),
+    viewed 40° from nadir from 40 m: the first hit of each ray equals dense 2 cm stepping."""
+    import torch
+
+    from sim.camera.model import intrinsics_from_fov, look_at_pose, pixel_rays_ned
+    from sim.camera.render import Terrain, cast
+
+    from sim.world.georef import GroundWindow
+
+    source = _boxes(0.2)
+
+    terrain = Terrain(source.read(GroundWindow.centred(ORIGIN, 0.0, 0.0, 60.0, 0.2)))
+    k = intrinsics_from_fov(24, 24, math.radians(50.0))
+    pose = look_at_pose((0.0, 0.0), 40.0, math.radians(40.0), math.radians(30.0), k)
+    rays = torch.from_numpy(pixel_rays_ned(pose).reshape(-1, 3).astype(np.float32))
+    c = torch.from_numpy(pose.p_ned.astype(np.float32))
+    ts = torch.arange(0.0, 80.0, 0.02)
+    p = c + ts[None, :, None] * rays[:, None, :]
+    below = -p[..., 2] <= terrain.height_at(p[..., 0], p[..., 1])
+    ok = below.any(dim=1)
+    t_brute = ts[torch.argmax(below.to(torch.uint8), dim=1)]
+    for backend in ("auto", "torch"):
+        t_fast, _, _ = cast(terrain, c, rays, backend=backend)
+        err = (t_fast[ok] - t_brute[ok]).abs()
+        assert float(torch.quantile(err, 0.99)) < 0.05, backend
+        assert float(err.max()) < 0.2, backend
+
+
+def test_without_numba_render_uses_the_torch_caster_and_gives_the_same_frame(monkeypatch):
+    """``backend="auto"`` where numba is not installed: the torch caster, the same frame as asked for by name."""
+    import sim.camera.render as render_mod
+    from sim.camera.model import intrinsics_from_fov, look_at_pose
+    from sim.world.georef import GroundWindow
+
+    source = _boxes(0.5)
+    terrain = render_mod.Terrain(source.read(GroundWindow.centred(ORIGIN, 0.0, 0.0, 60.0, 0.5)))
+    pose = look_at_pose((0.0, 0.0), 40.0, math.radians(30.0), 0.0, intrinsics_from_fov(16, 16, math.radians(50.0)))
+    named = render_mod.render(terrain, pose, backend="torch")
+    monkeypatch.setattr(render_mod, "_numba_available", lambda: False)
+    auto = render_mod.render(terrain, pose)
+    assert np.array_equal(auto.depth_m, named.depth_m) and np.array_equal(auto.rgb, named.rgb)
