@@ -98,6 +98,16 @@ EQUIVALENT: list[tuple[str, ...]] = [
      "1 ± 1e-16: dividing one component by it instead of multiplying changes q by that rounding"),
     (r'getattr\(self, "_t_imu", None\)',
      "_t_imu is set by initialize(), and _estimate_time raises RuntimeError before reading it when not initialised"),
+    (r"\(r0(\d) \* wn - r1\1 \* we \+ r2\1 \* wd\)",
+     "the Earth rate in the local NED frame has no east component (Ω cos φ, 0, −Ω sin φ): the sign of the term in "
+     "we = 0 changes nothing"),
+    (r"if wrap else y \+ bias\)",
+     "the only additive-bias measurement that is not wrapped is the baro, and it carries no precomputed innovation "
+     "(y is None), so the non-wrapped branch never runs"),
+    (r"^w = 2\.0 / var",
+     "scaling every weight of the weighted non-negative least-squares Allan fit by 2 leaves its solution unchanged"),
+    (r"omega_b = np\.asarray\(sample\.omega_b, \)$",
+     "ImuSample rates are float arrays (the IMU stream's dtype is float64), so the dtype changes nothing"),
     # sim/camera
     (r"^rel = \[0\.0, .*\]$|np\.clip\(\(dist - np\.sqrt\(3\.0\)\) \* cell_m",
      "the clearance maps only let the ray march skip space: other height levels or a more conservative clearance "

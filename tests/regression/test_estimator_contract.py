@@ -206,6 +206,7 @@ def test_a_run_of_agreeing_rejected_fixes_200_m_east_resets_the_position_east(ba
         reasons.append(est.feed_fix(_fix(float(t), 0.0, 200.0)).reason)
     _fly(est, 5.0, 5.5)
     assert reasons == ["gate"] * 4 + ["reset_to_fixes"]
+    assert est.aid_log[-1].reason == "reset_to_fixes"
     assert est.reset_counter == 1
     assert [e.kind for e in est.events].count("reset_to_fixes") == 1
     e = est.estimate()
@@ -323,3 +324,110 @@ def test_three_baro_samples_on_one_keyframe_weigh_as_one_of_a_third_the_variance
     a, b = run(True), run(False)
     assert a.p_ned[2] == pytest.approx(b.p_ned[2], abs=1e-6)
     assert a.cov[2, 2] == pytest.approx(b.cov[2, 2], rel=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------
+# Survivors of a fresh sample (``--sample 70 --sample-seed 3``).
+
+
+def test_a_baro_offset_is_learnt_as_the_baro_bias_and_the_next_reading_agrees():
+    """Height known to 1 cm (σ² 1e-4 m²), baro bias σ0 5 m, a baro reading 5 m high with σ 0.5 m:
+    the scalar gain on the bias is 25/(25 + 1e-4 + 0.25) = 0.990, so the bias becomes 4.95 m and the
+    next identical reading's innovation is 5 − 4.95 = 0.05 m (not 10 m)."""
+    est = _started("eskf", var=(1.0, 1.0, 1e-4))
+    _fly(est, 0.0, 0.1)
+    first = est.feed_baro(0.1, 125.0, 0.5)  # the state says 120 m
+    assert first.fused and first.innovation[0] == pytest.approx(5.0, abs=1e-3)
+    _fly(est, 0.1, 0.2)
+    second = est.feed_baro(0.2, 125.0, 0.5)
+    assert second.innovation[0] == pytest.approx(5.0 * (1.0 - 25.0 / 25.2501), abs=0.01)
+
+
+def test_the_factor_graph_gates_a_baro_reading_with_its_bias_uncertainty():
+    """The same 15 m baro offset over a height known to 1 cm: with the baro bias σ0 5 m the innovation
+    variance is 1e-4 + 1 + 25 m², NIS 225/26 = 8.7 below χ²₁(0.999) = 10.8: fused (without the bias
+    variance it would be 225 and refused)."""
+    est = _started("gtsam", var=(1.0, 1.0, 1e-4))
+    _fly(est, 0.0, 0.1)
+    status = est.feed_baro(0.1, 135.0, 1.0)
+    assert status.reason != "gate"
+    assert status.test_ratio == pytest.approx(225.0 / 26.0 / 10.828, rel=2e-3)
+
+
+@pytest.mark.parametrize("backend", ["eskf", "gtsam"])
+def test_a_heading_more_precise_than_the_floor_is_fused_at_the_floor(backend):
+    """σ 0.001 rad reported, floor heading_sigma_floor_rad 0.005 rad: fused with 2.5e-5 rad²."""
+    est = _started(backend)
+    _fly(est, 0.0, 0.1)
+    status = est.feed_heading(0.1, 0.0, 0.001)
+    assert status.observation_variance[0] == pytest.approx(0.005**2, rel=1e-9)
+
+
+def test_the_factor_graph_logs_what_it_refuses_before_initialisation_and_outside_its_window():
+    from navfuse.estimators import create
+    from navfuse.estimators.base import EstimatorConfig
+
+    est = create(ORIGIN, EstimatorConfig(backend="gtsam", earth_rotation=False))
+    early = est.feed_baro(0.0, 120.0, 1.0)
+    assert early.reason == "not_initialized" and early.observation.tolist() == [120.0]
+    assert est.aid_log[-1] is early
+    est = _started("gtsam", delay_window_s=10.0)
+    _fly(est, 0.0, 8.0)
+    old = est.feed_baro(1.0, 120.0, 1.0)  # not stale (10 s window) but before the 5 s smoother lag
+    assert old.reason == "outside_window" and old.observation.tolist() == [120.0]
+    assert est.aid_log[-1] is old
+
+
+def test_a_delayed_fix_after_a_reset_replays_through_the_reset():
+    """After the reset of the 200 m east run (at t = 5 s), a fix valid at 4.9 s arriving at 5.5 s
+    (inside the 1.5 s delay window), itself 200 m east: the ESKF replays from 4.9 s, the reset
+    included — the position stays 200 m east, and a second late fix replays as well."""
+    est = _started("eskf")
+    for t in range(1, 6):
+        _fly(est, t - 1.0, float(t))
+        est.feed_fix(_fix(float(t), 0.0, 200.0))
+    _fly(est, 5.0, 5.5)
+    late = est.feed_fix(_fix(4.9, 0.0, 200.0))
+    assert late is not None
+    _fly(est, 5.5, 5.7)
+    est.feed_fix(_fix(5.2, 0.0, 200.0))
+    e = est.estimate()
+    assert e.p_ned == pytest.approx([0.0, 200.0, -100.0], abs=1.0)
+    assert est.reset_counter == 1
+
+
+def test_a_diverged_filter_recovers_at_the_fixes_when_they_agree():
+    """A filter whose horizontal σ (45 m) exceeds its 44 m divergence bound: diverged. Fixes 300 m
+    north, 1 s apart, agree: after 4 s of them (≥ 3 fixes) it recovers there — position (300, 0) m."""
+    est = _started("eskf", var=(45.0**2, 45.0**2, 1.0), max_position_sigma_m=44.0)
+    _fly(est, 0.0, 0.2)
+    assert est.diverged
+    reasons = []
+    for t in range(1, 6):
+        _fly(est, t - 1.0 + (0.2 if t == 1 else 0.0), float(t))
+        reasons.append(est.feed_fix(_fix(float(t), 300.0, 0.0)).reason)
+    assert reasons[-1] == "recovery" and not est.diverged
+    assert [e.kind for e in est.events].count("recovery") == 1
+    e = est.estimate()
+    assert e.p_ned[:2] == pytest.approx([300.0, 0.0], abs=1.0)
+
+
+def test_datasheet_figures_convert_to_si_densities():
+    """ARW 0.1 °/√h = 0.1·(π/180)/60 rad/√s; VRW 0.05 m/s/√h = 0.05/60 m/s/√s; rate random walk
+    2 °/h/√h = 2·(π/180)/3600/60 rad/s/√s; an accelerometer bias random walk given in m/s³/√Hz as is."""
+    from navfuse.estimators.imu_noise import datasheet_densities
+
+    d = datasheet_densities(gyro_arw_deg_sqrt_h=0.1, accel_vrw_mps_sqrt_h=0.05, gyro_rate_random_walk_deg_h_sqrt_h=2.0,
+                            accel_bias_rw_mps3_sqrt_hz=2e-4)
+    assert d["gyro_noise"] == pytest.approx(0.1 * math.pi / 180.0 / 60.0, rel=1e-12)
+    assert d["accel_noise"] == pytest.approx(0.05 / 60.0, rel=1e-12)
+    assert d["gyro_bias_rw"] == pytest.approx(2.0 * math.pi / 180.0 / 3600.0 / 60.0, rel=1e-12)
+    assert d["accel_bias_rw"] == pytest.approx(2e-4, rel=1e-12)
+
+
+def test_an_aid_older_than_the_delay_window_is_logged_stale_with_its_observation():
+    est = _started("eskf")
+    _fly(est, 0.0, 3.0)
+    status = est.feed_baro(1.0, 121.0, 1.0)  # 2 s old, the window is 1.5 s
+    assert status.reason == "stale" and status.observation.tolist() == [121.0] and not status.fused
+    assert est.aid_log[-1] is status
