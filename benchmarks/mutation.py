@@ -92,6 +92,9 @@ EQUIVALENT: list[tuple[str, ...]] = [
     (r"np\.array\(innovation_ne\[:3\], dtype=float\)",
      "the reset rule reads a rejected fix's innovation per horizontal axis only (it.y[0], it.y[1]): a third "
      "(altitude) entry kept in it is never read"),
+    (r"cov_ne=np\.asarray\(obs\.cov_ne_m2, \),",
+     "the ground point's covariance is only scaled by a float inflation and added to float matrices: an integer "
+     "matrix gives the same numbers"),
     # navfuse/estimators
     (r"x\[6\], x\[7\], x\[8\], x\[9\] = .*\w \/ inv",
      "the attitude update multiplies by the exact quaternion exponential, so |q| = 1 to rounding and inv = 1/|q| is "

@@ -431,3 +431,27 @@ def test_an_aid_older_than_the_delay_window_is_logged_stale_with_its_observation
     status = est.feed_baro(1.0, 121.0, 1.0)  # 2 s old, the window is 1.5 s
     assert status.reason == "stale" and status.observation.tolist() == [121.0] and not status.fused
     assert est.aid_log[-1] is status
+
+
+def test_a_yaw_gyro_bias_learnt_from_heading_does_not_tilt_the_filter():
+    """A level IMU at rest whose z gyro reads a 0.01 rad/s bias, heading fixed at 0 (σ 0.01 rad,
+    10 Hz), fixes at the start point (1 Hz): the filter learns b_g,z ≈ 0.01 rad/s and the body
+    stays level — a z bias subtracted from the y rate would pitch it by ~0.01 rad/s."""
+    from navfuse.estimators.base import ImuNoise
+    from navfuse.records import ImuSample
+    from sim.camera.model import quat_to_rot
+
+    est = _started("eskf", imu=ImuNoise(gyro_bias_sigma0=0.02))
+    P = np.diag([1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 4e-4, 4e-4, 4e-4])
+    est.initialize(0.0, np.array([0.0, 0.0, -100.0]), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), P)
+    for k in range(1, 3001):
+        t = k / 100.0
+        est.feed_imu(ImuSample(t, F_REST, np.array([0.0, 0.0, 0.01])))
+        if k % 10 == 0:
+            est.feed_heading(t, 0.0, 0.01)
+        if k % 100 == 0:
+            est.feed_fix(_fix(t))
+    e = est.estimate()
+    assert e.b_g[2] == pytest.approx(0.01, abs=1e-3)
+    R = quat_to_rot(e.q_nb)
+    assert abs(math.asin(R[2, 0])) < 2e-3 and abs(math.atan2(R[2, 1], R[2, 2])) < 2e-3
