@@ -396,17 +396,19 @@ def test_a_delayed_fix_after_a_reset_replays_through_the_reset():
     assert est.reset_counter == 1
 
 
-def test_a_diverged_filter_recovers_at_the_fixes_when_they_agree():
-    """A filter whose horizontal σ (45 m) exceeds its 44 m divergence bound: diverged. Fixes 300 m
-    north, 1 s apart, agree: after 4 s of them (≥ 3 fixes) it recovers there — position (300, 0) m."""
-    est = _started("eskf", var=(45.0**2, 45.0**2, 1.0), max_position_sigma_m=44.0)
+@pytest.mark.parametrize("backend", ["eskf", "gtsam"])
+def test_a_diverged_filter_recovers_at_the_fixes_when_they_agree(backend):
+    """A filter whose horizontal σ (45 m each axis) exceeds its 44 m divergence bound: diverged.
+    Fixes 300 m north, 1 s apart, agree: after 4 s of them (≥ 3 fixes) it recovers there —
+    position (300, 0) m."""
+    est = _started(backend, var=(45.0**2, 45.0**2, 1.0), max_position_sigma_m=44.0)
     _fly(est, 0.0, 0.2)
-    assert est.diverged
+    assert [e.kind for e in est.events].count("divergence") == 1
     reasons = []
     for t in range(1, 6):
         _fly(est, t - 1.0 + (0.2 if t == 1 else 0.0), float(t))
         reasons.append(est.feed_fix(_fix(float(t), 300.0, 0.0)).reason)
-    assert reasons[-1] == "recovery" and not est.diverged
+    assert reasons[-1] == "recovery"
     assert [e.kind for e in est.events].count("recovery") == 1
     e = est.estimate()
     assert e.p_ned[:2] == pytest.approx([300.0, 0.0], abs=1.0)
