@@ -111,6 +111,10 @@ EQUIVALENT: list[tuple[str, ...]] = [
      "scaling every weight of the weighted non-negative least-squares Allan fit by 2 leaves its solution unchanged"),
     (r"omega_b = np\.asarray\(sample\.omega_b, \)$",
      "ImuSample rates are float arrays (the IMU stream's dtype is float64), so the dtype changes nothing"),
+    (r"^return \(1\.0, [\d.]+ \* rx, [\d.]+ \* ry, [\d.]+ \* rz\)$",
+     "the small-angle branch of the quaternion exponential runs only for rotations below 1e-12 rad: a changed "
+     "factor errs by less than 1e-12 rad per step, not observable in double precision over any flight "
+     "(equivalent in practice, not in exact arithmetic)", "_quat_exp"),
     # sim/camera
     (r"^rel = \[0\.0, .*\]$|np\.clip\(\(dist - np\.sqrt\(3\.0\)\) \* cell_m",
      "the clearance maps only let the ray march skip space: other height levels or a more conservative clearance "

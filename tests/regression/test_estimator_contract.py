@@ -457,3 +457,70 @@ def test_a_yaw_gyro_bias_learnt_from_heading_does_not_tilt_the_filter():
     assert e.b_g[2] == pytest.approx(0.01, abs=1e-3)
     R = quat_to_rot(e.q_nb)
     assert abs(math.asin(R[2, 0])) < 2e-3 and abs(math.atan2(R[2, 1], R[2, 2])) < 2e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# Survivors of the next fresh sample (``--sample 70 --sample-seed 4``).
+
+
+def test_an_imu_gap_is_counted_and_the_estimate_has_three_gyro_biases():
+    from navfuse.estimators.eskf import MAX_IMU_DT
+    from navfuse.records import ImuSample
+
+    est = _started("eskf")
+    _fly(est, 0.0, 0.1)
+    est.feed_imu(ImuSample(0.1 + 2.0 * MAX_IMU_DT, F_REST, np.zeros(3)))
+    assert est.counters["imu_gap"] == 1
+    e = est.estimate()
+    assert e.b_g.shape == (3,) and e.b_a.shape == (3,)
+
+
+@pytest.mark.parametrize("backend", ["eskf", "gtsam"])
+def test_a_reset_to_drifting_fixes_adds_their_drift_to_the_velocity(backend):
+    """The filter believes 2 m/s east and is sure of it; the fixes say the drone is 200 m east and
+    moving 20 m/s faster (innovations y(t) = 200 + 20·t m: an offset leaves ±40 m residuals, far
+    beyond the 5 m consistency): the reset adds the 20 m/s, giving 22 m/s east, and puts the
+    position on the fixes' line at the reset time."""
+    from navfuse.estimators import create
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.records import ImuSample
+
+    est = create(ORIGIN, EstimatorConfig(backend=backend, earth_rotation=False))
+    P = np.diag([1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-10, 1e-10, 1e-10])
+    est.initialize(0.0, np.array([0.0, 0.0, -100.0]), np.array([0.0, 2.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.0]), P)
+    reasons = []
+    for t in range(1, 6):
+        for k in range((t - 1) * 100 + 1, t * 100 + 1):
+            est.feed_imu(ImuSample(k / 100.0, F_REST, np.zeros(3)))
+        reasons.append(est.feed_fix(_fix(float(t), 0.0, 2.0 * t + 200.0 + 20.0 * t)).reason)
+    assert reasons[-1] == "reset_to_fixes"
+    e = est.estimate()
+    assert e.v_ned[1] == pytest.approx(22.0, abs=0.2)
+    assert e.p_ned[1] == pytest.approx(2.0 * 5 + 200.0 + 20.0 * 5, abs=1.0)
+
+
+def test_the_factor_graph_logs_the_kind_of_a_stale_or_early_aid_and_reports_its_body_rate():
+    from navfuse.estimators import create
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.records import ImuSample
+
+    est = create(ORIGIN, EstimatorConfig(backend="gtsam", earth_rotation=False))
+    early = est.feed_odometry(0.0, [10.0, 0.0, 0.0], [0.1] * 3)
+    assert early.reason == "not_initialized" and early.source == "odometry" and early.observation.tolist() == [10.0, 0.0, 0.0]
+    est = _started("gtsam")
+    for k in range(1, 301):
+        est.feed_imu(ImuSample(k / 100.0, F_REST, np.array([0.0, 0.0, 0.02])))
+    stale = est.feed_baro(1.0, 120.0, 1.0)
+    assert stale.reason == "stale" and stale.source == "baro"
+    assert est.estimate().omega_b == pytest.approx([0.0, 0.0, 0.02], abs=1e-9)
+
+
+def test_an_allan_fit_takes_a_log_of_exactly_100_samples():
+    """The documented minimum is 100 samples: 100 are fitted, 99 refused."""
+    from navfuse.estimators.imu_noise import fit_allan
+
+    y = np.random.default_rng(0).normal(0.0, 0.01, 100)
+    out = fit_allan(y, 0.01)
+    assert np.all(np.isfinite(out["N"])) and out["N"][0] > 0
+    with pytest.raises(ValueError, match="≥ 100"):
+        fit_allan(y[:99], 0.01)
