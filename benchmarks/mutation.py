@@ -115,6 +115,8 @@ EQUIVALENT: list[tuple[str, ...]] = [
      "the small-angle branch of the quaternion exponential runs only for rotations below 1e-12 rad: a changed "
      "factor errs by less than 1e-12 rad per step, not observable in double precision over any flight "
      "(equivalent in practice, not in exact arithmetic)", "_quat_exp"),
+    (r'float\("NAN"\)',
+     "float() reads 'nan' in any case: float('NAN') is the same nan"),
     # sim/camera
     (r"^rel = \[0\.0, .*\]$|np\.clip\(\(dist - np\.sqrt\(3\.0\)\) \* cell_m",
      "the clearance maps only let the ray march skip space: other height levels or a more conservative clearance "

@@ -524,3 +524,73 @@ def test_an_allan_fit_takes_a_log_of_exactly_100_samples():
     assert np.all(np.isfinite(out["N"])) and out["N"][0] > 0
     with pytest.raises(ValueError, match="≥ 100"):
         fit_allan(y[:99], 0.01)
+
+
+# ---------------------------------------------------------------------------------------------
+# Survivors of the sample after that (``--sample 70 --sample-seed 5``).
+
+
+@pytest.mark.parametrize("angle_axis", [(math.pi, (1.0, 0.0, 0.0)), (math.pi, (0.0, 1.0, 0.0)), (math.pi, (0.0, 0.0, 1.0)),
+                                        (2.5, (1.0, 2.0, -2.0)), (0.3, (0.0, 0.6, 0.8))])
+def test_rotation_to_quaternion_of_half_turns_and_large_angles(angle_axis):
+    """q = (cos θ/2, sin θ/2·n) for a rotation θ about the unit axis n (Rodrigues' matrix built here),
+    w ≥ 0: half turns and 2.5 rad take the negative-trace branch."""
+    from navfuse.estimators.eskf import rot_to_quat
+
+    theta, axis = angle_axis
+    n = np.asarray(axis) / np.linalg.norm(axis)
+    K = np.array([[0.0, -n[2], n[1]], [n[2], 0.0, -n[0]], [-n[1], n[0], 0.0]])
+    R = np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * K @ K
+    q = rot_to_quat(R)
+    want = np.r_[math.cos(theta / 2), math.sin(theta / 2) * n]
+    assert q == pytest.approx(want, abs=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["eskf", "gtsam"])
+def test_a_baro_reading_between_the_fix_and_the_aid_gate_is_fused(backend):
+    """Aids are gated at χ²(0.999), fixes at χ²(0.99) (the defaults). A baro 15 m off a height known
+    to 1 cm, σ 1 m, baro bias σ0 5 m: NIS 225/26 = 8.65, between χ²₁(0.99) = 6.63 and χ²₁(0.999) = 10.83:
+    fused (the bias takes it), not refused at the fix gate."""
+    est = _started(backend, var=(1.0, 1.0, 1e-4))
+    _fly(est, 0.0, 0.1)
+    status = est.feed_baro(0.1, 135.0, 1.0)
+    assert status.test_ratio == pytest.approx(225.0 / 26.0 / 10.828, rel=2e-3)
+    assert status.reason != "gate"
+
+
+def test_the_eskf_names_its_refusals_of_early_fixes_and_its_odometry():
+    est = _started("eskf")
+    _fly(est, 0.0, 0.5)
+    ahead = est.feed_fix(_fix(2.0))  # valid 1.5 s after the latest IMU sample
+    assert ahead.reason == "ahead_of_imu" and not ahead.fused
+    odo = est.feed_odometry(0.5, [0.0, 0.0, 0.0], [0.1] * 3)
+    assert odo.source == "odometry"
+    _fly(est, 0.5, 3.0)
+    stale = est.feed_odometry(1.0, [0.0, 0.0, 0.0], [0.1] * 3)
+    assert stale.source == "odometry" and stale.reason == "stale" and est.counters["odometry_stale"] == 1
+
+
+def test_initialising_from_given_fixes_takes_their_altitude():
+    """Fixes at 150 m geodetic height (σ² 9 m²) over an origin 20 m high: the filter starts 130 m up."""
+    from navfuse.estimators import create
+    from navfuse.estimators.base import EstimatorConfig
+
+    est = create(ORIGIN, EstimatorConfig(backend="eskf", earth_rotation=False))
+    _fly(est, 0.0, 4.0)
+    fixes = [_fix(float(t), 10.0 * t, 0.0, cov=np.eye(2) * 4.0, alt_m=150.0, alt_var_m2=9.0) for t in range(5)]
+    assert est.initialize_from_fixes(fixes)
+    assert -est.estimate().p_ned[2] == pytest.approx(130.0, abs=0.5)
+
+
+def test_a_delayed_fix_after_a_divergence_recovery_replays_through_the_recovery():
+    """The recovery 300 m north (as above), then a fix valid 0.2 s before it arrives late: the
+    replay passes the recovery again and the position stays 300 m north."""
+    est = _started("eskf", var=(45.0**2, 45.0**2, 1.0), max_position_sigma_m=44.0)
+    _fly(est, 0.0, 1.0)
+    for t in range(1, 6):
+        if t > 1:
+            _fly(est, t - 1.0, float(t))
+        est.feed_fix(_fix(float(t), 300.0, 0.0))
+    _fly(est, 5.0, 5.5)
+    est.feed_fix(_fix(4.8, 300.0, 0.0))
+    assert est.estimate().p_ned[:2] == pytest.approx([300.0, 0.0], abs=1.0)
