@@ -522,6 +522,7 @@ def test_an_allan_fit_takes_a_log_of_exactly_100_samples():
     y = np.random.default_rng(0).normal(0.0, 0.01, 100)
     out = fit_allan(y, 0.01)
     assert np.all(np.isfinite(out["N"])) and out["N"][0] > 0
+    assert len(out["taus"]) == len(out["adev"]) > 0
     with pytest.raises(ValueError, match="≥ 100"):
         fit_allan(y[:99], 0.01)
 
@@ -594,3 +595,27 @@ def test_a_delayed_fix_after_a_divergence_recovery_replays_through_the_recovery(
     _fly(est, 5.0, 5.5)
     est.feed_fix(_fix(4.8, 300.0, 0.0))
     assert est.estimate().p_ned[:2] == pytest.approx([300.0, 0.0], abs=1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Survivors of the last sample (``--sample 70 --sample-seed 6``).
+
+
+def test_a_fix_confidence_inflates_its_covariance_by_its_inverse_up_to_the_cap():
+    """R = cov·min(1/c, 25): c = 0.5 → 2, c = 0.04 → 25, c = 0.02 → 25 (capped, not 50), c = 1 → 1."""
+    from navfuse.estimators.base import fix_covariance_from_confidence
+
+    for c, k in ((1.0, 1.0), (0.5, 2.0), (0.04, 25.0), (0.02, 25.0), (0.0, 25.0)):
+        assert fix_covariance_from_confidence(np.eye(2) * 3.0, c, 25.0) == pytest.approx(np.eye(2) * 3.0 * k, rel=1e-12), c
+
+
+@pytest.mark.parametrize("backend", ["eskf", "gtsam"])
+def test_a_heading_is_gated_with_its_bias_uncertainty(backend):
+    """Yaw known to 1 mrad, a heading 0.2 rad off with σ 0.05 rad, heading bias σ0 0.05 rad: NIS
+    0.04/(1e-6 + 0.0025 + 0.0025) = 8.0 below χ²₁(0.999) = 10.83: fused (without the bias variance,
+    16: refused)."""
+    est = _started(backend)
+    _fly(est, 0.0, 0.1)
+    status = est.feed_heading(0.1, 0.2, 0.05)
+    assert status.test_ratio == pytest.approx(0.04 / (1e-6 + 0.0025 + 0.0025) / 10.828, rel=5e-3)
+    assert status.reason != "gate"
