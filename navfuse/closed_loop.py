@@ -19,7 +19,8 @@ Nothing grows with flight time: every stream goes to disk as it is produced
 (:class:`StreamWriter`: rows appended behind a ``.npy`` header whose row count is written
 when the run closes), the estimators' aid logs are drained into ``aid_log.csv`` and the
 IMU's bias truth into ``flight/imu_bias.npy`` after each step, the fix log is JSON lines,
-and the metrics are computed from those files a chunk at a time (:func:`run_metrics`). A Ctrl-C ends the loop at a step boundary; the folder is closed the same way
+and the metrics are computed from those files a chunk at a time (:func:`run_metrics`).
+A Ctrl-C ends the loop at a step boundary; the folder is closed the same way
 (``metrics.json`` says ``"status": "interrupted"`` and the time reached).
 
 The run folder::
