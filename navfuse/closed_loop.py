@@ -606,6 +606,29 @@ DEFAULT_STEP_S = {"c172x": 0.2, "F450": 0.05}
 N_SAMPLE_FRAMES = 6
 
 
+class _AskSchedule:
+    """The fix source's and the GNSS source's exposure times merged in time order (GNSS first at
+    equal times): two sorted arrays and a cursor each, not a list of every exposure of the flight."""
+
+    def __init__(self, fix_times: np.ndarray, gnss_times: np.ndarray) -> None:
+        self._times = {"gnss": np.sort(np.asarray(gnss_times, float)), "fix": np.sort(np.asarray(fix_times, float))}
+        self._next = {"gnss": 0, "fix": 0}
+
+    def peek(self) -> tuple[float, str] | None:
+        """(time, kind) of the next exposure, or None when none is left."""
+        best = None
+        for kind, times in self._times.items():
+            i = self._next[kind]
+            if i < len(times) and (best is None or float(times[i]) < best[0]):
+                best = (float(times[i]), kind)
+        return best
+
+    def pop(self) -> tuple[float, str]:
+        t, kind = self.peek()
+        self._next[kind] += 1
+        return t, kind
+
+
 class PredictedNavigation:
     """The fused estimate as guidance's :class:`~sim.flight.guidance.NavigationSource`, predicted
     from the estimator's latest time to the time guidance asks: ``p + v·(t − t_est)``, ``v``.
@@ -956,8 +979,7 @@ class ClosedLoopRun:
         exposures = exposures[[self.denied(float(t)) for t in exposures]] if len(exposures) else exposures
         gnss_times = gnss.exposure_times(0.0, duration + 1e-9)
         gnss_times = gnss_times[[not self.denied(float(t)) for t in gnss_times]] if len(gnss_times) else gnss_times
-        ask = sorted([(float(t), 1, "fix") for t in exposures] + [(float(t), 0, "gnss") for t in gnss_times])
-        ask_i = 0
+        ask = _AskSchedule(exposures, gnss_times)
         sample_every = max(1, len(exposures) // N_SAMPLE_FRAMES)
         pending: list[tuple[float, int, str, Fix, Any, np.ndarray]] = []  # (t_arrival, seq, kind, fix, outcome, p_true)
         seq = 0
@@ -991,8 +1013,8 @@ class ClosedLoopRun:
         try:
             while not sim.done:
                 t_target = min(sim.t + nav_period, duration)
-                if ask_i < len(ask) and ask[ask_i][0] < t_target - 1e-9:
-                    t_target = max(ask[ask_i][0], sim.t + sim.dt_s)
+                if (nxt := ask.peek()) is not None and nxt[0] < t_target - 1e-9:
+                    t_target = max(nxt[0], sim.t + sim.dt_s)
                 w0, c0 = time.perf_counter(), time.thread_time()
                 chunk = sim.run_until(t_target)
                 w1, c1 = time.perf_counter(), time.thread_time()
@@ -1019,9 +1041,8 @@ class ClosedLoopRun:
                 stats["estimator_s"] += time.perf_counter() - w1
                 cpu["logging"] += time.thread_time() - c3
                 # exposures due now: ask the sources with the state the estimator has at that time
-                while ask_i < len(ask) and ask[ask_i][0] <= t_now + 1e-9:
-                    t_exp, _, kind = ask[ask_i]
-                    ask_i += 1
+                while (nxt := ask.peek()) is not None and nxt[0] <= t_now + 1e-9:
+                    t_exp, kind = ask.pop()
                     k = min(int(np.searchsorted(chunk.truth["t"], t_exp - 1e-9)), len(chunk.truth) - 1)
                     truth_row = chunk.truth[k : k + 1].copy()[0]
                     w2, c4 = time.perf_counter(), time.thread_time()
