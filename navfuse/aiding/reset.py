@@ -48,6 +48,9 @@ from scipy.stats import chi2
 from navfuse.estimators.base import ResetConfig
 from navfuse.records import AidStatus
 
+#: The newest fixes of a run searched over all their pairs for a consensus (66 pairs at 12).
+_MAX_SEARCH_FIXES = 12
+
 #: Names of the polynomial orders, for the reset's detail.
 _ORDER_NAME = {0: "offset", 1: "drift", 2: "quadratic drift"}
 
@@ -91,6 +94,28 @@ def reacquisition_due(gap_s: float, innovation_ne: np.ndarray, rule: ResetConfig
     re-observe them, instead of a filter claiming ≈ fix σ with tilt and yaw still off.
     """
     return bool(gap_s >= rule.reacquisition_gap_s and float(np.hypot(*np.asarray(innovation_ne)[:2])) > rule.attitude_reopen_shift_m)
+
+
+def consensus_hold_due(rule: ResetConfig, gap_s: float, fused_since_init: bool, S_ne: np.ndarray,
+                       gate_threshold: float) -> bool:
+    """Whether a fix is held for a consensus instead of gated alone (both backends).
+
+    After a long gap without fused fixes (``gap_s ≥ reacquisition_gap_s``: a dropout, a run of
+    rejections) or before the first fix fused after a self-initialisation, the prediction may have drifted
+    far, and its innovation covariance ``S_ne`` (2×2, m², with the fix's reported covariance)
+    makes the χ² gate of radius ``√(gate_threshold·λ_max(S))`` wider than
+    ``consensus_gate_radius_m``: a wrong match 50–300 m off then passes it as easily as a good
+    fix, and fused alone it pulls the state off and shrinks its covariance (measured, ESKF, seed 4
+    of ``benchmarks/reacquisition.py``: the first fix after the 60 s dropout was a wrong match
+    697 m off the prediction at σ 381 m, test ratio 0.73; fused, the error stayed 437 m with
+    σ 30 m and the next good fixes were gated out for 30 s). Such fixes are held until
+    ``min_fixes`` of them over ``min_span_s`` agree on one motion (:meth:`FixResetRule.observe_held`),
+    never the next fix alone.
+    """
+    if not rule.consensus_after_gap or (fused_since_init and gap_s < rule.reacquisition_gap_s):
+        return False
+    lam = float(np.max(np.linalg.eigvalsh(0.5 * (S_ne + S_ne.T))))
+    return bool(np.sqrt(max(lam, 0.0) * gate_threshold) > rule.consensus_gate_radius_m)
 
 
 @dataclass(frozen=True)
@@ -154,16 +179,22 @@ class FixResetRule:
             return None
         if status.reason != "gate":
             return None
-        return self._add_and_test(t, innovation_ne, R_ne, t_now, diverged=False)
+        return self._add_and_test(t, innovation_ne, R_ne, t_now)
 
     def observe_diverged(self, t: float, innovation_ne: np.ndarray, R_ne: np.ndarray,
                          t_now: float | None = None) -> FixReset | None:
         """A fix met while diverged (no gate): the recovery is due when several fixes agree."""
-        return self._add_and_test(t, innovation_ne, R_ne, t_now, diverged=True)
+        return self._add_and_test(t, innovation_ne, R_ne, t_now, label="diverged; ")
+
+    def observe_held(self, t: float, innovation_ne: np.ndarray, R_ne: np.ndarray,
+                     t_now: float | None = None) -> FixReset | None:
+        """A fix held for consensus (:func:`consensus_hold_due`: the gate is too wide to tell a
+        wrong match from a good fix): a :class:`FixReset` once several held fixes agree."""
+        return self._add_and_test(t, innovation_ne, R_ne, t_now, label="held; ")
 
     # ------------------------------------------------------------------------------
 
-    def _add_and_test(self, t, innovation_ne, R_ne, t_now, diverged: bool) -> FixReset | None:
+    def _add_and_test(self, t, innovation_ne, R_ne, t_now, label: str = "") -> FixReset | None:
         rule = self.rule
         self._rejected.append(_Rejected(float(t), np.array(innovation_ne[:2], dtype=float),
                                         np.array(R_ne[:2, :2], dtype=float)))
@@ -181,8 +212,7 @@ class FixResetRule:
         R_pos = np.diag(np.maximum(cov[0, 0, :], np.diag(R_mean) / len(subset)))
         span = subset[-1].t - subset[0].t
         shift = float(np.hypot(*coef[0]))
-        what = "diverged; " if diverged else ""
-        detail = (f"{what}{len(subset)} fixes over {span:.1f} s agreed on a {_ORDER_NAME[order]}; "
+        detail = (f"{label}{len(subset)} fixes over {span:.1f} s agreed on a {_ORDER_NAME[order]}; "
                   f"shifted {shift:.1f} m")
         reopen = True  # the run proves the covariance was overconfident: whatever drifted is re-observed
         if order == 0:
@@ -204,6 +234,41 @@ class FixResetRule:
         curvature (``max_drift_accel_mps2``): with fewer, a wrong match at the end of the run can
         be absorbed by the curvature. The fix left out first is the one the straight line
         explains worst (a line cannot bend around an outlier)."""
+        found = self._greedy_consensus(items)
+        if found is not None:
+            return found
+        for subset in self._line_candidates(items[-_MAX_SEARCH_FIXES:]):
+            found = self._greedy_consensus(subset)
+            if found is not None:
+                return found
+        return None
+
+    def _line_candidates(self, items: list[_Rejected]) -> list[list[_Rejected]]:
+        """Subsets of ``items`` near the line through some pair of them (within 3σ of each fix's
+        covariance plus ``consistency_m``), largest first (then the newest): the outlier-robust
+        start (RANSAC over all pairs) where leaving out the worst fix one at a time fails —
+        three wrong matches before three good fixes pull a line fit through all six far enough
+        that a good one fits worst (measured: seed 4 of ``benchmarks/reacquisition.py``)."""
+        rule = self.rule
+        t = np.array([it.t for it in items])
+        y = np.array([it.y for it in items])
+        tol = 3.0 * np.sqrt(np.array([float(np.max(np.diag(it.R))) for it in items]) + rule.consistency_m**2)
+        seen, out = set(), []
+        for i in range(len(items)):
+            for j in range(i + 1, len(items)):
+                if t[j] - t[i] <= 0.0:
+                    continue
+                slope = (y[j] - y[i]) / (t[j] - t[i])
+                pred = y[i] + np.outer(t - t[i], slope)
+                members = tuple(np.flatnonzero(np.linalg.norm(y - pred, axis=1) <= tol))
+                if len(members) < rule.min_fixes or members in seen or t[members[-1]] - t[members[0]] < rule.min_span_s:
+                    continue
+                seen.add(members)
+                out.append(members)
+        out.sort(key=lambda m: (-len(m), -m[-1], -m[0]))
+        return [[items[k] for k in m] for m in out]
+
+    def _greedy_consensus(self, items: list[_Rejected]):
         rule = self.rule
         while len(items) >= rule.min_fixes and items[-1].t - items[0].t >= rule.min_span_s:
             t_ref = items[-1].t

@@ -131,6 +131,13 @@ class ResetConfig(BaseModel):
     #: track back when the configured attitude σ is overconfident (a 2° yaw error believed to 0.05°:
     #: tests/estimators/test_reacquisition.py).
     reopen_after_gap: bool = False
+    #: Consensus after a gap (:func:`navfuse.aiding.reset.consensus_hold_due`): after ``reacquisition_gap_s``
+    #: without fused fixes (or before the first fused one after a self-initialisation), while the fix gate's radius exceeds
+    #: ``consensus_gate_radius_m`` (it would pass wrong matches that far off), fixes are held until
+    #: ``min_fixes`` of them over ``min_span_s`` agree; their consensus is then fused as one position
+    #: (and velocity) measurement — or, when it contradicts the state's covariance, resets to it.
+    consensus_after_gap: bool = True
+    consensus_gate_radius_m: float = Field(50.0, gt=0)
     #: Largest drift curvature a quadratic reset accepts, m/s² (a 10° tilt error makes 1.7 m/s²).
     max_drift_accel_mps2: float = Field(3.0, gt=0)
 
@@ -160,7 +167,8 @@ class SelfInitConfig(BaseModel):
     for sideslip and wind), else unknown (σ 180°). Roll and pitch level from the mean specific
     force of the last ``level_window_s`` of IMU when it is steady (‖f‖ within
     ``steady_accel_mps2`` of g and the rate below ``steady_rate_rad_s``; σ ``level_sigma_rad``),
-    else zero with σ ``unlevel_sigma_rad``. Height from the fixes' altitude, else the origin's
+    else from the accelerometer with the fixes' acceleration removed (σ ``unsteady_level_sigma_rad``)
+    while ‖f‖ is within ``unsteady_accel_mps2`` of g, else zero with σ ``unlevel_sigma_rad``. Height from the fixes' altitude, else the origin's
     with ``height_sigma_m``."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -177,6 +185,10 @@ class SelfInitConfig(BaseModel):
     steady_rate_rad_s: float = Field(math.radians(1.0), gt=0)
     level_sigma_rad: float = Field(math.radians(2.0), gt=0)
     unlevel_sigma_rad: float = Field(math.radians(20.0), gt=0)
+    #: Neither steady nor a steady turn, but ‖f‖ within this of g: levelled with the fixes'
+    #: acceleration taken out, σ ``unsteady_level_sigma_rad`` (:mod:`navfuse.estimators.self_init`).
+    unsteady_accel_mps2: float = Field(2.0, gt=0)
+    unsteady_level_sigma_rad: float = Field(math.radians(6.0), gt=0)
     height_sigma_m: float = Field(300.0, gt=0)
     vertical_velocity_sigma_mps: float = Field(3.0, gt=0)
     velocity_sigma_floor_mps: float = Field(1.0, gt=0)
@@ -402,6 +414,7 @@ class Estimator(ABC):
         if state is None:
             return False
         self.initialize(state.t, state.p_ned, state.v_ned, state.q_nb, state.cov)
+        self._fix_fused_since_init = False  # the next fixes are judged by a consensus while the gate is wide
         self.events.append(EstimatorEvent(state.t, "self_init", f"from {state.n_fixes} fixes, "
                                           + ("levelled from the IMU" if state.levelled else "not levelled (IMU not steady)")))
         self._pre_init_fixes, self._pre_init_imu = [], deque()

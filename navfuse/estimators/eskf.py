@@ -111,10 +111,11 @@ from navfuse.aiding import fix as fix_aid
 from navfuse.aiding import ground_point as gp_aid
 from navfuse.aiding import heading as heading_aid
 from navfuse.aiding import odometry as odo_aid
-from navfuse.aiding.reset import FixResetRule, reacquisition_due
+from navfuse.aiding.reset import FixResetRule, consensus_hold_due, reacquisition_due
 from navfuse.aiding.gate import BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.aiding.gate import N_ERR as N_NAV
-from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, InputCounters, fix_covariance_from_confidence
+from navfuse.estimators.base import (Estimator, EstimatorConfig, EstimatorEvent, InputCounters, chi2_threshold,
+                                    fix_covariance_from_confidence)
 from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
 
 #: WGS-84 Earth rotation rate, rad/s; semi-major axis, m.
@@ -262,6 +263,7 @@ class EskfEstimator(Estimator):
         self._replaying = False
         self._reset_rule = FixResetRule(self.config.reset)
         self._t_last_fix_fused = -math.inf
+        self._fix_fused_since_init = False
 
     # ------------------------------------------------------------------ interface
 
@@ -281,6 +283,7 @@ class EskfEstimator(Estimator):
         self._P = 0.5 * (cov + cov.T)
         self._t = float(t)
         self._t_last_fix_fused = float(t)
+        self._fix_fused_since_init = True  # a caller's start is trusted; self-initialisation clears it
         self._initialized = True
         self._diverged = False
         self._last_healthy = (list(self._x), self._P.copy())
@@ -584,6 +587,10 @@ class EskfEstimator(Estimator):
             self._flush_covariance()
             self._reopen(ev[2])
             self._epochs[-1].events.append(ev)
+        elif kind == "consensus":
+            self._flush_covariance()
+            self._update(ev[2])
+            self._epochs[-1].events.append(ev)
         elif kind == "recovery":
             self._flush_covariance()
             self._x[0:6] = list(ev[2][0])
@@ -653,6 +660,13 @@ class EskfEstimator(Estimator):
             self._epochs[-1].events.append(event)
             return None
         probability = (self.config.fix_gate if kind in FIX_KINDS + (heading_aid.FIX_HEADING_SOURCE,) else self.config.aid_gate).probability
+        if kind in FIX_KINDS and not self._replaying:
+            m_pos = self._position_equivalent(m, t) if kind == "ground_point" else m
+            R_gate = m_pos.R if m_pos.R_gate is None else m_pos.R_gate
+            S_ne = m_pos.H[:2] @ self._P @ m_pos.H[:2].T + R_gate[:2, :2]
+            if consensus_hold_due(self.config.reset, t - self._t_last_fix_fused, self._fix_fused_since_init, S_ne,
+                                  chi2_threshold(2, probability)):
+                return self._hold_for_consensus(event, m_pos, S_ne, probability)
         test_ratio, S, _ = gate_measurement(m, self._P, probability)
         fused = test_ratio <= 1.0
         if fused:
@@ -665,12 +679,65 @@ class EskfEstimator(Estimator):
                 self._reacquire(t, self._position_equivalent(m, t) if kind == "ground_point" else m)
         return self._log(status)
 
+    def _hold_for_consensus(self, event: tuple, m: Measurement, S_ne: np.ndarray, probability: float) -> AidStatus:
+        """A fix after a gap, while the gate is too wide to judge it alone
+        (:func:`navfuse.aiding.reset.consensus_hold_due`): held until several agree. Their
+        consensus (:meth:`FixResetRule.observe_held`: position and, for a drift, velocity at "now",
+        with the fit's covariance) is then one Kalman update — the cross-covariances carry it to
+        attitude and biases — when the state's covariance explains it at the fix gate, else a
+        reset to it (the state was overconfident; attitude and accelerometer bias reopened)."""
+        kind, t, payload, _ = event
+        R_gate = m.R if m.R_gate is None else m.R_gate
+        nis = float(m.y[:2] @ np.linalg.solve(S_ne, m.y[:2]))
+        held_ratio = nis / chi2_threshold(2, probability)
+        found = self._reset_rule.observe_held(t, m.y[:2], R_gate[:2, :2], t_now=self._t)
+        if found is None:
+            self._epochs[-1].events.append((kind, t, payload, False))
+            return self._log(nominal_status(m, S_ne, held_ratio, False, "consensus_hold"))
+        dp, dv = found.position_shift_at(self._t), found.velocity_shift_at(self._t)
+        H = np.zeros((4, N_ERR))
+        H[0:2, 0:2] = np.eye(2)
+        H[2:4, 3:5] = np.eye(2)
+        R = np.zeros((4, 4))
+        R[0:2, 0:2] = found.R_ne
+        y = np.r_[dp, dv]
+        if found.R_v_ne is None:  # an offset: the velocity is not observed by it
+            H, R, y = H[0:2], R[0:2, 0:2], y[0:2]
+        else:
+            R[2:4, 2:4] = found.R_v_ne
+        p, v = np.array(self._x[0:3]), np.array(self._x[3:6])
+        h = np.r_[p[:2], v[:2]][: len(y)]
+        mc = Measurement("fix_consensus", float(t), h + y, R, h, H)
+        ratio, S, _ = gate_measurement(mc, self._P, probability)
+        gap = t - self._t_last_fix_fused
+        if ratio <= 1.0 and self._update(mc, S):
+            self._epochs[-1].events.append(("consensus", t, mc, True))
+            self.events.append(EstimatorEvent(float(t), "consensus", found.detail + f"; fused (test ratio {ratio:.2f})"))
+        else:
+            payload_r = (dp, found.R_ne, dv if found.R_v_ne is not None else None, found.R_v_ne, self._reopen_floors())
+            self._shift_position(*payload_r)
+            self._epochs[-1].events.append(("reset", t, payload_r, True))
+            self.reset_counter += 1
+            self.events.append(EstimatorEvent(float(t), "reset_to_fixes",
+                                              found.detail + f"; beyond the state's covariance (test ratio {ratio:.2f})"))
+        self._t_last_fix_fused = max(self._t_last_fix_fused, t)
+        self._fix_fused_since_init = True
+        if self.config.reset.reopen_after_gap and reacquisition_due(gap, dp, self.config.reset):
+            floors = self._reopen_floors()
+            self._reopen(floors)
+            self._epochs[-1].events.append(("reopen", t, floors, True))
+            self.events.append(EstimatorEvent(float(t), "reacquisition",
+                                              f"{float(np.hypot(*dp)):.0f} m consensus shift after {gap:.0f} s without "
+                                              "fixes: attitude and accelerometer bias reopened"))
+        return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
+
     def _reacquire(self, t: float, m: Measurement) -> None:
         """Re-acquisition (``ResetConfig.reopen_after_gap``, :func:`navfuse.aiding.reset.reacquisition_due`):
         after a fix gap, a fused fix that moved the position by more than ``attitude_reopen_shift_m``
         reopens attitude and accelerometer bias for the next fixes to re-observe them."""
         gap = t - self._t_last_fix_fused
         self._t_last_fix_fused = max(self._t_last_fix_fused, t)
+        self._fix_fused_since_init = True
         if not (self.config.reset.reopen_after_gap and reacquisition_due(gap, m.y, self.config.reset)):
             return
         floors = self._reopen_floors()

@@ -146,10 +146,10 @@ from navfuse.aiding import fix as fix_aid
 from navfuse.aiding import ground_point as gp_aid
 from navfuse.aiding import heading as heading_aid
 from navfuse.aiding import odometry as odo_aid
-from navfuse.aiding.reset import FixResetRule, reacquisition_due
+from navfuse.aiding.reset import FixResetRule, consensus_hold_due, reacquisition_due
 from navfuse.aiding.gate import Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.estimators import factor_graph_factors as ff
-from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, fix_covariance_from_confidence
+from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, chi2_threshold, fix_covariance_from_confidence
 from navfuse.estimators.eskf import normal_gravity
 from navfuse.estimators.factor_graph_factors import wrap_angle
 from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
@@ -285,6 +285,7 @@ class FactorGraphEstimator(Estimator):
         self._diverged = False
         self._reset_rule = FixResetRule(self.config.reset)
         self._t_last_fix_fused = -np.inf
+        self._fix_fused_since_init = True
         self._t_last_odometry = -np.inf
         self._lag_s = self._wanted_lag_s(-np.inf)
         #: How often the smoother lag switched (module doc, "Lag").
@@ -359,6 +360,7 @@ class FactorGraphEstimator(Estimator):
         self._key_index = -1
         self._restart(float(t), state, gtsam.imuBias.ConstantBias(), cov)
         self._t_last_fix_fused = float(t)
+        self._fix_fused_since_init = True  # a caller's start is trusted; self-initialisation clears it
         self._initialized = True
 
     def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None) -> None:
@@ -747,6 +749,11 @@ class FactorGraphEstimator(Estimator):
                 return self._log(nominal_status(m2, P[0:2, 0:2] + R_fix, float("nan"), False, "diverged"))
             self._apply_reset(reset, "recovery", "after divergence: " + reset.detail)
             return self._log(nominal_status(m2, P[0:2, 0:2] + R_fix, 0.0, True, "recovery"))
+        S_ne = P[0:2, 0:2] + cov_reported
+        if fix.ground_point is None and consensus_hold_due(self.config.reset, fix.t - self._t_last_fix_fused,
+                                                           self._fix_fused_since_init, S_ne,
+                                                           chi2_threshold(2, self.config.fix_gate.probability)):
+            return self._hold_for_consensus(fix, index, m, S_ne)
         # a GNSS-like fix with altitude is one 3-D factor (its altitude calibrates the baro bias, as in the ESKF)
         z = np.asarray(z_ne, float) if alt is None else np.append(np.asarray(z_ne, float), alt[0] - self.vertical.h0_m)
         noise = gtsam.noiseModel.Robust.Create(
@@ -757,6 +764,38 @@ class FactorGraphEstimator(Estimator):
         status = self._track_rejections(status, m)
         return self._after_fix_decision(fix, status, m, R_fix)
 
+    def _hold_for_consensus(self, fix: Fix, index: int, m: Measurement, S_ne: np.ndarray) -> AidStatus:
+        """As the ESKF (:func:`navfuse.aiding.reset.consensus_hold_due`): a fix after a gap, while
+        the gate is too wide to judge it alone, is held until several agree; their consensus
+        position at this fix is then one Gaussian fix factor on its keyframe (the fit's covariance;
+        the factor graph has no NED-velocity factor, so a drift's velocity is left to the next
+        fixes) when the state's covariance explains it at the fix gate, else a reset to it."""
+        probability = self.config.fix_gate.probability
+        y = np.asarray(m.y[:2], float)
+        held_ratio = float(y @ np.linalg.solve(S_ne, y)) / chi2_threshold(2, probability)
+        found = self._reset_rule.observe_held(fix.t, y, np.asarray(fix.cov_ne, float), t_now=self._t_imu)
+        if found is None:
+            return self._log(nominal_status(m, S_ne, held_ratio, False, "consensus_hold"))
+        shift = found.position_shift_at(fix.t)
+        S_c = S_ne - np.asarray(fix.cov_ne, float) + found.R_ne
+        ratio = float(shift @ np.linalg.solve(S_c, shift)) / chi2_threshold(2, probability)
+        gap = fix.t - self._t_last_fix_fused
+        self._t_last_fix_fused = max(self._t_last_fix_fused, fix.t)
+        self._fix_fused_since_init = True
+        if ratio <= 1.0:
+            z = np.asarray(m.h[:2], float) + shift
+            noise = self._gtsam.noiseModel.Gaussian.Covariance(np.asarray(found.R_ne, float))
+            self._pending.append(_Pending(index, "fix", fix.t, z, noise))
+            self.events.append(EstimatorEvent(float(fix.t), "consensus", found.detail + f"; fused (test ratio {ratio:.2f})"))
+            if self.config.fix_update_at_once:
+                self._update_now()
+            if self.config.reset.reopen_after_gap and reacquisition_due(gap, shift, self.config.reset):
+                self._reopen_attitude(fix.t, f"{float(np.hypot(*shift)):.0f} m consensus shift after {gap:.0f} s "
+                                             "without fixes: attitude and accelerometer bias reopened")
+        else:
+            self._apply_reset(found, "reset_to_fixes", found.detail + f"; beyond the state's covariance (test ratio {ratio:.2f})")
+        return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
+
     def _after_fix_decision(self, fix: Fix, status: AidStatus, m: Measurement, R_fused: np.ndarray) -> AidStatus:
         """A fused fix (or ground point) is fused at once (:meth:`_update_now`); with
         ``ResetConfig.reopen_after_gap``, the first after a gap with a large innovation then reopens
@@ -765,6 +804,7 @@ class FactorGraphEstimator(Estimator):
             return status
         gap = fix.t - self._t_last_fix_fused
         self._t_last_fix_fused = max(self._t_last_fix_fused, fix.t)
+        self._fix_fused_since_init = True
         if status.reason != "":
             return status
         if self.config.fix_update_at_once:

@@ -19,8 +19,13 @@ covariance by hand. From ``n ≥ min_fixes`` fixes ``(t_i, z_i, R_i)`` spanning 
   rest or in steady straight flight reads ``f = Rᵀ(0, 0, −g)``) when ``|‖f‖ − g|`` and the
   rate are small; in a steady turn (rate above ``steady_rate_rad_s``, nearly constant) from
   the direction of the rate vector instead (:func:`level_from_turn_rate`: a coordinated turn
-  reads level on the accelerometer); σ ``level_sigma_rad``. Otherwise level with σ
-  ``unlevel_sigma_rad``;
+  reads level on the accelerometer); σ ``level_sigma_rad``. Otherwise (gusts, a climb's
+  phugoid) from the mean specific force with the fixes' own horizontal acceleration (the
+  parabola's curvature) removed, :func:`level_with_acceleration`, σ ``unsteady_level_sigma_rad``
+  (measured, seed 9 of ``benchmarks/reacquisition.py`` started without ``initialize()``: level
+  at σ 20° in a climb with a 0–10° pitch oscillation, the first fixes then bent by a 2 m/s²
+  drift of the tilt the covariance allowed, and the gate so wide that a wrong match passed).
+  When ‖f‖ is far from g, level with σ ``unlevel_sigma_rad``;
 * height: the fixes' altitude (inverse of :class:`~navfuse.aiding.altitude.LocalVertical`)
   when they carry one, else the origin's height with σ ``height_sigma_m``;
 * biases: zero with the IMU's turn-on σ.
@@ -86,6 +91,29 @@ def level_from_turn_rate(omega_b: np.ndarray) -> tuple[float, float]:
     return math.atan2(s * wy, s * wz), math.atan2(-s * wx, math.hypot(wy, wz))
 
 
+def level_with_acceleration(f_b: np.ndarray, a_ne: np.ndarray, yaw: float, g_mps2: float = 9.81) -> tuple[float, float]:
+    """(roll, pitch), rad, of a body with yaw ``yaw`` whose mean specific force is ``f_b`` (FRD,
+    m/s²) while it accelerates by ``a_ne`` (m/s², NE; vertical acceleration taken as zero):
+    the attitude ``R = Rz(ψ)·Ry(θ)·Rx(φ)`` that turns the direction of ``f_b`` into that of
+    ``f_n = (a_n, a_e, −g)`` (least squares on the unit vectors, from the plain levelling)."""
+    from scipy.optimize import least_squares
+
+    f_n = np.array([float(a_ne[0]), float(a_ne[1]), -g_mps2])
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    u = np.array([c * f_n[0] + s_ * f_n[1], -s_ * f_n[0] + c * f_n[1], f_n[2]])  # Rz(ψ)ᵀ f_n
+    u /= np.linalg.norm(u)
+    fb = np.asarray(f_b, float) / np.linalg.norm(f_b)
+
+    def residual(x):
+        cr, sr, cp, sp = math.cos(x[0]), math.sin(x[0]), math.cos(x[1]), math.sin(x[1])
+        Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+        Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+        return Ry @ Rx @ fb - u
+
+    x = least_squares(residual, np.array(level_from_specific_force(f_b)), xtol=1e-12, ftol=1e-12).x
+    return float(x[0]), float(x[1])
+
+
 def _fit_line(fixes: list[FixSample], t0: float, order: int = 1):
     """Weighted least squares of the fixes' NE on ``[1, dt, dt²][:order + 1]`` at ``t0``, per axis."""
     dt = np.array([f.t - t0 for f in fixes])
@@ -147,6 +175,12 @@ def initial_state(fixes: list[FixSample], imu_f: np.ndarray, imu_w: np.ndarray, 
         elif rate >= cfg.steady_rate_rad_s and w_spread < 0.5 * rate:
             roll, pitch = level_from_turn_rate(w_mean)
             sigma_tilt, levelled = cfg.level_sigma_rad, True
+        elif len(used) >= 3 and abs(float(np.linalg.norm(f_mean)) - g_mps2) < cfg.unsteady_accel_mps2:
+            # neither steady nor a steady turn: the accelerometer with the fixes' own acceleration
+            # (the parabola's curvature) taken out; what that average misses of the acceleration
+            # now (gusts, a phugoid) is ``unsteady_level_sigma_rad``
+            roll, pitch = level_with_acceleration(f_mean, 2.0 * coef[2], yaw, g_mps2)
+            sigma_tilt, levelled = cfg.unsteady_level_sigma_rad, True
     alts = [(f.alt_m, f.alt_var_m2) for f in used if f.alt_m is not None]
     if alts:
         w = np.array([1.0 / a[1] for a in alts])

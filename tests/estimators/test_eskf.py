@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from navfuse.estimators.base import EstimatorConfig, ImuNoise
+from navfuse.estimators.base import EstimatorConfig, ImuNoise, ResetConfig
 from navfuse.estimators.eskf import EskfEstimator
 from navfuse.fixsources.parametric import ParametricFixConfig, ParametricFixSource
 from navfuse.metrics import nees_band
@@ -140,7 +140,9 @@ def _run_with_odometry(est, log, fixes):
 def test_fix_one_second_late_matches_the_same_fix_on_time(make_turn_log):
     rng = np.random.default_rng(21)
     log = make_turn_log(duration_s=45.0, rng=rng, imu_noise=(3.9e-3, 8.7e-5), accel_bias=(0.02, -0.01, 0.0))
-    cfg = EstimatorConfig(earth_rotation=False)
+    # the fix at 40 s comes after a 30 s gap, alone: with the consensus after a gap it would be held
+    # (tests/estimators/test_reacquisition.py); here the delay replay of one fix is what is tested
+    cfg = EstimatorConfig(earth_rotation=False, reset=ResetConfig(consensus_after_gap=False))
     fixes_on_time = _good_fixes(log, 1.0, 10.0) + _good_fixes(log, 40.0, 41.0, seed=8)
     late = [Fix(f.t, f.t + 1.0, f.lat_deg, f.lon_deg, f.cov_ne, f.confidence, f.provenance) for f in fixes_on_time]
     a, b, c = _filter(log, cfg), _filter(log, cfg), _filter(log, cfg)

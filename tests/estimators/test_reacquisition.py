@@ -56,28 +56,32 @@ def _yaw_rotated(q, yaw_rad):
 def test_reacquisition_after_a_dropout_with_a_2_degree_yaw_error_within_15_s():
     """(``ResetConfig.reopen_after_gap``.) Start with a 2° yaw error the filter believes to 0.05°, then 60 s without fixes in the turn
     (2 m/s² centripetal: the yaw error grows a cross-track drift of ≈ ½·0.07·60² ≈ 120 m). The
-    first returning 0.2 Hz fix (≈ 90 m off, inside the position σ) is fused and — a large
-    dead-reckoning drift after a gap — reopens attitude and accelerometer bias (yaw σ ≥ 5°), so
-    the next fixes re-observe the yaw instead of meeting an overconfident prediction: from 15 s
-    after the dropout the error stays below 3σ of a 2-D fix error (3·√2·3 m = 12.7 m), no fix is
-    rejected, and the yaw error is under 1°."""
+    first returning 0.2 Hz fixes (≈ 90 m off, inside the position σ, the gate wider than 50 m) are
+    held until three agree (10 s); their consensus is fused and — a large dead-reckoning drift
+    after a gap — reopens attitude and accelerometer bias (yaw σ ≥ 5°), so the next fixes
+    re-observe the yaw instead of meeting an overconfident prediction: from 15 s after the
+    dropout the error stays below 3σ of a 2-D fix error (3·√2·3 m = 12.7 m), no fix after the
+    consensus is rejected, and the yaw error is under 1°."""
     log = coordinated_turn_log(duration_s=120.0, imu_rate_hz=100.0)
     config = EstimatorConfig(earth_rotation=False, imu=NOISE, reset=ResetConfig(reopen_after_gap=True))
     est = EskfEstimator(ORIGIN, config)
     r = log.truth[0]
     P = np.diag([1.0] * 3 + [0.01] * 3 + [1e-6, 1e-6, math.radians(0.05) ** 2] + [1e-4] * 3 + [1e-8] * 3)
     est.initialize(r["t"], r["p_ned"], r["v_ned"], _yaw_rotated(r["q_nb"], math.radians(2.0)), P)
-    out = _run(est, log, _fixes(log, 60.0, 62.0))
-    assert out[-1][1] > 50.0  # the dropout did lose the track
+    out = _run(est, log, _fixes(log, 60.0, 72.0), t_end=70.5)
+    assert max(o[1] for o in out if o[0] <= 60.0) > 50.0  # the dropout did lose the track
     yaw_sigma = math.degrees(math.sqrt(est.estimate().cov[8, 8]))
-    assert yaw_sigma >= 5.0 and [e.kind for e in est.events if e.kind != "vertical_divergence"] == ["reacquisition"]
+    assert yaw_sigma >= 5.0
+    assert [e.kind for e in est.events if e.kind != "vertical_divergence"] == ["consensus", "reacquisition"]
     est2 = EskfEstimator(ORIGIN, config)
     est2.initialize(r["t"], r["p_ned"], r["v_ned"], _yaw_rotated(r["q_nb"], math.radians(2.0)), P)
     out = _run(est2, log, _fixes(log, 60.0, 120.0))
     t = np.array([o[0] for o in out])
     err = np.array([o[1] for o in out])
     assert np.all(err[t >= 75.0] < 3.0 * math.sqrt(2.0) * 3.0), f"max error after 75 s: {err[t >= 75.0].max():.1f} m"
-    assert all(s.fused for s in est2.aid_log if s.source == "fix")
+    fix_status = [s for s in est2.aid_log if s.source == "fix"]
+    assert [s.reason for s in fix_status[:3]] == ["consensus_hold", "consensus_hold", "consensus"]
+    assert all(s.fused for s in fix_status[2:])
     e = est2.estimate()
     R, R_true = quat_to_rot(e.q_nb), quat_to_rot(log.truth["q_nb"][-1])
     d_yaw = math.atan2(R[1, 0], R[0, 0]) - math.atan2(R_true[1, 0], R_true[0, 0])
@@ -249,3 +253,79 @@ def test_nis_monitor_flags_an_imu_configured_100_times_too_optimistic():
             assert est.fix_consistency.state == "consistent" and 0.33 < est.fix_consistency.ratio < 3.0
     assert "noise_too_optimistic" not in kinds["true"]
     assert "noise_too_optimistic" in kinds["optimistic"]
+
+
+def _dropout_then_wrong_match(backend_factory, log, wrong_offset_e_m=150.0):
+    """0.2 Hz fixes (σ 3 m) up to 60 s, none from 60 s to 120 s, then fixes again; the first one after
+    the dropout (at 120 s) is a wrong match ``wrong_offset_e_m`` east of the truth. The filter's IMU
+    noise is the consumer grade (the simulated IMU here is exact), so after the dropout its position
+    σ is hundreds of metres: a χ² gate that wide passes the wrong match like a good fix."""
+    fixes = _fixes(log, 5.0, 170.0, dropouts=[(60.0, 120.0)])
+    first = min((f for f in fixes if f.t >= 120.0), key=lambda f: f.t)
+    p = log.truth["p_ned"][int(np.argmin(np.abs(log.truth["t"] - first.t)))]
+    wrong = Fix.from_ned(ORIGIN, p[0], p[1] + wrong_offset_e_m, first.cov_ne, t=first.t, t_arrival=first.t_arrival)
+    fixes = [wrong if f is first else f for f in fixes]
+    est = backend_factory()
+    r = log.truth[0]
+    est.initialize(r["t"], r["p_ned"], r["v_ned"], r["q_nb"],
+                   np.diag([9.0] * 3 + [0.1] * 3 + [1e-4] * 3 + [1e-4] * 3 + [1e-8] * 3))
+    return est, _run(est, log, fixes), first.t
+
+
+def test_first_fix_after_a_dropout_is_held_until_a_consensus_of_several():
+    """The wrong match 150 m off arrives first after a 60 s dropout, inside the gate (σ_S ≫ 50 m).
+    Fused alone it would put the estimate ≈ 150 m off with a covariance of a few metres (the next
+    good fixes then gated out): it must not be fused. It and the next fixes are held
+    (``reason="consensus_hold"``) until three good fixes over 10 s agree (the wrong match left out of
+    the consensus); their consensus is then fused and the error is below 3σ of a 2-D fix error
+    (12.7 m) from the consensus on, never above 30 m after the dropout."""
+    log = coordinated_turn_log(duration_s=170.0, imu_rate_hz=100.0)
+    config = EstimatorConfig(earth_rotation=False, imu=ImuNoise.preset("consumer"))
+    est, out, t_wrong = _dropout_then_wrong_match(lambda: EskfEstimator(ORIGIN, config), log)
+    status = {round(s.t, 6): s for s in est.aid_log if s.source == "fix"}
+    s_wrong = status[round(t_wrong, 6)]
+    assert not s_wrong.fused and s_wrong.reason == "consensus_hold"
+    assert s_wrong.test_ratio < 1.0  # the plain gate would have passed it
+    consensus = [e for e in est.events if e.kind == "consensus"]
+    assert len(consensus) == 1 and consensus[0].detail.startswith("held; 3 fixes")
+    assert consensus[0].t == pytest.approx(t_wrong + 15.0, abs=0.01)  # three good fixes: +5, +10, +15 s
+    held = [s for s in est.aid_log if s.source == "fix" and s.reason == "consensus_hold"]
+    assert len(held) == 3  # the wrong match and two good fixes, then the consensus fix
+    t = np.array([o[0] for o in out])
+    err = np.array([o[1] for o in out])
+    assert np.all(err[t >= consensus[0].t + 0.5] < 3.0 * math.sqrt(2.0) * 3.0), err[t >= consensus[0].t + 0.5].max()
+    assert all(s.fused for s in est.aid_log if s.source == "fix" and s.t > consensus[0].t)
+    # the same run gated fix by fix (the behaviour before): the wrong match is fused alone and the
+    # estimate sits ≈ 150 m off it with a covariance of a few metres, gating out the good fixes after it
+    plain = EstimatorConfig(earth_rotation=False, imu=ImuNoise.preset("consumer"), reset=ResetConfig(consensus_after_gap=False))
+    est0, out0, _ = _dropout_then_wrong_match(lambda: EskfEstimator(ORIGIN, plain), log)
+    s0 = {round(s.t, 6): s for s in est0.aid_log if s.source == "fix"}
+    assert s0[round(t_wrong, 6)].fused
+    t0, err0, sig0 = (np.array(c) for c in zip(*out0))
+    after = (t0 > t_wrong) & (t0 < t_wrong + 5.0)
+    assert np.all(err0[after] > 100.0) and np.all(sig0[after] < 30.0)
+
+
+def test_consensus_found_after_three_wrong_matches_before_three_good_fixes():
+    """As seed 4 of ``benchmarks/reacquisition.py`` after its dropout: three wrong matches (697,
+    419 and 473 m off the prediction, in different directions) come before three good fixes, whose
+    innovations follow the prediction's drift, y = (700 + 25·t, −300 + 5·t) m (σ 3 m). Leaving out
+    the worst-fitting fix one at a time cannot find them (a line through all six fits a good one
+    worst); the rule must still find the three good ones at the third (10 s after the first) and
+    shift the position onto them: the drift line's value at the last fix, (950, −250) m within 5 m,
+    and its slope (25, 5) m/s within 2 m/s."""
+    rule = FixResetRule(ResetConfig())
+    R = np.eye(2) * 9.0
+    wrong = [(0.0, [697.0, 0.0]), (5.0, [0.0, -419.0]), (10.0, [-300.0, 380.0])]
+    good_t = [15.0, 20.0, 25.0]
+    noise = [np.array([1.5, -2.0]), np.array([-2.5, 1.0]), np.array([1.0, 1.0])]
+    reset = None
+    for t, y in wrong:
+        assert rule.observe_diverged(t, np.array(y), R) is None
+    for t, n in zip(good_t, noise):
+        reset = rule.observe_diverged(t, np.array([700.0 + 25.0 * (t - 15.0), -300.0 + 5.0 * (t - 15.0)]) + n, R)
+        if t < 25.0:
+            assert reset is None
+    assert reset is not None and reset.n_fixes == 3
+    assert reset.position_shift_at(25.0) == pytest.approx([950.0, -250.0], abs=5.0)
+    assert reset.velocity_shift_at(25.0) == pytest.approx([25.0, 5.0], abs=2.0)

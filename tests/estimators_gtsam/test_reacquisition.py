@@ -63,9 +63,10 @@ def test_vertical_divergence_is_reported_without_a_height_source(flight_120s, ma
 
 
 def test_reacquisition_after_a_gap_reopens_the_attitude(flight_120s, make_estimator):
-    """60 s without fixes from a 3° yaw error believed to 0.05°: the first fix after the gap moves
-    the position by ≈ 75 m (> 50 m) and reopens the attitude (yaw σ ≥ 5°); the following fixes are fused
-    and the track is back within 5 m 15 s after the gap."""
+    """60 s without fixes from a 3° yaw error believed to 0.05°: the first fixes after the gap are
+    held until three agree (10 s); their consensus moves the position by ≈ 75 m (> 50 m) and
+    reopens the attitude (yaw σ ≥ 5°); the following fixes are fused and the track is back within
+    5 m at 100 s."""
     from navfuse.estimators.base import ResetConfig
 
     log = flight_120s
@@ -78,10 +79,49 @@ def test_reacquisition_after_a_gap_reopens_the_attitude(flight_120s, make_estima
     cov = np.diag([1.0] * 3 + [0.01] * 3 + [1e-6, 1e-6, math.radians(0.05) ** 2] + [1e-4] * 3 + [1e-8] * 3)
     est.initialize(float(row["t"]), row["p_ned"], row["v_ned"], q_err, cov)
     fixes = [f for f in truth_fixes(log, every_s=5.0) if f.t >= 60.0]
-    replay(est, log, fixes[:1], aids=(), until_s=61.05)
-    assert [e.kind for e in est.events if e.kind == "reacquisition"] == ["reacquisition"]
+    replay(est, log, fixes[:3], aids=(), until_s=71.05)
+    assert [e.kind for e in est.events if e.kind in ("consensus", "reacquisition")] == ["consensus", "reacquisition"]
     assert math.degrees(math.sqrt(est.estimate().cov[8, 8])) >= 5.0
-    replay(est, log, fixes[1:], aids=(), until_s=100.0, start_index=int(np.searchsorted(log.imu["t"], 61.05, side="right")))
-    assert all(s.fused for s in est.aid_log if s.source == "fix")
+    replay(est, log, fixes[3:], aids=(), until_s=100.0, start_index=int(np.searchsorted(log.imu["t"], 71.05, side="right")))
+    fix_status = [s for s in est.aid_log if s.source == "fix"]
+    assert [s.reason for s in fix_status[:3]] == ["consensus_hold", "consensus_hold", "consensus"]
+    assert all(s.fused for s in fix_status[2:])
     e = est.estimate()
     assert np.hypot(*(e.p_ned[:2] - _truth_at(log, e.t)[:2])) < 5.0
+
+
+def test_first_fix_after_a_gap_is_held_until_a_consensus(flight_120s, make_estimator):
+    """As the ESKF (tests/estimators/test_reacquisition.py): fixes every 5 s (σ 1 m) up to 40 s, none
+    for 60 s, then a wrong match 150 m east of the truth first (inside the gate the 60 s have
+    widened: test ratio < 1) and good fixes after it. The wrong match is held, not fused; the
+    three good fixes at +5, +10 and +15 s agree and their consensus is fused, leaving the wrong
+    match out: 1 s later the error is under 5 m. Gated alone instead (``consensus_after_gap=False``),
+    the wrong match is fused and the estimate is pulled > 50 m toward it."""
+    from navfuse.estimators.base import ResetConfig
+    from navfuse.records import Fix
+
+    log = flight_120s
+    fixes = [f for f in truth_fixes(log, every_s=5.0) if f.t <= 40.0 or f.t >= 100.0]
+    first = min((f for f in fixes if f.t >= 100.0), key=lambda f: f.t)
+    p = _truth_at(log, first.t)
+    wrong = Fix.from_ned(log.origin, p[0], p[1] + 150.0, first.cov_ne, t=first.t, t_arrival=first.t_arrival)
+    fixes = [wrong if f is first else f for f in fixes]
+
+    def run(until_s=first.t + 16.0, **config):
+        est = make_estimator(log, **config)
+        initialize_from_truth(est, log)
+        replay(est, log, fixes, aids=(), until_s=until_s)
+        return est
+
+    est = run()
+    s_wrong = next(s for s in est.aid_log if s.source == "fix" and abs(s.t - first.t) < 1e-6)
+    assert not s_wrong.fused and s_wrong.reason == "consensus_hold" and s_wrong.test_ratio < 1.0
+    consensus = [e for e in est.events if e.kind == "consensus"]
+    assert len(consensus) == 1 and consensus[0].detail.startswith("held; 3 fixes")
+    assert abs(consensus[0].t - (first.t + 15.0)) < 0.01
+    e = est.estimate()
+    assert np.hypot(*(e.p_ned[:2] - _truth_at(log, e.t)[:2])) < 5.0
+    est0 = run(until_s=first.t + 1.0, reset=ResetConfig(consensus_after_gap=False))
+    assert next(s for s in est0.aid_log if s.source == "fix" and abs(s.t - first.t) < 1e-6).fused
+    e0 = est0.estimate()
+    assert np.hypot(*(e0.p_ned[:2] - _truth_at(log, e0.t)[:2])) > 50.0
