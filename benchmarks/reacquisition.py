@@ -22,7 +22,9 @@ RMSE outside and inside the dropout (after the denial), NEES in band, resets,
 ``fraction_of_time_above_3sigma_fix_after_dropout`` (of the estimates from the dropout's end on); the
 ``no_initialize`` run reports ``converged_within_s`` (time from the first fix until the error
 is first < 10 m), ``converged_stays_within_s`` (… and stays there until the dropout) and
-``converged_rms20_within_s`` (its trailing 20 s RMS does).
+``converged_rms20_within_s`` (its trailing 20 s RMS does). Attitude honesty
+(:func:`attitude_consistency`): yaw error and σ at the dropout's end, the RMS of yaw error / σ
+and the fraction beyond 3σ in the 60 s after it and over the run.
 
 Per ``consumer`` and ``tactical`` run, ``sensor_bound``: the same scores for what the run's own
 measurements allow — the perfect-attitude linear filter of ``benchmarks/fusion_bound.py``
@@ -205,6 +207,40 @@ def sensor_bound(result, dropout: tuple[float, float]) -> dict:
     }
 
 
+def _rot(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``[n, 3, 3]`` of unit quaternions ``[n, 4]`` (w, x, y, z)."""
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def attitude_consistency(result, dropout: tuple[float, float], window_s: float = 60.0) -> dict:
+    """Is the yaw σ honest? The attitude error δθ (NED, ``R_true = (I + [δθ]×) R_est``) against the
+    estimator's σ: the yaw error and σ at the dropout's end, and over the ``window_s`` after it
+    (while the fixes re-observe the attitude) and over the whole run the RMS of yaw error / σ
+    (1 when honest) and the share beyond 3σ (0.27 % for a Gaussian)."""
+    f, tr = result.fused, result.truth
+    E = _rot(tr.q_nb) @ np.transpose(_rot(f.q_nb), (0, 2, 1))
+    yaw_err = 0.5 * (E[:, 1, 0] - E[:, 0, 1])
+    yaw_sig = np.sqrt(np.maximum(f.cov[:, 8, 8], 1e-30))
+    z = yaw_err / yaw_sig
+    t = f.t
+    k_end = min(int(np.searchsorted(t, dropout[1])), len(t) - 1)
+    after = (t >= dropout[1]) & (t < dropout[1] + window_s)
+    run = t >= DENIED_FROM_S
+    return {
+        "abs_yaw_error_at_dropout_end_deg": float(np.degrees(abs(yaw_err[k_end]))),
+        "yaw_sigma_at_dropout_end_deg": float(np.degrees(yaw_sig[k_end])),
+        "yaw_z_rms_after_dropout": float(np.sqrt(np.mean(z[after] ** 2))),
+        "yaw_beyond_3sigma_share_after_dropout": float(np.mean(np.abs(z[after]) > 3.0)),
+        "yaw_z_rms": float(np.sqrt(np.mean(z[run] ** 2))),
+        "yaw_beyond_3sigma_share": float(np.mean(np.abs(z[run]) > 3.0)),
+    }
+
+
 def score(result, dropout: tuple[float, float], no_initialize: bool = False) -> dict:
     from navfuse.metrics import study_metrics
 
@@ -238,6 +274,7 @@ def score(result, dropout: tuple[float, float], no_initialize: bool = False) -> 
         row["converged_stays_within_s"] = _stays_below_from(t, err, 10.0, float(t[0]), dropout[0]) - first_fix
         row["converged_rms20_within_s"] = _stays_below_from(t, rms20, 10.0, float(t[0]) + 20.0, dropout[0]) - first_fix
     row["fraction_of_time_above_3sigma_fix_after_dropout"] = float(np.mean(err[t >= dropout[1]] >= 3.0 * FIX_SIGMA_M))
+    row.update(attitude_consistency(result, dropout))
     return row
 
 

@@ -329,3 +329,20 @@ def test_consensus_found_after_three_wrong_matches_before_three_good_fixes():
     assert reset is not None and reset.n_fixes == 3
     assert reset.position_shift_at(25.0) == pytest.approx([950.0, -250.0], abs=5.0)
     assert reset.velocity_shift_at(25.0) == pytest.approx([25.0, 5.0], abs=2.0)
+
+
+def test_levelling_with_the_fixes_acceleration_recovers_roll_and_pitch():
+    """A body at roll 5°, pitch 8°, yaw 30° accelerating by (1.0, −0.5, 0) m/s² NED reads
+    f_b = Rᵀ(a − g); the plain levelling of f_b is off by the acceleration's tilt
+    (≈ atan(1.1/9.81) ≈ 6.4°), :func:`level_with_acceleration` with that acceleration gets roll and
+    pitch back to 0.01°."""
+    from navfuse.estimators.self_init import level_from_specific_force, level_with_acceleration, quat_from_euler
+
+    roll, pitch, yaw = math.radians(5.0), math.radians(8.0), math.radians(30.0)
+    R = quat_to_rot(quat_from_euler(roll, pitch, yaw))
+    a = np.array([1.0, -0.5, 0.0])
+    f_b = R.T @ (a - np.array([0.0, 0.0, 9.81]))
+    r0, p0 = level_from_specific_force(f_b)
+    assert math.degrees(math.hypot(r0 - roll, p0 - pitch)) > 5.0
+    r1, p1 = level_with_acceleration(f_b, a[:2], yaw, 9.81)
+    assert math.degrees(r1) == pytest.approx(5.0, abs=0.01) and math.degrees(p1) == pytest.approx(8.0, abs=0.01)
