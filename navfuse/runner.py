@@ -113,17 +113,10 @@ class StudyResult:
 
 
 def imu_noise_for_grade(grade: str, base: ImuNoise) -> ImuNoise:
-    """Filter noise for a simulator IMU grade: its densities and turn-on σ, floored at tiny
-    values for the ``ideal`` grade (a filter needs some process noise)."""
-    from sim.sensors.imu import IMU_GRADES
-
-    spec = IMU_GRADES[grade]
-    g, a = spec.gyro, spec.accel
-    return ImuNoise(
-        gyro_noise=max(g.noise_density, 1e-6), gyro_bias_rw=max(g.bias_random_walk, 1e-7),
-        accel_noise=max(a.noise_density, 1e-5), accel_bias_rw=max(a.bias_random_walk, 1e-6),
-        gyro_bias_sigma0=max(g.turn_on_bias_sigma, 1e-5), accel_bias_sigma0=max(a.turn_on_bias_sigma, 1e-4),
-    )
+    """Filter noise for a simulator IMU grade (:meth:`ImuNoise.preset`): its densities, turn-on σ
+    and gyro scale-factor σ, floored at tiny values for the ``ideal`` grade (a filter needs some
+    process noise)."""
+    return ImuNoise.preset(grade)
 
 
 def load_flight(config: StudyConfig, progress: bool = False) -> FlightLog:

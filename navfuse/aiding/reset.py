@@ -74,6 +74,8 @@ class FixReset:
     order: int = 0
     n_fixes: int = 0
     reopen_attitude: bool = False
+    #: Times of validity of the fixes that agreed (s).
+    fix_times: tuple[float, ...] = ()
 
     def position_shift_at(self, t: float) -> np.ndarray:
         dt = float(t) - self.t_ref
@@ -216,7 +218,8 @@ class FixResetRule:
                   f"shifted {shift:.1f} m")
         reopen = True  # the run proves the covariance was overconfident: whatever drifted is re-observed
         if order == 0:
-            return FixReset(coef[0], R_pos, detail, t_ref=t_ref, order=0, n_fixes=len(subset), reopen_attitude=reopen)
+            return FixReset(coef[0], R_pos, detail, t_ref=t_ref, order=0, n_fixes=len(subset), reopen_attitude=reopen,
+                            fix_times=tuple(it.t for it in subset))
         R_v = np.diag(cov[1, 1, :])
         accel = 2.0 * coef[2] if order >= 2 else np.zeros(2)
         t_apply = t_ref if t_now is None else float(t_now)
@@ -225,7 +228,7 @@ class FixResetRule:
             R_v = R_v + np.diag(4.0 * tau * cov[1, 2, :] + 4.0 * cov[2, 2, :] * tau**2)
         return FixReset(coef[0], R_pos, detail + f", {float(np.hypot(*coef[1])):.1f} m/s", t_ref=t_ref,
                         shift_v_ne=coef[1], R_v_ne=R_v, accel_ne=accel, order=order, n_fixes=len(subset),
-                        reopen_attitude=reopen)
+                        reopen_attitude=reopen, fix_times=tuple(it.t for it in subset))
 
     def _consensus(self, items: list[_Rejected]):
         """The largest subset explained by a low-order polynomial, and that polynomial (or None).

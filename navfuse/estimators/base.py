@@ -46,7 +46,7 @@ class ImuNoise(BaseModel):
 
     ``gyro_noise``: rad/s/√Hz; ``gyro_bias_rw``: rad/s²/√Hz; ``accel_noise``:
     m/s²/√Hz; ``accel_bias_rw``: m/s³/√Hz. ``*_bias_sigma0``: 1σ of the initial
-    (turn-on) bias, rad/s and m/s².
+    (turn-on) bias, rad/s and m/s²; ``gyro_scale_sigma0``: 1σ of the gyro scale-factor error.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -57,6 +57,11 @@ class ImuNoise(BaseModel):
     accel_bias_rw: float = Field(3.0e-3, gt=0)
     gyro_bias_sigma0: float = Field(1e-2, gt=0)
     accel_bias_sigma0: float = Field(0.1, gt=0)
+    #: 1σ of each gyro axis's scale-factor error (dimensionless, e.g. 5e-3 = 0.5 %), a random
+    #: constant the ESKF estimates (``0``: not modelled). Without it the scale error of a turn
+    #: (0.5 % of 10 °/s = 0.05 °/s) is learnt as gyro bias, with the bias's confidence, and
+    #: yaws the attitude by that bias in the next straight leg (``navfuse.estimators.eskf``).
+    gyro_scale_sigma0: float = Field(0.0, ge=0)
 
     @classmethod
     def preset(cls, grade: str) -> "ImuNoise":
@@ -330,12 +335,23 @@ class Estimator(ABC):
         self._vertical_diverged = False
         self._pre_init_fixes: list[FixSample] = []
         self._pre_init_imu: deque[ImuSample] = deque()
+        #: While fixes are held for a consensus (:func:`navfuse.aiding.reset.consensus_hold_due`):
+        #: the *tentative* estimate — an ESKF started from this one at the first held fix that fuses
+        #: the held fixes by its own gate, what the estimator would have done without the hold.
+        #: :meth:`estimate` reports it (the track is not left to drift while the consensus
+        #: forms); nothing of it is committed: the first fix this estimator fuses (the consensus,
+        #: a reset, a fix the gate passes) drops it.
+        self._tentative: "Estimator | None" = None
+        self._fix_fused_since_init = True
 
     # ------------------------------------------------------------------ shared bookkeeping
 
     def _log(self, status: AidStatus) -> AidStatus:
-        """Append ``status`` to :attr:`aid_log`; gate-tested fixes feed the NIS monitor."""
+        """Append ``status`` to :attr:`aid_log`; gate-tested fixes feed the NIS monitor; a fused
+        fix drops the tentative estimate of a consensus hold."""
         self.aid_log.append(status)
+        if status.fused and status.source in ("fix", "ground_point"):
+            self._tentative = None
         if status.source == "fix" and status.reason in ("", "gate") and math.isfinite(status.test_ratio):
             k = len(status.innovation)
             change = self.fix_consistency.add(status.test_ratio * chi2_threshold(k, self.config.fix_gate.probability), k)
@@ -449,12 +465,67 @@ class Estimator(ABC):
     def feed_odometry(self, t: float, v_b: np.ndarray, sigma_mps: np.ndarray) -> AidStatus:
         """Fuse a body-frame (FRD) velocity, m/s, with per-axis 1σ."""
 
-    @abstractmethod
     def estimate(self) -> NavEstimate:
+        """The state at the latest IMU time, with its covariance (while fixes are held for a
+        consensus, the tentative estimate that fuses them one by one: :attr:`_tentative`)."""
+        if self._tentative is not None:
+            return replace(self._tentative.estimate(), reset_counter=self.reset_counter)
+        return self._committed_estimate()
+
+    def estimate_at(self, t: float) -> NavEstimate:
+        """See :meth:`_committed_estimate_at` (the tentative estimate's, while there is one, for a
+        ``t`` since it started)."""
+        tent = self._tentative
+        if tent is not None and math.isfinite(float(t)) and float(t) >= tent._t_started:
+            return replace(tent.estimate_at(t), reset_counter=self.reset_counter)
+        return self._committed_estimate_at(t)
+
+    def _tentative_fix(self, fix: Fix) -> None:
+        """A fix held for a consensus: the tentative estimate (started from this one's state and
+        covariance at the first held fix) fuses it by its own gate. A fix valid before that start
+        is moved to it along this estimator's own predicted motion."""
+        from navfuse.aiding.fix import fix_position_ne
+        from navfuse.estimators.eskf import EskfEstimator
+
+        if self._tentative is None:
+            e = self._committed_estimate()
+            cfg = self.config.model_copy(update={"backend": "eskf",
+                                                 "reset": self.config.reset.model_copy(update={"consensus_after_gap": False})})
+            tent = EskfEstimator(self.origin, cfg)
+            tent.initialize(e.t, e.p_ned, e.v_ned, e.q_nb, e.cov)
+            tent._x[10:16] = [*map(float, e.b_a), *map(float, e.b_g)]
+            tent._t_started = float(e.t)
+            self._tentative = tent
+            self._tentative_fused_t = []
+        tent = self._tentative
+        t_valid = float(fix.t)
+        if fix.t < tent._t_started:
+            try:
+                shift = self._committed_estimate().p_ned[:2] - self._committed_estimate_at(fix.t).p_ned[:2]
+            except ValueError:
+                return
+            z = fix_position_ne(fix, self.origin) + shift
+            fix = Fix.from_ned(self.origin, z[0], z[1], fix.cov_ne, t=tent._t_started, t_arrival=tent._t_started,
+                               confidence=fix.confidence, provenance=fix.provenance, alt_m=fix.alt_m, alt_var_m2=fix.alt_var_m2)
+        if tent.feed_fix(fix).fused:
+            self._tentative_fused_t.append(t_valid)
+
+    def _tentative_agrees(self, reset) -> "Estimator | None":
+        """The tentative estimate when it fused exactly the fixes of the consensus ``reset``
+        (:class:`navfuse.aiding.reset.FixReset`) — then it *is* the sequential fusion of that
+        consensus, which keeps what each fix said about velocity and attitude — else None."""
+        tent = self._tentative
+        if tent is None or tent.diverged:
+            return None
+        mine = sorted(round(t, 6) for t in self._tentative_fused_t)
+        return tent if mine == sorted(round(t, 6) for t in reset.fix_times) else None
+
+    @abstractmethod
+    def _committed_estimate(self) -> NavEstimate:
         """The state at the latest IMU time, with its covariance."""
 
     @abstractmethod
-    def estimate_at(self, t: float) -> NavEstimate:
+    def _committed_estimate_at(self, t: float) -> NavEstimate:
         """The state at a recent time ``t`` (s) — e.g. a camera frame's exposure, whose
         orthorectification needs the attitude and height *then* — with its covariance.
 

@@ -121,9 +121,13 @@ from navfuse.records import AidStatus, Fix, GeoOrigin, ImuSample, NavEstimate
 #: WGS-84 Earth rotation rate, rad/s; semi-major axis, m.
 OMEGA_IE = 7.292115e-5
 R_EARTH = 6_378_137.0
-#: Error-state size with the two appended biases, and their indices.
+#: Error-state size with the two appended biases and the gyro scale factors, and their indices.
 BARO_IDX, HEAD_IDX = N_NAV, N_NAV + 1
-N_ERR = N_NAV + 2
+SG_IDX = N_NAV + 2
+N_ERR = N_NAV + 5
+#: Gyro scale-factor 1σ the filter keeps when ``ImuNoise.gyro_scale_sigma0`` is 0 (not modelled): a
+#: state that never moves, with a variance that keeps ``P`` positive.
+GYRO_SCALE_SIGMA_FLOOR = 1e-6
 #: Aiding kinds that are absolute fixes (fix gate, reset-to-fixes rule, divergence recovery).
 FIX_KINDS = fix_aid.FIX_SOURCES
 #: Largest IMU gap propagated as one step, s; longer gaps are counted (``imu_gap``).
@@ -247,7 +251,7 @@ class EskfEstimator(Estimator):
         self._F_const = self._constant_dynamics()
         self._I = np.eye(N_ERR)
         # nominal state, plain floats: p(3) v(3) q(4) b_a(3) b_g(3) b_baro b_ψ
-        self._x: list[float] = [0.0] * 18
+        self._x: list[float] = [0.0] * 21
         self._x[6] = 1.0
         self._P = np.zeros((N_ERR, N_ERR))
         self._t: float | None = None
@@ -259,11 +263,13 @@ class EskfEstimator(Estimator):
         self._n_pending = 0
         self._T_pending = 0.0
         self._dv_pending = [0.0, 0.0, 0.0]
+        self._wdt_pending = [0.0, 0.0, 0.0]
         self._epochs: deque[_Epoch] = deque()
         self._replaying = False
         self._reset_rule = FixResetRule(self.config.reset)
         self._t_last_fix_fused = -math.inf
         self._fix_fused_since_init = False
+        self._adopt_pending = None
 
     # ------------------------------------------------------------------ interface
 
@@ -279,11 +285,12 @@ class EskfEstimator(Estimator):
         cov = self._augmented(cov)
         q = np.asarray(q_nb, dtype=float)
         q = q / np.linalg.norm(q)
-        self._x = [*map(float, p_ned), *map(float, v_ned), *map(float, q)] + [0.0] * 8
+        self._x = [*map(float, p_ned), *map(float, v_ned), *map(float, q)] + [0.0] * 11
         self._P = 0.5 * (cov + cov.T)
         self._t = float(t)
         self._t_last_fix_fused = float(t)
         self._fix_fused_since_init = True  # a caller's start is trusted; self-initialisation clears it
+        self._tentative = None
         self._initialized = True
         self._diverged = False
         self._last_healthy = (list(self._x), self._P.copy())
@@ -292,6 +299,8 @@ class EskfEstimator(Estimator):
         self._new_epoch()
 
     def feed_imu(self, sample: ImuSample) -> None:
+        if self._tentative is not None:
+            self._tentative.feed_imu(sample)
         if not self._initialized:
             self._buffer_imu_before_init(sample)
             return
@@ -325,6 +334,8 @@ class EskfEstimator(Estimator):
             self.counters["fix_ahead_of_imu"] += 1  # valid after the latest IMU sample: feed IMU first
             return self._log(rejected_input(fix.t, fix_aid.SOURCE, z_ne, "ahead_of_imu"))
         kind, payload = self._fix_payload(fix, z_ne)
+        if self._tentative is not None and kind is not None:
+            self._tentative_fix(fix)  # held fixes reach the tentative estimate first (see _hold_for_consensus)
         if kind is None:
             status = payload  # the ground point's logged rejection
         elif fix.t >= self._t:
@@ -332,6 +343,11 @@ class EskfEstimator(Estimator):
         else:
             status = self._replay_with((kind, fix.t, payload, None))
         self._feed_fix_heading(fix)
+        if self._adopt_pending is not None:
+            self._adopt_tentative(*self._adopt_pending)
+            self._adopt_pending = None
+        elif status.reason == "consensus_hold" and self._tentative is None:
+            self._tentative_fix(fix)
         return status
 
     def _fix_payload(self, fix: Fix, z_ne: np.ndarray) -> tuple[str | None, object]:
@@ -360,19 +376,25 @@ class EskfEstimator(Estimator):
         return self._feed_simple(heading_aid.FIX_HEADING_SOURCE, reason, fix.t, payload, [fix.yaw_rad])
 
     def feed_baro(self, t: float, alt_m: float, sigma_m: float) -> AidStatus:
+        if self._tentative is not None:
+            self._tentative.feed_baro(t, alt_m, sigma_m)
         return self._feed_simple("baro", baro_aid.check_baro(t, alt_m, sigma_m), t, (float(alt_m), float(sigma_m)), [alt_m])
 
     def feed_heading(self, t: float, yaw_rad: float, sigma_rad: float) -> AidStatus:
+        if self._tentative is not None:
+            self._tentative.feed_heading(t, yaw_rad, sigma_rad)
         reason = heading_aid.check_heading(t, yaw_rad, sigma_rad)
         sigma = max(float(sigma_rad), self.config.heading_sigma_floor_rad)  # unused when reason rejects it
         return self._feed_simple("heading", reason, t, (float(yaw_rad), sigma), [yaw_rad])
 
     def feed_odometry(self, t: float, v_b, sigma_mps) -> AidStatus:
+        if self._tentative is not None:
+            self._tentative.feed_odometry(t, v_b, sigma_mps)
         reason = odo_aid.check_odometry(t, v_b, sigma_mps)
         payload = (np.asarray(v_b, dtype=float).copy(), np.asarray(sigma_mps, dtype=float).copy())
         return self._feed_simple("odometry", reason, t, payload, np.atleast_1d(np.asarray(v_b, dtype=float)))
 
-    def estimate(self) -> NavEstimate:
+    def _committed_estimate(self) -> NavEstimate:
         x = self._x
         return NavEstimate(
             t=float(self._t if self._t is not None else float("nan")),
@@ -387,13 +409,13 @@ class EskfEstimator(Estimator):
             omega_b=np.array(self._omega_b),
         )
 
-    def estimate_at(self, t: float) -> NavEstimate:
+    def _committed_estimate_at(self, t: float) -> NavEstimate:
         """Filtered state at ``t`` (see :meth:`Estimator.estimate_at`): the epoch snapshot before
         ``t`` replayed, on a scratch copy, with the buffered IMU samples and aiding updates
         up to ``t`` (decisions kept), then the last fraction of an IMU interval extrapolated."""
         t = self._estimate_time(t, self._t)
         if t >= self._t:
-            return self.estimate()
+            return self._committed_estimate()
         if t < self._epochs[0].t:
             raise ValueError(f"estimate_at: t={t:.6f} s is before the buffer, which starts at {self._epochs[0].t:.6f} s "
                              f"(delay_window_s={self.config.delay_window_s})")
@@ -405,13 +427,14 @@ class EskfEstimator(Estimator):
         scratch._epochs = deque([_Epoch(start.t, list(start.x), start.P.copy(), start.diverged)])
         scratch.aid_log, scratch.counters, scratch.events = [], InputCounters(), []
         scratch._reset_rule = FixResetRule(self.config.reset)
+        scratch._tentative = None
         scratch._last_healthy = (list(start.x), start.P.copy())
         scratch._replaying = True
         for ev in (ev for ep in list(self._epochs)[idx:] for ev in ep.events):
             if ev[1] > t:
                 break
             scratch._replay_event(ev)
-        est = scratch.estimate()
+        est = scratch._committed_estimate()
         dt = t - est.t  # < one IMU interval
         return dataclasses.replace(est, t=t, p_ned=est.p_ned + est.v_ned * dt, reset_counter=self.reset_counter)
 
@@ -429,8 +452,13 @@ class EskfEstimator(Estimator):
         qw, qx, qy, qz = x[6], x[7], x[8], x[9]
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot_floats(qw, qx, qy, qz)
         fx, fy, fz = f_m[0] - x[10], f_m[1] - x[11], f_m[2] - x[12]
+        # gyro: bias, then scale factor (ω_m = (1 + s)·ω + b → ω ≈ (1 − s)(ω_m − b))
+        gx, gy, gz = (w_m[0] - x[13]) * (1.0 - x[18]), (w_m[1] - x[14]) * (1.0 - x[19]), (w_m[2] - x[15]) * (1.0 - x[20])
+        self._wdt_pending[0] += gx * dt
+        self._wdt_pending[1] += gy * dt
+        self._wdt_pending[2] += gz * dt
         # rotate f by the mid-interval attitude: f + ½(ω dt) × f
-        hx, hy, hz = 0.5 * dt * (w_m[0] - x[13]), 0.5 * dt * (w_m[1] - x[14]), 0.5 * dt * (w_m[2] - x[15])
+        hx, hy, hz = 0.5 * dt * gx, 0.5 * dt * gy, 0.5 * dt * gz
         fx, fy, fz = fx + hy * fz - hz * fy, fy + hz * fx - hx * fz, fz + hx * fy - hy * fx
         an = r00 * fx + r01 * fy + r02 * fz
         ae = r10 * fx + r11 * fy + r12 * fz
@@ -452,9 +480,9 @@ class EskfEstimator(Estimator):
         x[4] += ae * dt
         x[5] += ad * dt
         # body rate relative to the (Earth-fixed) tangent frame
-        ox = w_m[0] - x[13] - (r00 * wn + r10 * we + r20 * wd)
-        oy = w_m[1] - x[14] - (r01 * wn + r11 * we + r21 * wd)
-        oz = w_m[2] - x[15] - (r02 * wn + r12 * we + r22 * wd)
+        ox = gx - (r00 * wn + r10 * we + r20 * wd)
+        oy = gy - (r01 * wn + r11 * we + r21 * wd)
+        oz = gz - (r02 * wn + r12 * we + r22 * wd)
         self._omega_b = (ox, oy, oz)
         qw, qx, qy, qz = _quat_mul((qw, qx, qy, qz), _quat_exp(ox * dt, oy * dt, oz * dt))
         inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
@@ -487,6 +515,7 @@ class EskfEstimator(Estimator):
         F[V_IDX:V_IDX + 3, TH_IDX:TH_IDX + 3] = -_skew([d / T for d in self._dv_pending])
         F[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3] = -R
         F[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3] = -R
+        F[TH_IDX:TH_IDX + 3, SG_IDX:SG_IDX + 3] = -R * np.array([d / T for d in self._wdt_pending])  # −R·diag(ω̄)
         return F
 
     def _transition(self) -> tuple[np.ndarray, np.ndarray]:
@@ -531,6 +560,7 @@ class EskfEstimator(Estimator):
         self._n_pending = 0
         self._T_pending = 0.0
         self._dv_pending = [0.0, 0.0, 0.0]
+        self._wdt_pending = [0.0, 0.0, 0.0]
 
     def _rot(self) -> np.ndarray:
         return quat_to_rot(self._x[6:10])
@@ -695,6 +725,15 @@ class EskfEstimator(Estimator):
             self._epochs[-1].events.append((kind, t, payload, False))
             return self._log(nominal_status(m, S_ne, held_ratio, False, "consensus_hold"))
         dp, dv = found.position_shift_at(self._t), found.velocity_shift_at(self._t)
+        gap = t - self._t_last_fix_fused
+        tent = self._tentative_agrees(found)
+        if tent is not None:  # adopted once the fix's replay is over (feed_fix), at the latest IMU time
+            self._adopt_pending = (tent, gap, dp)
+            self._t_last_fix_fused = max(self._t_last_fix_fused, t)
+            self._fix_fused_since_init = True
+            self.events.append(EstimatorEvent(float(t), "consensus", found.detail + "; the tentative estimate that "
+                                              "fused exactly these fixes adopted"))
+            return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
         H = np.zeros((4, N_ERR))
         H[0:2, 0:2] = np.eye(2)
         H[2:4, 3:5] = np.eye(2)
@@ -709,7 +748,6 @@ class EskfEstimator(Estimator):
         h = np.r_[p[:2], v[:2]][: len(y)]
         mc = Measurement("fix_consensus", float(t), h + y, R, h, H)
         ratio, S, _ = gate_measurement(mc, self._P, probability)
-        gap = t - self._t_last_fix_fused
         if ratio <= 1.0 and self._update(mc, S):
             self._epochs[-1].events.append(("consensus", t, mc, True))
             self.events.append(EstimatorEvent(float(t), "consensus", found.detail + f"; fused (test ratio {ratio:.2f})"))
@@ -730,6 +768,33 @@ class EskfEstimator(Estimator):
                                               f"{float(np.hypot(*dp)):.0f} m consensus shift after {gap:.0f} s without "
                                               "fixes: attitude and accelerometer bias reopened"))
         return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
+
+    def _adopt_tentative(self, tent: "EskfEstimator", gap: float, shift_ne: np.ndarray) -> None:
+        """Take the tentative estimate's navigation state, gyro scale factors and their covariance
+        (both at the latest IMU time; the baro and heading biases keep theirs, cross terms
+        dropped); the delay buffer restarts from it."""
+        self._flush_covariance()
+        x = tent._x
+        self._x[0:16] = list(x[0:16])
+        self._x[18:21] = list(x[18:21])
+        idx = np.r_[0:N_NAV, SG_IDX:SG_IDX + 3]
+        P_t = tent._propagated_P()
+        P = self._P.copy()
+        P[idx, :] = 0.0
+        P[:, idx] = 0.0
+        P[np.ix_(idx, idx)] = P_t[np.ix_(idx, idx)]
+        self._P = 0.5 * (P + P.T)
+        self._epochs.clear()
+        self._new_epoch()
+        self._last_healthy = (list(self._x), self._P.copy())
+        t = self._t
+        if self.config.reset.reopen_after_gap and reacquisition_due(gap, shift_ne, self.config.reset):
+            floors = self._reopen_floors()
+            self._reopen(floors)
+            self._epochs[-1].events.append(("reopen", t, floors, True))
+            self.events.append(EstimatorEvent(float(t), "reacquisition",
+                                              f"{float(np.hypot(*shift_ne)):.0f} m consensus shift after {gap:.0f} s "
+                                              "without fixes: attitude and accelerometer bias reopened"))
 
     def _reacquire(self, t: float, m: Measurement) -> None:
         """Re-acquisition (``ResetConfig.reopen_after_gap``, :func:`navfuse.aiding.reset.reacquisition_due`):
@@ -865,6 +930,8 @@ class EskfEstimator(Estimator):
         P[:N_NAV, :N_NAV] = cov15
         P[BARO_IDX, BARO_IDX] = self.config.baro_bias_sigma0_m**2
         P[HEAD_IDX, HEAD_IDX] = self.config.heading_bias_sigma0_rad**2
+        sg = max(self.config.imu.gyro_scale_sigma0, GYRO_SCALE_SIGMA_FLOOR)
+        P[SG_IDX:SG_IDX + 3, SG_IDX:SG_IDX + 3] = np.eye(3) * sg**2
         return P
 
     def _recovery_prior(self, R_ne: np.ndarray) -> np.ndarray:

@@ -361,6 +361,7 @@ class FactorGraphEstimator(Estimator):
         self._restart(float(t), state, gtsam.imuBias.ConstantBias(), cov)
         self._t_last_fix_fused = float(t)
         self._fix_fused_since_init = True  # a caller's start is trusted; self-initialisation clears it
+        self._tentative = None
         self._initialized = True
 
     def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None) -> None:
@@ -424,6 +425,8 @@ class FactorGraphEstimator(Estimator):
     # ----------------------------------------------------------------------------------
 
     def feed_imu(self, sample: ImuSample) -> None:
+        if self._tentative is not None:
+            self._tentative.feed_imu(sample)
         """Integrate one sample over ``(t_prev, t]`` (specific force m/s², rate rad/s, body FRD)."""
         f_b = np.asarray(sample.f_b, dtype=float)
         omega_b = np.asarray(sample.omega_b, dtype=float)
@@ -629,7 +632,7 @@ class FactorGraphEstimator(Estimator):
         (m², no cross terms) and restart the smoother there; ``kind`` is the event logged.
         After a divergence the other blocks restart from the wide-prior floors
         (:data:`WIDE_PRIOR_SIGMA`), as the ESKF's recovery prior."""
-        nav = self.estimate()
+        nav = self._committed_estimate()
         p = nav.p_ned.copy()
         p[:2] += delta_ne
         cov = widen_covariance(np.full((15, 15), np.nan)) if self._diverged else nav.cov.copy()
@@ -675,7 +678,7 @@ class FactorGraphEstimator(Estimator):
         from gtsam.symbol_shorthand import V, X
 
         if key_index > self._key_index:  # the next keyframe: extrapolate from "now"
-            nav = self.estimate()
+            nav = self._committed_estimate()
             R = self._gtsam.Rot3.Quaternion(*nav.q_nb).matrix()
             return R, nav.p_ned, nav.v_ned, nav.cov, t - nav.t
         if key_index == self._key_index:
@@ -731,6 +734,8 @@ class FactorGraphEstimator(Estimator):
         index, rejection = self._admit("fix", reason, fix.t, z_ne)
         if rejection is not None:
             return rejection
+        if self._tentative is not None:
+            self._tentative_fix(fix)  # held fixes reach the tentative estimate first (see _hold_for_consensus)
         cov_reported = np.asarray(fix.cov_ne, dtype=float)
         R_fix = fix_covariance_from_confidence(cov_reported, fix.confidence, self.config.fix_low_confidence_inflation)
         R_nb, p_ned, v_ned, P, dt = self._state_for(index, fix.t)
@@ -775,8 +780,26 @@ class FactorGraphEstimator(Estimator):
         held_ratio = float(y @ np.linalg.solve(S_ne, y)) / chi2_threshold(2, probability)
         found = self._reset_rule.observe_held(fix.t, y, np.asarray(fix.cov_ne, float), t_now=self._t_imu)
         if found is None:
-            return self._log(nominal_status(m, S_ne, held_ratio, False, "consensus_hold"))
+            status = self._log(nominal_status(m, S_ne, held_ratio, False, "consensus_hold"))
+            if self._tentative is None:
+                self._tentative_fix(fix)
+            return status
         shift = found.position_shift_at(fix.t)
+        tent = self._tentative_agrees(found)
+        if tent is not None:  # it fused exactly these fixes one by one: the smoother restarts from it
+            gap = fix.t - self._t_last_fix_fused
+            self._t_last_fix_fused = max(self._t_last_fix_fused, fix.t)
+            self._fix_fused_since_init = True
+            e = tent.estimate()
+            state = self._gtsam.NavState(self._gtsam.Rot3.Quaternion(*e.q_nb), e.p_ned, e.v_ned)
+            bias = self._gtsam.imuBias.ConstantBias(e.b_a, e.b_g)
+            self.events.append(EstimatorEvent(float(fix.t), "consensus", found.detail + "; the tentative estimate that "
+                                              "fused exactly these fixes adopted"))
+            self._restart(self._t_imu, state, bias, e.cov, self._sensor_bias)
+            if self.config.reset.reopen_after_gap and reacquisition_due(gap, shift, self.config.reset):
+                self._reopen_attitude(fix.t, f"{float(np.hypot(*shift)):.0f} m consensus shift after {gap:.0f} s "
+                                             "without fixes: attitude and accelerometer bias reopened")
+            return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
         S_c = S_ne - np.asarray(fix.cov_ne, float) + found.R_ne
         ratio = float(shift @ np.linalg.solve(S_c, shift)) / chi2_threshold(2, probability)
         gap = fix.t - self._t_last_fix_fused
@@ -817,7 +840,7 @@ class FactorGraphEstimator(Estimator):
     def _reopen_attitude(self, t: float, detail: str) -> None:
         """Re-acquisition: the smoother restarted at "now" from its estimate, attitude and
         accelerometer-bias covariance raised to the reset floors (cross terms dropped)."""
-        nav = self.estimate()
+        nav = self._committed_estimate()
         r, n = self.config.reset, self.config.imu
         floors = np.r_[r.reopen_tilt_sigma_rad, r.reopen_tilt_sigma_rad, r.reopen_yaw_sigma_rad, [n.accel_bias_sigma0] * 3]
         cov = nav.cov.copy()
@@ -908,6 +931,7 @@ class FactorGraphEstimator(Estimator):
         self._apply_reset(reset, "reset_to_fixes", reset.detail)
         status = dataclasses.replace(status, fused=True, reason="reset_to_fixes")
         self.aid_log[-1] = status
+        self._tentative = None
         return status
 
     def _apply_reset(self, reset, kind: str, detail: str) -> None:
@@ -917,6 +941,8 @@ class FactorGraphEstimator(Estimator):
 
     def feed_baro(self, t: float, alt_m: float, sigma_m: float) -> AidStatus:
         """Altitude (m, positive up, same datum as ``origin.h_m``) with 1σ ``sigma_m``."""
+        if self._tentative is not None:
+            self._tentative.feed_baro(t, alt_m, sigma_m)
         index, rejection = self._admit("baro", baro_aid.check_baro(t, alt_m, sigma_m), t, [alt_m])
         if rejection is not None:
             return rejection
@@ -929,6 +955,8 @@ class FactorGraphEstimator(Estimator):
 
     def feed_heading(self, t: float, yaw_rad: float, sigma_rad: float) -> AidStatus:
         """True yaw (rad) with 1σ ``sigma_rad``."""
+        if self._tentative is not None:
+            self._tentative.feed_heading(t, yaw_rad, sigma_rad)
         index, rejection = self._admit("heading", heading_aid.check_heading(t, yaw_rad, sigma_rad), t, [yaw_rad])
         if rejection is not None:
             return rejection
@@ -942,6 +970,8 @@ class FactorGraphEstimator(Estimator):
 
     def feed_odometry(self, t: float, v_b: np.ndarray, sigma_mps: np.ndarray) -> AidStatus:
         """Body-frame (FRD) velocity (m/s) with per-axis 1σ (m/s)."""
+        if self._tentative is not None:
+            self._tentative.feed_odometry(t, v_b, sigma_mps)
         reason = odo_aid.check_odometry(t, v_b, sigma_mps)
         index, rejection = self._admit("odometry", reason, t, np.atleast_1d(np.asarray(v_b, dtype=float)))
         if rejection is not None:
@@ -964,7 +994,7 @@ class FactorGraphEstimator(Estimator):
         """Current baro (m) and heading (rad) bias estimates: ``{kind: (mean, 1σ)}``."""
         return {kind: (float(mean), float(np.sqrt(var))) for kind, (mean, var) in self._sensor_bias.items()}
 
-    def estimate(self) -> NavEstimate:
+    def _committed_estimate(self) -> NavEstimate:
         """State at the latest IMU time: last keyframe propagated through the pending preintegration."""
         if not self._initialized:
             raise RuntimeError("FactorGraphEstimator.estimate() called before initialize()")
@@ -989,7 +1019,7 @@ class FactorGraphEstimator(Estimator):
             omega_b=self._omega_b - np.asarray(self._bias_k.gyroscope(), dtype=float),
         )
 
-    def estimate_at(self, t: float) -> NavEstimate:
+    def _committed_estimate_at(self, t: float) -> NavEstimate:
         """Smoothed state at ``t`` (see :meth:`Estimator.estimate_at`), from the two states that
         bracket it — keyframes inside the lag, or the newest keyframe and :meth:`estimate` —
         interpolated over the ≤ 0.1 s between them: position cubic Hermite with the
@@ -997,14 +1027,14 @@ class FactorGraphEstimator(Estimator):
         covariance linear, biases of the earlier state."""
         t = self._estimate_time(t, getattr(self, "_t_imu", float("nan")))
         if t >= self._t_imu:
-            return self.estimate()
+            return self._committed_estimate()
         times = sorted(self._key_times.items(), key=lambda kv: kv[1])
         if t < times[0][1]:
             raise ValueError(f"estimate_at: t={t:.6f} s is before the smoother's oldest keyframe ({times[0][1]:.6f} s; "
                              f"smoother lag {self._lag_s:g} s)")
         before = max(i for i, (_, tk) in enumerate(times) if tk <= t)
         first = self._key_estimate(times[before][0], times[before][1])
-        second = self._key_estimate(*times[before + 1]) if before + 1 < len(times) else self.estimate()
+        second = self._key_estimate(*times[before + 1]) if before + 1 < len(times) else self._committed_estimate()
         return _interpolate(first, second, t, self.reset_counter)
 
     def _key_estimate(self, k: int, t_k: float) -> NavEstimate:

@@ -165,8 +165,8 @@ def densities_from_allan(gyro_rate: np.ndarray, accel_rate: np.ndarray, dt_s: fl
 
 
 def grade_densities(grade: str) -> dict[str, float]:
-    """The simulator grade's densities and turn-on σ (``sim.sensors.imu.IMU_GRADES``), floored
-    at tiny values for the ``ideal`` grade (a filter needs some process noise)."""
+    """The simulator grade's densities, turn-on σ and gyro scale-factor σ (``sim.sensors.imu.IMU_GRADES``),
+    floored at tiny values for the ``ideal`` grade (a filter needs some process noise)."""
     from sim.sensors.imu import IMU_GRADES
 
     if grade not in IMU_GRADES:
@@ -176,4 +176,5 @@ def grade_densities(grade: str) -> dict[str, float]:
         "gyro_noise": max(g.noise_density, 1e-6), "gyro_bias_rw": max(g.bias_random_walk, 1e-7),
         "accel_noise": max(a.noise_density, 1e-5), "accel_bias_rw": max(a.bias_random_walk, 1e-6),
         "gyro_bias_sigma0": max(g.turn_on_bias_sigma, 1e-5), "accel_bias_sigma0": max(a.turn_on_bias_sigma, 1e-4),
+        "gyro_scale_sigma0": g.scale_factor_sigma,
     }

@@ -346,3 +346,66 @@ def test_levelling_with_the_fixes_acceleration_recovers_roll_and_pitch():
     assert math.degrees(math.hypot(r0 - roll, p0 - pitch)) > 5.0
     r1, p1 = level_with_acceleration(f_b, a[:2], yaw, 9.81)
     assert math.degrees(r1) == pytest.approx(5.0, abs=0.01) and math.degrees(p1) == pytest.approx(8.0, abs=0.01)
+
+
+def _flat_turn_log(yaw_rate_of_t, duration_s, gyro_scale_z=0.0, speed_mps=40.0, imu_rate_hz=100.0):
+    """Level flight at constant speed with the yaw rate ``yaw_rate_of_t(t)`` (rad/s) and no bank
+    (a flat turn: attitude Rz(ψ), body rate (0, 0, ψ̇), f_b = Rzᵀ(a − g), exact); the gyro's z
+    axis reads ``(1 + gyro_scale_z)·ψ̇``."""
+    from navfuse.estimators.eskf import gravity_ned
+    from navfuse.records import AIRSPEED_DTYPE, BARO_DTYPE, HEADING_DTYPE, IMU_DTYPE, ODOMETRY_DTYPE, TRUTH_DTYPE, FlightLog
+
+    dt = 1.0 / imu_rate_hz
+    t = np.arange(0.0, duration_s + 1e-9, dt)
+    rate = np.array([yaw_rate_of_t(x) for x in t])
+    psi = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * dt)])
+    c, s = np.cos(psi), np.sin(psi)
+    v = speed_mps * np.stack([c, s, np.zeros_like(t)], 1)
+    p = np.concatenate([[np.zeros(3)], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt, axis=0)]) + np.array([0.0, 0.0, -200.0])
+    a = speed_mps * rate[:, None] * np.stack([-s, c, np.zeros_like(t)], 1)
+    g = np.array([gravity_ned(pp, ORIGIN) for pp in p[:: max(1, len(p) // 50)]]).mean(axis=0)
+    f_n = a - g
+    f_b = np.stack([c * f_n[:, 0] + s * f_n[:, 1], -s * f_n[:, 0] + c * f_n[:, 1], f_n[:, 2]], 1)
+    truth = np.zeros(len(t), TRUTH_DTYPE)
+    truth["t"], truth["p_ned"], truth["v_ned"] = t, p, v
+    truth["q_nb"] = np.stack([np.cos(psi / 2), np.zeros_like(t), np.zeros_like(t), np.sin(psi / 2)], 1)
+    imu = np.zeros(len(t), IMU_DTYPE)
+    imu["t"], imu["f_b"] = t, f_b
+    imu["omega_b"] = np.stack([np.zeros_like(t), np.zeros_like(t), (1.0 + gyro_scale_z) * rate], 1)
+    empty = [np.zeros(0, d) for d in (BARO_DTYPE, HEADING_DTYPE, AIRSPEED_DTYPE, ODOMETRY_DTYPE)]
+    return FlightLog(ORIGIN, truth, imu, empty[0], empty[1], empty[2], empty[3], {"scenario_name": "flat turn"})
+
+
+def test_gyro_scale_factor_keeps_the_yaw_sigma_honest_in_and_after_a_turn():
+    """A gyro whose z axis reads 1 % high (bias turn-on σ 1e-4 rad/s), 60 s of a 0.1 rad/s turn
+    between straight legs, 1 Hz fixes (σ 3 m) until the turn ends, then 60 s straight without fixes.
+    In the turn the scale error is a 1e-3 rad/s rate error, 10× the bias σ: a filter that does not
+    model the scale cannot explain it and ends the turn with a yaw error beyond 4σ of its own yaw σ.
+    With ``gyro_scale_sigma0`` = 1 % the filter estimates the scale (within 0.5 % of the 1 %) and
+    the yaw error stays inside 2σ at the end of the turn and 3σ after the straight leg."""
+    rate = lambda t: 0.1 if 40.0 <= t < 100.0 else 0.0  # noqa: E731
+    log = _flat_turn_log(rate, 160.0, gyro_scale_z=0.01)
+    fixes = _fixes(log, 1.0, 100.0, rate_hz=1.0)
+
+    def yaw_z(est):
+        e = est.estimate()
+        R, R_true = quat_to_rot(e.q_nb), quat_to_rot(log.truth["q_nb"][int(np.argmin(np.abs(log.truth["t"] - e.t)))])
+        err = math.atan2(R[1, 0], R[0, 0]) - math.atan2(R_true[1, 0], R_true[0, 0])
+        return abs(err) / math.sqrt(e.cov[8, 8])
+
+    def run(scale_sigma):
+        noise = NOISE.model_copy(update={"gyro_scale_sigma0": scale_sigma})
+        est = EskfEstimator(ORIGIN, EstimatorConfig(earth_rotation=False, imu=noise))
+        r = log.truth[0]
+        est.initialize(r["t"], r["p_ned"], r["v_ned"], r["q_nb"],
+                       np.diag([9.0] * 3 + [0.1] * 3 + [1e-4] * 3 + [1e-4] * 3 + [1e-8] * 3))
+        _run(est, log, fixes, t_end=100.0)
+        z_turn, s_z = yaw_z(est), est._x[20]
+        _run(est, log, [])
+        return z_turn, yaw_z(est), s_z
+
+    z_turn_plain, _, _ = run(0.0)
+    z_turn, z_after, s_z = run(0.01)
+    assert z_turn_plain > 4.0
+    assert z_turn < 2.0 and z_after < 3.0
+    assert s_z == pytest.approx(0.01, abs=0.005)
