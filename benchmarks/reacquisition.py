@@ -399,6 +399,54 @@ def merge(parts: list[dict]) -> dict:
     return out
 
 
+def _fmt(v, pct: bool = False, digits: int = 1) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    if isinstance(v, float) and math.isinf(v):
+        return "never"
+    return f"{100.0 * v:.0f} %" if pct else f"{v:.{digits}f}"
+
+
+def markdown(result: dict) -> str:
+    """Per-seed tables of a result (``--md``): accuracy against the sensor bound, re-acquisition,
+    gating, NEES, and the attitude's honesty (yaw error / σ)."""
+    lines = [f"Settings: {result.get('settings', '')}. Machine: {result.get('machine', '')}.", ""]
+    for backend, variants in result.get("backends", {}).items():
+        for variant, block in variants.items():
+            if not isinstance(block, dict) or "per_seed" not in block:
+                continue
+            rows = block["per_seed"]
+            bound = all("sensor_bound" in r for r in rows)
+            lines += [f"**{backend}, {variant}** (seeds {', '.join(str(r['seed']) for r in rows)})", ""]
+            head = ["seed", "RMSE outside dropout m" + (" / bound" if bound else ""), "inside m",
+                    "re-acquired after s", "good fixes rejected after", "NEES in band", "resets",
+                    "yaw error / σ at dropout end °", "yaw error/σ RMS after / run"]
+            if variant == "no_initialize":
+                head += ["converged < 10 m s", "stays < 10 m from s", "20 s RMS < 10 m from s"]
+            lines += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+            for r in rows + [dict(seed="mean", **{k: v["mean"] for k, v in block["summary"].items() if k != "seed"})]:
+                b = r.get("sensor_bound", {}) if r["seed"] != "mean" else {}
+                rm = _fmt(r.get("horizontal_rmse_outside_dropout_m"))
+                if bound and b:
+                    rm += f" / {_fmt(b['horizontal_rmse_outside_dropout_m'])}"
+                elif bound and "sensor_bound_summary" in block:
+                    rm += f" / {_fmt(block['sensor_bound_summary']['horizontal_rmse_outside_dropout_m']['mean'])}"
+                cells = [str(r["seed"]), rm, _fmt(r.get("horizontal_rmse_inside_dropout_m")),
+                         _fmt(r.get("reacquired_within_s")), _fmt(r.get("good_fixes_rejected_after_reacquisition"), pct=True),
+                         _fmt(r.get("nees_in_band_fraction"), digits=3), _fmt(r.get("resets"), digits=1 if r["seed"] == "mean" else 0),
+                         f"{_fmt(r.get('abs_yaw_error_at_dropout_end_deg'))} / {_fmt(r.get('yaw_sigma_at_dropout_end_deg'))}",
+                         f"{_fmt(r.get('yaw_z_rms_after_dropout'), digits=2)} / {_fmt(r.get('yaw_z_rms'), digits=2)}"]
+                if variant == "no_initialize":
+                    cells += [_fmt(r.get("converged_within_s")), _fmt(r.get("converged_stays_within_s")),
+                              _fmt(r.get("converged_rms20_within_s"))]
+                lines.append("| " + " | ".join(cells) + " |")
+            lines.append("")
+        ratio = variants.get("confidence_0.5_rmse_ratio")
+        if ratio is not None:
+            lines += [f"{backend}: RMSE outside the dropout, confidence 0.5 / confidence 1.0 (means): {ratio:.3f}", ""]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
@@ -409,26 +457,28 @@ def main() -> None:
     ap.add_argument("--no-odometry-seeds", type=int, nargs="+", default=None, help="seeds of that study (default --seeds)")
     ap.add_argument("--no-bound", action="store_true", help="leave out the perfect-attitude sensor bound per run")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--md", type=Path, default=None, help="also write per-seed markdown tables here")
     ap.add_argument("--merge", type=Path, nargs="+", default=None,
                     help="join these result files (disjoint seeds, same settings) instead of running")
     args = ap.parse_args()
     if args.merge:
         result = merge([json.loads(p.read_text()) for p in args.merge])
         result["merged_from"] = [str(p) for p in args.merge]
-        _emit(result, args.out)
+        _emit(result, args.out, args.md)
         return
     result = run(args.seeds, args.backends, args.variants, args.turn_margin_s, args.no_odometry_study, args.no_odometry_seeds,
                  with_bound=not args.no_bound)
-    _emit(result, args.out)
+    _emit(result, args.out, args.md)
 
 
-def _emit(result: dict, out: Path | None) -> None:
-    """Print the result's JSON and write it to ``out`` when given."""
+def _emit(result: dict, out: Path | None, md: Path | None = None) -> None:
+    """Print the result's JSON and write it to ``out`` (and its tables to ``md``) when given."""
     text = json.dumps(result, indent=2)
     print(text)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
+    for path, body in ((out, text), (md, markdown(result) if md is not None else "")):
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(body)
 
 
 if __name__ == "__main__":

@@ -113,9 +113,8 @@ class StudyResult:
 
 
 def imu_noise_for_grade(grade: str, base: ImuNoise) -> ImuNoise:
-    """Filter noise for a simulator IMU grade (:meth:`ImuNoise.preset`): its densities, turn-on σ
-    and gyro scale-factor σ, floored at tiny values for the ``ideal`` grade (a filter needs some
-    process noise)."""
+    """Filter noise for a simulator IMU grade (:meth:`ImuNoise.preset`): its densities and turn-on
+    σ, floored at tiny values for the ``ideal`` grade (a filter needs some process noise)."""
     return ImuNoise.preset(grade)
 
 

@@ -73,6 +73,8 @@ def test_reacquisition_after_a_dropout_with_a_2_degree_yaw_error_within_15_s():
     yaw_sigma = math.degrees(math.sqrt(est.estimate().cov[8, 8]))
     assert yaw_sigma >= 5.0
     assert [e.kind for e in est.events if e.kind != "vertical_divergence"] == ["consensus", "reacquisition"]
+    consensus = next(e for e in est.events if e.kind == "consensus")
+    assert "tentative estimate that fused exactly these fixes adopted" in consensus.detail
     est2 = EskfEstimator(ORIGIN, config)
     est2.initialize(r["t"], r["p_ned"], r["v_ned"], _yaw_rotated(r["q_nb"], math.radians(2.0)), P)
     out = _run(est2, log, _fixes(log, 60.0, 120.0))
@@ -278,7 +280,8 @@ def test_first_fix_after_a_dropout_is_held_until_a_consensus_of_several():
     good fixes then gated out): it must not be fused. It and the next fixes are held
     (``reason="consensus_hold"``) until three good fixes over 10 s agree (the wrong match left out of
     the consensus); their consensus is then fused and the error is below 3σ of a 2-D fix error
-    (12.7 m) from the consensus on, never above 30 m after the dropout."""
+    (12.7 m) from the consensus on. Meanwhile ``estimate()`` reports the tentative estimate, which
+    fused the wrong match as a plain gate would (> 100 m off); it is not adopted."""
     log = coordinated_turn_log(duration_s=170.0, imu_rate_hz=100.0)
     config = EstimatorConfig(earth_rotation=False, imu=ImuNoise.preset("consumer"))
     est, out, t_wrong = _dropout_then_wrong_match(lambda: EskfEstimator(ORIGIN, config), log)
@@ -291,6 +294,12 @@ def test_first_fix_after_a_dropout_is_held_until_a_consensus_of_several():
     assert consensus[0].t == pytest.approx(t_wrong + 15.0, abs=0.01)  # three good fixes: +5, +10, +15 s
     held = [s for s in est.aid_log if s.source == "fix" and s.reason == "consensus_hold"]
     assert len(held) == 3  # the wrong match and two good fixes, then the consensus fix
+    # while held, estimate() reports the tentative estimate, which fused the wrong match by its own
+    # gate (what a plain gate does); the consensus does not adopt it (it fused another set of fixes)
+    t_all = np.array([o[0] for o in out])
+    err_all = np.array([o[1] for o in out])
+    assert np.all(err_all[(t_all > t_wrong + 0.5) & (t_all < t_wrong + 5.0)] > 100.0)
+    assert "adopted" not in consensus[0].detail
     t = np.array([o[0] for o in out])
     err = np.array([o[1] for o in out])
     assert np.all(err[t >= consensus[0].t + 0.5] < 3.0 * math.sqrt(2.0) * 3.0), err[t >= consensus[0].t + 0.5].max()
