@@ -225,8 +225,11 @@ def test_decimated_transition_matches_van_loan_discretization(turn_log):
     F = est._dynamics()
     n = cfg.imu
     sigma = [0.0] * 3 + [n.accel_noise] * 3 + [n.gyro_noise] * 3 + [n.accel_bias_rw] * 3 + [n.gyro_bias_rw] * 3 + [
-        cfg.baro_bias_rw_m, cfg.heading_bias_rw_rad]
+        cfg.baro_bias_rw_m, cfg.heading_bias_rw_rad] + [0.0] * 3  # the gyro scale factors are random constants
     Phi_vl, Q_vl = van_loan_discretization(F, np.diag(sigma), T)
+    # a scale-factor error s makes the rate error −diag(ω)·s: over the step, δθ' = −R·diag(ω̄)·δs
+    w_mean = np.mean(turn_log.imu["omega_b"][1:9], axis=0)
+    assert F[6:9, 17:20] == pytest.approx(-est._rot() @ np.diag(w_mean), abs=1e-9)
     assert T == pytest.approx(8 / 200.0)
     # Φ is expm(FT) to second order: the third-order terms are ≈ T³·|f|/6 ≈ 1e-4
     assert np.abs(Phi - Phi_vl).max() < 2e-4
