@@ -760,13 +760,7 @@ class EskfEstimator(Estimator):
                                               found.detail + f"; beyond the state's covariance (test ratio {ratio:.2f})"))
         self._t_last_fix_fused = max(self._t_last_fix_fused, t)
         self._fix_fused_since_init = True
-        if self.config.reset.reopen_after_gap and reacquisition_due(gap, dp, self.config.reset):
-            floors = self._reopen_floors()
-            self._reopen(floors)
-            self._epochs[-1].events.append(("reopen", t, floors, True))
-            self.events.append(EstimatorEvent(float(t), "reacquisition",
-                                              f"{float(np.hypot(*dp)):.0f} m consensus shift after {gap:.0f} s without "
-                                              "fixes: attitude and accelerometer bias reopened"))
+        self._reopen_if_due(t, gap, dp, "consensus shift")
         return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
 
     def _adopt_tentative(self, tent: "EskfEstimator", gap: float, shift_ne: np.ndarray) -> None:
@@ -787,14 +781,7 @@ class EskfEstimator(Estimator):
         self._epochs.clear()
         self._new_epoch()
         self._last_healthy = (list(self._x), self._P.copy())
-        t = self._t
-        if self.config.reset.reopen_after_gap and reacquisition_due(gap, shift_ne, self.config.reset):
-            floors = self._reopen_floors()
-            self._reopen(floors)
-            self._epochs[-1].events.append(("reopen", t, floors, True))
-            self.events.append(EstimatorEvent(float(t), "reacquisition",
-                                              f"{float(np.hypot(*shift_ne)):.0f} m consensus shift after {gap:.0f} s "
-                                              "without fixes: attitude and accelerometer bias reopened"))
+        self._reopen_if_due(self._t, gap, shift_ne, "consensus shift")
 
     def _reacquire(self, t: float, m: Measurement) -> None:
         """Re-acquisition (``ResetConfig.reopen_after_gap``, :func:`navfuse.aiding.reset.reacquisition_due`):
@@ -803,14 +790,19 @@ class EskfEstimator(Estimator):
         gap = t - self._t_last_fix_fused
         self._t_last_fix_fused = max(self._t_last_fix_fused, t)
         self._fix_fused_since_init = True
-        if not (self.config.reset.reopen_after_gap and reacquisition_due(gap, m.y, self.config.reset)):
+        self._reopen_if_due(t, gap, m.y, "innovation")
+
+    def _reopen_if_due(self, t: float, gap: float, shift_ne, what: str) -> None:
+        """Reopen attitude and accelerometer bias when ``gap`` s without a fused fix ended with a
+        horizontal ``shift_ne`` (an innovation, a consensus shift) that :func:`reacquisition_due` calls large."""
+        if not (self.config.reset.reopen_after_gap and reacquisition_due(gap, shift_ne, self.config.reset)):
             return
         floors = self._reopen_floors()
         self._reopen(floors)
         self._epochs[-1].events.append(("reopen", t, floors, True))
         self.events.append(EstimatorEvent(float(t), "reacquisition",
-                                          f"{float(np.hypot(*m.y[:2])):.0f} m innovation after {gap:.0f} s without fixes: "
-                                          "attitude and accelerometer bias reopened"))
+                                          f"{float(np.hypot(*np.asarray(shift_ne)[:2])):.0f} m {what} after {gap:.0f} s "
+                                          "without fixes: attitude and accelerometer bias reopened"))
 
     def _reopen(self, floors: np.ndarray) -> None:
         idx = np.r_[TH_IDX:TH_IDX + 3, BA_IDX:BA_IDX + 3]

@@ -796,9 +796,7 @@ class FactorGraphEstimator(Estimator):
             self.events.append(EstimatorEvent(float(fix.t), "consensus", found.detail + "; the tentative estimate that "
                                               "fused exactly these fixes adopted"))
             self._restart(self._t_imu, state, bias, e.cov, self._sensor_bias)
-            if self.config.reset.reopen_after_gap and reacquisition_due(gap, shift, self.config.reset):
-                self._reopen_attitude(fix.t, f"{float(np.hypot(*shift)):.0f} m consensus shift after {gap:.0f} s "
-                                             "without fixes: attitude and accelerometer bias reopened")
+            self._reopen_attitude_if_due(fix.t, gap, shift, "consensus shift")
             return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
         S_c = S_ne - np.asarray(fix.cov_ne, float) + found.R_ne
         ratio = float(shift @ np.linalg.solve(S_c, shift)) / chi2_threshold(2, probability)
@@ -812,9 +810,7 @@ class FactorGraphEstimator(Estimator):
             self.events.append(EstimatorEvent(float(fix.t), "consensus", found.detail + f"; fused (test ratio {ratio:.2f})"))
             if self.config.fix_update_at_once:
                 self._update_now()
-            if self.config.reset.reopen_after_gap and reacquisition_due(gap, shift, self.config.reset):
-                self._reopen_attitude(fix.t, f"{float(np.hypot(*shift)):.0f} m consensus shift after {gap:.0f} s "
-                                             "without fixes: attitude and accelerometer bias reopened")
+            self._reopen_attitude_if_due(fix.t, gap, shift, "consensus shift")
         else:
             self._apply_reset(found, "reset_to_fixes", found.detail + f"; beyond the state's covariance (test ratio {ratio:.2f})")
         return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
@@ -832,10 +828,15 @@ class FactorGraphEstimator(Estimator):
             return status
         if self.config.fix_update_at_once:
             self._update_now()
-        if self.config.reset.reopen_after_gap and reacquisition_due(gap, m.y, self.config.reset):
-            self._reopen_attitude(fix.t, f"{float(np.hypot(*m.y[:2])):.0f} m innovation after {gap:.0f} s without "
-                                         "fixes: attitude and accelerometer bias reopened")
+        self._reopen_attitude_if_due(fix.t, gap, m.y, "innovation")
         return status
+
+    def _reopen_attitude_if_due(self, t: float, gap: float, shift_ne, what: str) -> None:
+        """:meth:`_reopen_attitude` when ``gap`` s without a fused fix ended with a horizontal
+        ``shift_ne`` (an innovation, a consensus shift) that :func:`reacquisition_due` calls large."""
+        if self.config.reset.reopen_after_gap and reacquisition_due(gap, shift_ne, self.config.reset):
+            self._reopen_attitude(t, f"{float(np.hypot(*np.asarray(shift_ne)[:2])):.0f} m {what} after {gap:.0f} s "
+                                     "without fixes: attitude and accelerometer bias reopened")
 
     def _reopen_attitude(self, t: float, detail: str) -> None:
         """Re-acquisition: the smoother restarted at "now" from its estimate, attitude and
