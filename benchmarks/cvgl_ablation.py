@@ -136,10 +136,12 @@ def markdown(payload: dict) -> str:
         p150 = r["drone_to_satellite"].get("150m", {}).get("prior_R@1_lenient")
         p200 = r["drone_to_satellite"].get("200m", {}).get("prior_R@1_lenient")
         pr1, pap = PAPER_TABLE4[v]
-        out.append(f"| {name} | {tick(a)} | {tick(f)} | {tick(s)} | {pct(d['R@1'])}{delta} | {pct(d['R@5'])} | "
+        se = np.sqrt(d["R@1"] * (1 - d["R@1"]) / d["queries"])
+        out.append(f"| {name} | {tick(a)} | {tick(f)} | {tick(s)} | {pct(d['R@1'])} ± {pct(se)}{delta} | {pct(d['R@5'])} | "
                    f"{pct(d['AP'])} | {pct(d['R@1_lenient'])} | {pct(p150)} / {pct(p200)} | {pct(s2d_r1)} | "
                    f"{pct(s2d_ap)} | {pr1:.2f} / {pap:.2f} |")
-    out.append("\nR@1 in brackets: change against Baseline II (the paper's reference for its lower rows). "
+    out.append("\nR@1 ± its binomial standard error over the queries; in brackets: the change against Baseline II "
+               "(the paper's reference for its lower rows). "
                "Satellite → drone: mean over the altitudes' galleries.")
     return "\n".join(out) + "\n"
 
