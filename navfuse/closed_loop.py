@@ -602,6 +602,10 @@ def _json_default(obj: Any) -> Any:
 #: velocity loop runs at 50 Hz and reads a velocity at most 0.05 s old.
 DEFAULT_STEP_S = {"c172x": 0.2, "F450": 0.05}
 
+#: A fix worker process reads the terrain of the next exposure's predicted pose once the loop is
+#: this close to it (s of flight) and no exposure is out (:meth:`FixJobs.warm`).
+WARM_AHEAD_S = 1.0
+
 #: Frames (with their matched tiles) a rendering fix source keeps for the report's strip.
 N_SAMPLE_FRAMES = 6
 
@@ -622,6 +626,11 @@ class _AskSchedule:
             if i < len(times) and (best is None or float(times[i]) < best[0]):
                 best = (float(times[i]), kind)
         return best
+
+    def next_time(self, kind: str) -> float | None:
+        """Time of the next exposure of ``kind``, or None."""
+        i, times = self._next[kind], self._times[kind]
+        return float(times[i]) if i < len(times) else None
 
     def pop(self) -> tuple[float, str]:
         t, kind = self.peek()
@@ -751,9 +760,7 @@ def build_cvgl_source(config: RunConfig, scenario, world):
     from navfuse.fixsources.cvgl import CvglFixSource, CvglSourceConfig, load_model_spec
 
     c = config.fix_source.cvgl
-    seed = scenario.seed if config.seed is None else config.seed
-    fields = {**c.options, "model": c.model, "gallery": c.gallery, "map": c.map, "calibration": c.calibration,
-              "rate_hz": config.camera.rate_hz, "camera": config.camera.camera_config(), "seed": int(seed)}
+    fields = _cvgl_fields(config, scenario)
     if c.gallery is None:
         from mgs2net.localize import build_area_gallery
         from sim.world.gallery import GalleryConfig
@@ -781,6 +788,83 @@ def build_cvgl_source(config: RunConfig, scenario, world):
     cfg = CvglSourceConfig.model_validate(fields)
     # loaded again from its spec so that the shipped calibration and training settings come with it
     return CvglFixSource.from_config(cfg, world, None)
+
+
+def _cvgl_fields(config: RunConfig, scenario) -> dict[str, Any]:
+    c = config.fix_source.cvgl
+    seed = scenario.seed if config.seed is None else config.seed
+    return {**c.options, "model": c.model, "gallery": c.gallery, "map": c.map, "calibration": c.calibration,
+            "rate_hz": config.camera.rate_hz, "camera": config.camera.camera_config(), "seed": int(seed)}
+
+
+class CvglSchedule:
+    """The study's CVGL source as far as the loop needs it when a worker process computes the
+    fixes (:class:`navfuse.fixworker.FixProcess`): its configuration (latency) and exposure times."""
+
+    def __init__(self, config) -> None:
+        self.config = config
+        self.name = config.name
+
+    def exposure_times(self, t_start: float, t_end: float) -> np.ndarray:
+        from navfuse.fixsources.cvgl import CvglFixSource
+
+        return CvglFixSource.exposure_times(self, t_start, t_end)
+
+
+def cvgl_schedule(config: RunConfig, scenario) -> CvglSchedule:
+    """:class:`CvglSchedule` of the study's CVGL source (no model, gallery or map loaded)."""
+    from navfuse.fixsources.cvgl import CvglSourceConfig
+
+    return CvglSchedule(CvglSourceConfig.model_validate({**_cvgl_fields(config, scenario), "gallery": None, "map": None}))
+
+
+def sample_frame(out_dir: Path, origin, source, t: float, truth_row, outcome, frame: tuple[float, Any] | None = None) -> None:
+    """For a rendering source (CVGL): save this exposure's frame and its matched gallery tile under
+    ``out_dir/frames/`` and name them in the outcome's details (the report's frame strip). The frame is
+    the one the exposure rendered (``frame`` = (t, rgb)); the tile is the gallery's own image when its
+    tile folder sits beside the gallery cache, else read from the world. PNGs at zlib level 1: the
+    strip's frames are written inside the loop."""
+    if not hasattr(source, "render"):
+        return
+    from PIL import Image
+
+    folder = Path(out_dir) / "frames"
+    folder.mkdir(exist_ok=True)
+    try:
+        if frame is not None and abs(frame[0] - t) < 1e-9:
+            rgb = frame[1]
+        else:
+            rgb, _, _ = source.render(t, truth_row)
+        name = f"frame_{t:08.2f}.png"
+        Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(folder / name, compress_level=1)
+        outcome.details["frame_png"] = f"frames/{name}"
+        tile_id = outcome.fix.provenance.tile_id if outcome.fix is not None else None
+        gallery = getattr(getattr(source, "localizer", None), "gallery", None)
+        if tile_id is not None and gallery is not None and tile_id in gallery.tile_ids:
+            tile = _gallery_tile_image(source, gallery, tile_id)
+            if tile is None:
+                from sim.world.georef import GroundWindow
+
+                n, e = gallery.centres_ne_m[gallery.tile_ids.index(tile_id)]
+                size = float(gallery.tile_size_m)
+                win = GroundWindow.centred(origin, float(n), float(e), size, size / 256.0)
+                tile = source.source.read(win, "satellite").rgb
+            Image.fromarray(np.asarray(tile, dtype=np.uint8)).save(folder / f"tile_{t:08.2f}.png", compress_level=1)
+            outcome.details["tile_png"] = f"frames/tile_{t:08.2f}.png"
+    except Exception as err:  # a sample frame is for people; the flight goes on without it
+        outcome.details["frame_error"] = f"{type(err).__name__}: {err}"
+
+
+def _gallery_tile_image(source, gallery, tile_id: str):
+    """The gallery tile's image from ``tiles-<key>/`` beside the gallery cache, or None."""
+    from PIL import Image
+
+    key = gallery.metadata.get("tiles_key")
+    path = getattr(getattr(source, "config", None), "gallery", None)
+    if not key or not path:
+        return None
+    image = Path(path).parent / f"tiles-{key}" / "tiles" / f"{tile_id}.jpg"
+    return np.asarray(Image.open(image).convert("RGB")) if image.is_file() else None
 
 
 class _TimedRender:
@@ -816,36 +900,52 @@ class _FixJob:
 
 
 class FixJobs:
-    """The fix source's exposures, computed in order in one worker thread (``threaded``) while
-    the flight and the estimator go on, or inline.
+    """The fix source's exposures, computed in order in a worker (``mode``) while the flight and
+    the estimator go on, or ``"inline"``.
+
+    ``mode``: ``"process"`` — a worker process that builds its own source from the study
+    (:class:`navfuse.fixworker.FixProcess`; ``source`` is then only the schedule: its
+    ``exposure_times`` and ``config.latency_s``); ``"thread"`` — a worker thread in this
+    process (it shares the GIL with the loop); ``"inline"`` — at the exposure.
 
     An exposure's outcome is needed only when its fix can reach the estimator: at
     ``t_exposure + latency_s`` (the source's declared latency, ``source.config.latency_s``;
     0 when it declares none, which makes the job inline in effect). The loop collects a job
     before it feeds the step in which that time falls, so the estimator sees every fix at
     the same point of its input stream as when the exposure is computed inline: same seed,
-    same result. Rendering (numba), the model (torch) and registration (OpenCV) release the
-    GIL for most of their time, so they run beside JSBSim and the estimator.
+    same result.
     """
 
-    def __init__(self, source, origin, run: "ClosedLoopRun", threaded: bool) -> None:
+    def __init__(self, source, origin, run: "ClosedLoopRun", mode: str, config: "RunConfig | None" = None,
+                 threads: int = 1) -> None:
         self.source, self.origin, self.run = source, origin, run
         self.latency_s = float(getattr(getattr(source, "config", None), "latency_s", 0.0) or 0.0)
         self.render = None
-        if callable(getattr(source, "render", None)):
-            self.render = _TimedRender(source.render)
-            source.render = self.render  # the source's observe calls it through the instance
         self.cpu_s = 0.0  # worker CPU of the whole job (render, localisation, sample frame)
         self.frame_cpu_s = 0.0  # of which the report's sample frames
+        self.warm_cpu_s = 0.0  # the worker process's reads of predicted terrain while idle
         self.wait_s = 0.0  # wall time the loop waited for a job
         self.jobs: list[_FixJob] = []
         self._pool = None
-        #: a worker thread only when a fix cannot arrive at its exposure (latency > 0)
-        self.threaded = bool(threaded and self.latency_s > 0.0)
-        if self.threaded:
-            from concurrent.futures import ThreadPoolExecutor
+        self._process = None
+        #: what the worker process reported once it had built the source (its map, pid, threads)
+        self.worker_info: dict | None = None
+        #: a worker only when a fix cannot arrive at its exposure (latency > 0)
+        self.mode = mode if self.latency_s > 0.0 else "inline"
+        self.threaded = self.mode != "inline"
+        if self.mode == "process":
+            from navfuse.fixworker import FixProcess
 
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navfuse-fix")
+            self._process = FixProcess(config, run.out_dir, threads)
+            self.render = _TimedRender(None)  # counts only: the worker renders
+        else:
+            if callable(getattr(source, "render", None)):
+                self.render = _TimedRender(source.render)
+                source.render = self.render  # the source's observe calls it through the instance
+            if self.mode == "thread":
+                from concurrent.futures import ThreadPoolExecutor
+
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navfuse-fix")
 
     def _work(self, job: _FixJob, estimate):
         c0 = time.thread_time()
@@ -862,11 +962,23 @@ class FixJobs:
         if estimate is not None:  # a snapshot: the estimator goes on while the job runs
             estimate = dataclasses.replace(estimate, p_ned=np.array(estimate.p_ned, float), v_ned=np.array(estimate.v_ned, float),
                                            q_nb=np.array(estimate.q_nb, float), cov=np.array(estimate.cov, float))
-        if self._pool is None:
+        if self._process is not None:
+            self._process.submit(job.t_exposure, truth_row, estimate, sample)
+            job.future = self._process
+        elif self._pool is None:
             job.result = self._work(job, estimate)
         else:
             job.future = self._pool.submit(self._work, job, estimate)
         self.jobs.append(job)
+
+    def warm(self, t_exposure: float, truth_row) -> bool:
+        """While no exposure is out, let a worker process read the terrain of ``truth_row`` moved
+        ahead to ``t_exposure`` (the next exposure's predicted pose) into its tile cache; True when asked."""
+        if self._process is None or self.jobs:
+            return False
+        from navfuse.fixworker import predicted_truth_row
+
+        return self._process.warm(t_exposure, predicted_truth_row(truth_row, t_exposure - float(truth_row["t"])))
 
     def due(self, t_now: float, everything: bool = False) -> list[tuple[_FixJob, Any]]:
         """(job, outcome) of the jobs whose fix can arrive by ``t_now`` (all with ``everything``), in exposure order."""
@@ -875,7 +987,7 @@ class FixJobs:
             job = self.jobs.pop(0)
             if job.future is not None:
                 w0 = time.perf_counter()
-                job.result = job.future.result()
+                job.result = self._process.result() if job.future is self._process else job.future.result()
                 self.wait_s += time.perf_counter() - w0
             fix = job.result.fix
             if fix is not None and fix.t_arrival < job.deadline - 1e-9:
@@ -883,31 +995,61 @@ class FixJobs:
                                    f"arrives at {fix.t_arrival:.3f} s, before its declared latency "
                                    f"({self.latency_s} s) allows")
             out.append((job, job.result))
+        if self._process is not None:
+            c = self._process.cpu
+            self.render.cpu_s, self.render.calls = c.render, c.renders
+            self.frame_cpu_s = c.report_frames
+            self.cpu_s = c.render + c.localize + c.report_frames
+            self.warm_cpu_s = c.warm
         return out
 
-    def close(self) -> None:
+    def close(self, interrupted: bool = False) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+        if self._process is not None:
+            self.worker_info = self._process.ready
+            self._process.close(wait=not interrupted)
+            self._process = None
 
 
 class ClosedLoopRun:
     """One closed-loop (or ``open_loop``) flight of a :class:`RunConfig`, written into ``out_dir``."""
 
     def __init__(self, config: RunConfig, out_dir: str | Path, *, open_loop: bool | None = None,
-                 fix_source=None, progress: bool = False, cores: int | None = None, fix_thread: bool = True) -> None:
+                 fix_source=None, progress: bool = False, cores: int | None = None, fix_thread: bool = True,
+                 fix_worker: Literal["auto", "process", "thread", "inline"] = "auto") -> None:
         self.config = config
-        #: compute each exposure's fix in a worker thread while the flight goes on (see :class:`FixJobs`)
+        #: where each exposure's fix is computed while the flight goes on (see :class:`FixJobs`):
+        #: ``auto`` → a worker process for the study's own CVGL source on ≥ 2 cores, else a worker
+        #: thread; ``fix_thread=False`` → inline
         self.fix_thread = fix_thread
+        self.fix_worker = self._fix_worker_mode(fix_worker if fix_thread else "inline", config, fix_source, cores)
         self.out_dir = Path(out_dir)
         self.closed = config.closed_loop if open_loop is None else not open_loop
         self.progress = progress
         self.threads = configure_threads(cores)
+        if self.fix_worker == "process":
+            # this process does the loop's small algebra on one thread; the fix worker takes the rest
+            self.threads = {**configure_threads(1), "cores": self.threads["cores"],
+                            "fix_worker": max(1, self.threads["cores"] - 1)}
         self.scenario = load_run_scenario(config)
         self.origin = self.scenario.origin.geo_origin()
         self._fix_source = fix_source
 
     # ---------------------------------------------------------------- set-up
+    @staticmethod
+    def _fix_worker_mode(mode: str, config: RunConfig, fix_source, cores: int | None) -> str:
+        if mode not in ("auto", "process", "thread", "inline"):
+            raise ValueError(f"fix_worker must be auto, process, thread or inline, got {mode!r}")
+        if mode == "process" and (fix_source is not None or config.fix_source.kind != "cvgl"):
+            raise ValueError("fix_worker 'process' builds the study's own CVGL source: not with fix_source given "
+                             f"or fix_source.kind {config.fix_source.kind!r}")
+        if mode != "auto":
+            return mode
+        n = max(1, int(cores if cores is not None else len(os.sched_getaffinity(0))))
+        return "process" if fix_source is None and config.fix_source.kind == "cvgl" and n >= 2 else "thread"
+
     def _estimator_config(self) -> EstimatorConfig:
         from navfuse.runner import imu_noise_for_grade
 
@@ -946,7 +1088,10 @@ class ClosedLoopRun:
         est_cfg = self._estimator_config()
         fused = create(self.origin, est_cfg)
         imu_only = create(self.origin, est_cfg.model_copy(update={"backend": "eskf"}))
-        source = self._fix_source if self._fix_source is not None else build_fix_source(cfg, sc)
+        if self.fix_worker == "process":
+            source = cvgl_schedule(cfg, sc)  # the worker process builds the source itself
+        else:
+            source = self._fix_source if self._fix_source is not None else build_fix_source(cfg, sc)
         gnss = ParametricFixSource(derived_seed(cfg.seed, 1, cfg.gnss))
         sim = FlightSimulator(sc, navigation_source=PredictedNavigation(fused) if self.closed else None)
         nav_period = cfg.step_s or DEFAULT_STEP_S.get(sc.airframe, type(sim.controller).navigation_period_s)
@@ -964,7 +1109,7 @@ class ClosedLoopRun:
         if streamer is not None:  # the geoid window is read now, not in the first published estimate
             streamer.encoder.prepare(self.origin.lat_deg, self.origin.lon_deg)
 
-        jobs = FixJobs(source, self.origin, self, self.fix_thread)
+        jobs = FixJobs(source, self.origin, self, self.fix_worker, cfg, self.threads.get("fix_worker", 1))
         first = sim.run_until(0.0)  # the initial state row
         t0_row = first.truth[0]
         P0 = initial_covariance(InitSigma(), est_cfg.imu)
@@ -992,6 +1137,7 @@ class ClosedLoopRun:
         cpu = {"flight": 0.0, "estimator": 0.0, "logging": 0.0, "gnss": 0.0}
         bar = self._bar(duration)
         last_bar_t = 0.0
+        warmed_for = None  # the exposure whose predicted terrain the fix worker was last asked to read
         status, flight_error = "complete", ""
         t_now = 0.0
         setup_wall, setup_cpu = time.perf_counter() - wall0, time.process_time() - cpu0
@@ -1062,6 +1208,10 @@ class ClosedLoopRun:
                     jobs.submit(t_exp, truth_row, estimate, stats["exposures"] % sample_every == 1 % sample_every)
                     stats["fix_source_s"] += time.perf_counter() - w2
                 c5 = time.thread_time()
+                t_next = ask.next_time("fix")
+                if jobs.mode == "process" and t_next is not None and t_next - t_now <= WARM_AHEAD_S and t_next != warmed_for:
+                    if jobs.warm(t_next, chunk.truth[-1]):
+                        warmed_for = t_next
                 self._drain_aid_log(fused, aid_csv, stats)
                 _drain_bias_history(imu_model, bias_writer)
                 imu_only.aid_log.clear()
@@ -1078,7 +1228,7 @@ class ClosedLoopRun:
                 if status == "complete":
                     collect(everything=True)  # exposures still in the worker when the flight ended
             finally:
-                jobs.close()
+                jobs.close(interrupted=status != "complete")
             loop_wall, loop_cpu = time.perf_counter() - loop_wall0, time.process_time() - loop_cpu0
             if bar is not None:
                 bar.close()
@@ -1113,7 +1263,8 @@ class ClosedLoopRun:
         metrics.update({
             "status": status, "error": flight_error, "t_reached_s": t_now, "duration_s": duration, "closed_loop": self.closed,
             "fix_source": cfg.fix_source.kind, "backend": est_cfg.backend, "seed": sc.seed,
-            "fix_map": getattr(getattr(source, "config", None), "map", None),
+            "fix_map": (jobs.worker_info or {}).get("map") if jobs.mode == "process"
+            else getattr(getattr(source, "config", None), "map", None),
             "route": {"waypoints_reached": meta["route"]["waypoints_reached"]},
             "navigation_bad_samples": meta["navigation_bad_samples"],
             "estimator": {"counters": dict(fused.counters), "reset_counter": int(fused.reset_counter),
@@ -1145,54 +1296,12 @@ class ClosedLoopRun:
                 "loop_realtime_factor": t_sim / loop_wall if loop_wall > 0 else float("nan"),
                 "loop_cpu_per_sim_s": loop_cpu / t_sim if t_sim > 0 else float("nan"),
                 "cpu_s": parts, "cpu_per_sim_s": per_s, "renders": jobs.render.calls if jobs.render is not None else 0,
-                "fix_thread": jobs.threaded, "fix_wait_s": jobs.wait_s, "load_avg": list(os.getloadavg())}
+                "fix_thread": jobs.threaded, "fix_worker": jobs.mode, "fix_wait_s": jobs.wait_s,
+                "fix_warm_cpu_s": jobs.warm_cpu_s, "load_avg": list(os.getloadavg())}
 
     def _sample_frame(self, source, t: float, truth_row, outcome, render: "_TimedRender | None" = None) -> None:
-        """For a rendering source (CVGL): save this exposure's frame and its matched gallery tile under
-        ``frames/`` and name them in the outcome's details (the report's frame strip). The frame is the
-        one the exposure rendered (``render.last``); the tile is the gallery's own image when its
-        tile folder sits beside the gallery cache, else read from the world."""
-        if not hasattr(source, "render"):
-            return
-        from PIL import Image
-
-        folder = self.out_dir / "frames"
-        folder.mkdir(exist_ok=True)
-        try:
-            if render is not None and render.last is not None and abs(render.last[0] - t) < 1e-9:
-                rgb = render.last[1]
-            else:
-                rgb, _, _ = source.render(t, truth_row)
-            name = f"frame_{t:08.2f}.png"
-            Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(folder / name)
-            outcome.details["frame_png"] = f"frames/{name}"
-            tile_id = outcome.fix.provenance.tile_id if outcome.fix is not None else None
-            gallery = getattr(getattr(source, "localizer", None), "gallery", None)
-            if tile_id is not None and gallery is not None and tile_id in gallery.tile_ids:
-                tile = self._gallery_tile_image(source, gallery, tile_id)
-                if tile is None:
-                    from sim.world.georef import GroundWindow
-
-                    n, e = gallery.centres_ne_m[gallery.tile_ids.index(tile_id)]
-                    size = float(gallery.tile_size_m)
-                    win = GroundWindow.centred(self.origin, float(n), float(e), size, size / 256.0)
-                    tile = source.source.read(win, "satellite").rgb
-                Image.fromarray(np.asarray(tile, dtype=np.uint8)).save(folder / f"tile_{t:08.2f}.png")
-                outcome.details["tile_png"] = f"frames/tile_{t:08.2f}.png"
-        except Exception as err:  # a sample frame is for people; the flight goes on without it
-            outcome.details["frame_error"] = f"{type(err).__name__}: {err}"
-
-    @staticmethod
-    def _gallery_tile_image(source, gallery, tile_id: str):
-        """The gallery tile's image from ``tiles-<key>/`` beside the gallery cache, or None."""
-        from PIL import Image
-
-        key = gallery.metadata.get("tiles_key")
-        path = getattr(getattr(source, "config", None), "gallery", None)
-        if not key or not path:
-            return None
-        image = Path(path).parent / f"tiles-{key}" / "tiles" / f"{tile_id}.jpg"
-        return np.asarray(Image.open(image).convert("RGB")) if image.is_file() else None
+        frame = render.last if render is not None else None
+        sample_frame(self.out_dir, self.origin, source, t, truth_row, outcome, frame)
 
     def _open_mavlink(self):
         if self.config.mavlink is None:

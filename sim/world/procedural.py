@@ -544,6 +544,17 @@ class ProceduralCity(TileSource):
             resample(layers.material, native, window, nearest=True),
         )
 
+    def prefetch(self, window: GroundWindow, variant: str = "satellite") -> int:
+        """Generate (and cache) the geometry and colour tiles :meth:`read` of ``window`` would use,
+        without assembling the window; returns how many tiles it covers. A tile is a function of
+        its indices and the seed, so a later read gives the same raster either way."""
+        self._check_variant(variant)
+        tiles = {(ti, tj) for ti, tj, _, _ in self._tile_overlaps(self.native_window(window))}
+        for ti, tj in sorted(tiles):
+            self.tile_layers(ti, tj)
+            self.tile_colours(ti, tj, variant)
+        return len(tiles)
+
     def _assemble_colours(self, native: GroundWindow, variant: str) -> tuple[np.ndarray, np.ndarray]:
         rgb = np.empty((native.height, native.width, 3), np.uint8)
         facade = np.empty((native.height, native.width, 3), np.uint8)

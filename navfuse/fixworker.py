@@ -1,0 +1,244 @@
+"""A rendering fix source (CVGL) in its own process, beside the closed loop.
+
+The loop (JSBSim, guidance, sensors, the estimators) is one Python thread; a fix (render,
+rectify, descriptor, registration) is mostly Python-driven numpy/OpenCV/torch work. In one
+process the two share the GIL and the second core is barely used. :class:`FixProcess`
+starts a worker process (a fresh interpreter, ``python -c``: no fork of a process holding
+OpenMP/torch threads, and unlike ``multiprocessing``'s spawn it does not re-run the caller's
+``__main__``) joined by a socket pair, which builds its own world, model, gallery and map from
+the study (:func:`worker_main`), then
+answers the loop's exposures in order: the loop sends ``(t_exposure, truth row, estimate
+snapshot, sample)``, the worker renders, localises and, for a sampled exposure, writes the
+report's frame, and sends back the :class:`~navfuse.fixsources.FixOutcome` with the thread
+CPU seconds of each part.
+
+What the worker computes depends only on what it is sent and on the study (its world, model
+and seed), and it answers in exposure order, so a run gives the same fixes as with the fix
+computed inline in the loop's process at the same thread counts. The world's tile cache
+only memoises (a tile is a function of its coordinates and the world's seed), so the worker
+warms it while it waits (:meth:`FixProcess.warm`: the terrain the next exposure is predicted
+to see) without changing any frame.
+
+The loop's process never imports the model (torch) or builds the world for the source: the
+worker's set-up overlaps the flight up to the first exposure.
+
+Ctrl-C: the worker runs in its own session, so the terminal's SIGINT reaches only the loop,
+which ends at its step boundary as without a worker; :meth:`FixProcess.close` stops the worker,
+and a worker whose loop went away ends at the closed socket.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class WorkerCpu:
+    """Thread CPU seconds the worker spent, per part (``metrics.json`` → ``timing.cpu_s``)."""
+
+    render: float = 0.0
+    localize: float = 0.0
+    report_frames: float = 0.0
+    warm: float = 0.0
+    renders: int = 0
+
+
+def serve(fd: int) -> None:
+    """Entry point of the worker interpreter: the socket ``fd``, whose first message is
+    ``(config, out_dir, threads)``."""
+    from multiprocessing.connection import Connection
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    conn = Connection(fd)
+    try:
+        config, out_dir, threads = conn.recv()
+    except EOFError:
+        return
+    worker_main(conn, config, out_dir, threads)
+
+
+def worker_main(conn, config, out_dir: str, threads: int) -> None:
+    """The worker: build the study's fix source, then answer ``("job", ...)`` and ``("warm", ...)``
+    messages until ``("stop",)`` or the connection closes."""
+    try:
+        from navfuse.closed_loop import build_fix_source, configure_threads, load_run_scenario, sample_frame
+
+        configure_threads(threads)
+        scenario = load_run_scenario(config)
+        source = build_fix_source(config, scenario)
+        configure_threads(threads)  # torch and numba are imported now: their pools too
+        origin = scenario.origin.geo_origin()
+        render = source.render
+        last_frame: list[Any] = [None]
+
+        def timed_render(t_exposure, truth_sample):
+            out = render(t_exposure, truth_sample)
+            last_frame[0] = (float(t_exposure), out[0])
+            return out
+
+        source.render = timed_render
+        conn.send(("ready", {"map": getattr(getattr(source, "config", None), "map", None), "pid": os.getpid(),
+                             "threads": threads}))
+    except Exception:
+        conn.send(("error", traceback.format_exc()))
+        return
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg[0] == "stop":
+            return
+        if msg[0] == "warm":
+            if not conn.poll():  # a job waiting goes first
+                c0 = time.thread_time()
+                try:
+                    _warm(source, msg[1], msg[2])
+                except Exception:  # a guess at future terrain: nothing depends on it
+                    pass
+                conn.send(("warmed", time.thread_time() - c0))
+            else:
+                conn.send(("warmed", 0.0))
+            continue
+        _, t_exposure, truth_row, estimate, sample = msg
+        cpu = WorkerCpu()
+        c0 = time.thread_time()
+        r_cpu = _RenderClock(timed_render)
+        source.render = r_cpu
+        outcome = source.observe(t_exposure, truth_row, estimate, origin)
+        c1 = time.thread_time()
+        if sample:
+            frame = last_frame[0] if last_frame[0] is not None and abs(last_frame[0][0] - t_exposure) < 1e-9 else None
+            sample_frame(Path(out_dir), origin, source, t_exposure, truth_row, outcome, frame)
+        c2 = time.thread_time()
+        cpu.render, cpu.renders = r_cpu.cpu_s, r_cpu.calls
+        cpu.localize = (c1 - c0) - r_cpu.cpu_s
+        cpu.report_frames = c2 - c1
+        conn.send(("outcome", outcome, cpu))
+
+
+class _RenderClock:
+    def __init__(self, render) -> None:
+        self._render, self.cpu_s, self.calls = render, 0.0, 0
+
+    def __call__(self, t_exposure, truth_sample):
+        c0 = time.thread_time()
+        try:
+            return self._render(t_exposure, truth_sample)
+        finally:
+            self.cpu_s += time.thread_time() - c0
+            self.calls += 1
+
+
+def _warm(source, t_exposure: float, truth_row) -> None:
+    """Read the terrain the camera would see at ``truth_row``'s pose (a predicted one) into the
+    world's tile cache: the tiles of the window :func:`sim.camera.render.render_view` reads, for a
+    world that has ``prefetch`` (the procedural city); nothing for the others."""
+    from sim.camera.model import camera_pose
+    from sim.camera.render import _clip_to_map, view_window
+
+    cfg, world = source.config, source.source
+    pose = camera_pose(truth_row["p_ned"], truth_row["q_nb"], cfg.camera, t_exposure)
+    if not callable(getattr(world, "prefetch", None)):  # a world without a tile cache to fill
+        return
+    world.prefetch(_clip_to_map(view_window(pose, world.origin, cfg.render_gsd_m, max_range_m=cfg.max_range_m), world), "drone")
+
+
+class FixProcess:
+    """The parent side: start the worker, send exposures, receive outcomes in order."""
+
+    def __init__(self, config, out_dir: Path, threads: int) -> None:
+        import json
+        import socket
+        import subprocess
+        import sys
+        from multiprocessing.connection import Connection
+
+        mine, theirs = socket.socketpair()
+        boot = ("import sys, json; sys.path[:] = json.loads(sys.argv[1]); "
+                "from navfuse.fixworker import serve; serve(int(sys.argv[2]))")
+        env = {**os.environ, **{k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                                                          "NUMBA_NUM_THREADS")}}
+        self._proc = subprocess.Popen([sys.executable, "-c", boot, json.dumps(sys.path), str(theirs.fileno())],
+                                      pass_fds=(theirs.fileno(),), env=env, start_new_session=True)
+        theirs.close()
+        self._conn = Connection(mine.detach())
+        self._conn.send((config, str(out_dir), int(threads)))
+        self.ready: dict | None = None
+        self.cpu = WorkerCpu()
+        self._warms_out = 0
+
+    def _recv(self):
+        """The next message that is not a warm-up acknowledgement; raises if the worker failed."""
+        while True:
+            try:
+                msg = self._conn.recv()
+            except (EOFError, ConnectionError):
+                raise RuntimeError(f"fix worker process ended (exit code {self._proc.poll()})") from None
+            if msg[0] == "warmed":
+                self._warms_out -= 1
+                self.cpu.warm += msg[1]
+                continue
+            if msg[0] == "error":
+                raise RuntimeError(f"fix worker process failed to build the fix source:\n{msg[1]}")
+            if msg[0] == "ready":
+                self.ready = msg[1]
+                continue
+            return msg
+
+    def submit(self, t_exposure: float, truth_row, estimate, sample: bool) -> None:
+        self._conn.send(("job", float(t_exposure), truth_row, estimate, bool(sample)))
+
+    def warm(self, t_exposure: float, truth_row) -> bool:
+        """Ask the idle worker to read the terrain of a predicted pose (at most one request in
+        flight); True when asked."""
+        if self._warms_out > 0:
+            return False
+        self._conn.send(("warm", float(t_exposure), truth_row))
+        self._warms_out += 1
+        return True
+
+    def result(self):
+        """The outcome of the oldest exposure not yet returned."""
+        _, outcome, cpu = self._recv()
+        for name in ("render", "localize", "report_frames"):
+            setattr(self.cpu, name, getattr(self.cpu, name) + getattr(cpu, name))
+        self.cpu.renders += cpu.renders
+        return outcome
+
+    def close(self, wait: bool = True) -> None:
+        if self._proc is None:
+            return
+        import subprocess
+
+        try:
+            if wait and self._proc.poll() is None:
+                self._conn.send(("stop",))
+                self._proc.wait(timeout=10.0)
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+        if self._proc.poll() is None:
+            self._proc.terminate()
+            try:
+                self._proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+        self._conn.close()
+        self._proc = None
+
+
+def predicted_truth_row(truth_row, dt: float):
+    """``truth_row`` moved ``dt`` seconds ahead at its velocity (attitude kept): where the next
+    exposure is expected, for :meth:`FixProcess.warm`."""
+    row = truth_row.copy()
+    row["p_ned"] = np.asarray(truth_row["p_ned"], float) + np.asarray(truth_row["v_ned"], float) * dt
+    return row

@@ -1,0 +1,108 @@
+"""The CVGL fix in a worker process (:mod:`navfuse.fixworker`) gives the run the inline fix gives.
+
+A short F450 flight over the GeoTIFF example map (``sim.world.example_map``) with CVGL fixes from
+a tiny untrained (MGS)²-Net: the same study flown with the fix computed inline in the loop's
+process and in the worker process must leave the same estimates to the last bit and the same fix
+log (but the wall-clock ``ms`` of each stage). A Ctrl-C while the loop waits for the worker leaves
+the folder readable and the worker gone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from sim.world import example_map as em
+
+
+def _study(root, duration_s: float = 8.0):
+    # the F450 at 100 m over the map's covered part (see test_own_map_run), GNSS lost at 3 s
+    return {
+        "scenario": {"duration_s": duration_s, "seed": 3, "origin": {"lat_deg": 60.17, "lon_deg": 24.94}, "airframe": "F450",
+                     "route": {"start_ne_m": [150.0, -100.0], "waypoints_ne_m": [[150.0, 60.0]], "altitude_agl_m": 100.0,
+                               "speed_mps": 12.0, "loop": False}},
+        "world": {"source": "geotiff", "path": str(root / "ortho.tif"), "dsm": str(root / "dsm.tif")},
+        "camera": {"rate_hz": 1.0, "width": 128, "height": 128, "hfov_deg": 60.0},
+        "gnss_denied": [[3.0, None]],
+        "fix_source": {"kind": "cvgl", "cvgl": {"model": str(root / "tiny.pt"), "cache_dir": str(root / "cache"),
+                                                "gallery_margin_m": 120.0}},
+        "report": {"plots": False, "html": False},
+    }
+
+
+@pytest.fixture(scope="module")
+def own_map(tmp_path_factory):
+    import torch
+
+    from mgs2net.model.net import MGS2Net, save_checkpoint
+    from mgs2net.model.presets import get_preset
+    from mgs2net.shipped import DataSettings
+
+    root = tmp_path_factory.mktemp("fix_worker")
+    em.write_geotiffs(root, gsd_m=1.0)
+    torch.set_num_threads(1)
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        model = MGS2Net(get_preset("tiny")[0]).eval()
+    data = DataSettings(image_size=model.config.img_size_test, query="rectified", tile_size_m=100.0)
+    save_checkpoint(root / "tiny.pt", model, {"data_settings": data.to_dict()})
+    return root
+
+
+def _fix_log(path):
+    """The fix log without the wall-clock timings of each stage (``ms``), which differ run to run."""
+    lines = []
+    for line in path.read_text().splitlines():
+        d = json.loads(line)
+        for holder in (d, d.get("details", {}), d.get("provenance", {}), (d.get("provenance") or {}).get("details", {})):
+            if isinstance(holder, dict):
+                holder.pop("ms", None)
+        lines.append(d)
+    return lines
+
+
+def test_worker_process_gives_the_inline_run(own_map, tmp_path):
+    from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
+
+    cfg = run_config_from_dict(_study(own_map))
+    inline = ClosedLoopRun(cfg, tmp_path / "inline", cores=1, fix_worker="inline").run()
+    worker = ClosedLoopRun(cfg, tmp_path / "process", cores=1, fix_worker="process").run()
+    assert inline.metrics["timing"]["fix_worker"] == "inline" and worker.metrics["timing"]["fix_worker"] == "process"
+    assert worker.status == "complete" and worker.metrics["fixes"]["exposures"] == 5  # 1 Hz from 3 s to 7 s
+    a, b = np.load(inline.out_dir / "estimates.npy"), np.load(worker.out_dir / "estimates.npy")
+    assert a.shape == b.shape and a.tobytes() == b.tobytes()
+    log_a, log_b = _fix_log(inline.out_dir / "fixes.jsonl"), _fix_log(worker.out_dir / "fixes.jsonl")
+    assert len(log_a) == 5 and log_a == log_b
+    # the worker's CPU is accounted as the inline fix's is: render and localisation of every exposure
+    t = worker.metrics["timing"]
+    assert t["renders"] == 5 and t["cpu_s"]["render"] > 0 and t["cpu_s"]["fix_source"] > 0
+    assert worker.metrics["fix_map"] == inline.metrics["fix_map"]
+    # the sampled frames were written by the worker into the run folder
+    named = [x["details"]["frame_png"] for x in log_b if "frame_png" in x.get("details", {})]
+    assert named and all((worker.out_dir / n).is_file() for n in named)
+
+
+def test_ctrl_c_while_waiting_for_the_worker_leaves_a_readable_folder(own_map, tmp_path, monkeypatch):
+    from navfuse import fixworker
+    from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
+
+    def interrupted(self):
+        pids.append(self._proc.pid)
+        raise KeyboardInterrupt  # Ctrl-C while the loop waits for the first exposure's outcome
+
+    pids: list[int] = []
+    monkeypatch.setattr(fixworker.FixProcess, "result", interrupted)
+    r = ClosedLoopRun(run_config_from_dict(_study(own_map)), tmp_path, cores=1, fix_worker="process").run()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "interrupted" and r.status == "interrupted"
+    # the exposure at 3 s is due at 3.25 s (its latency): the loop stopped before feeding the step to 3.25 s
+    assert m["t_reached_s"] == pytest.approx(3.25, abs=1e-6)
+    est = np.load(tmp_path / "estimates.npy")
+    assert len(est) == 33 and np.all(np.isfinite(est["fused_p_ned"]))  # 10 Hz rows 0 … 3.2 s: the step to 3.25 s not fed
+    assert len(np.load(tmp_path / "flight" / "truth.npy")) >= 3.25 * 200
+    assert (tmp_path / "fixes.jsonl").read_text() == ""
+    with pytest.raises(ProcessLookupError):  # the worker was stopped and reaped
+        os.kill(pids[0], 0)
