@@ -150,28 +150,42 @@ def realtime_bound(timing: dict, exposures: int, rate_hz: float, latency_s: floa
 
 
 def _profile(duration_s: float, seed: int, cores: int) -> dict:
-    """One CVGL closed-loop flight with the fix worker thread and the same flight inline (the baseline)."""
+    """One CVGL closed-loop flight with the fix in the worker process (on ≥ 2 cores), in the worker
+    thread, and inline (the baseline), in that order in this process."""
     from navfuse.closed_loop import DEFAULT_STEP_S, ClosedLoopRun, run_config_from_dict
 
     study = {"duration_s": duration_s, "seed": seed, "gnss_denied": [[duration_s / 2.0, None]],
              "fix_source": {"kind": "cvgl"}, "report": {"plots": False, "html": False}}
-    out: dict = {"duration_s": duration_s, "seed": seed, "denied_from_s": duration_s / 2.0, "cores": cores}
+    out: dict = {"duration_s": duration_s, "seed": seed, "denied_from_s": duration_s / 2.0, "cores": cores,
+                 "uptime_at_start": _uptime()}
+    runs = ([("process", "process")] if cores >= 2 else []) + [("threaded", "thread"), ("inline", "inline")]
     with tempfile.TemporaryDirectory() as tmp:
-        for name, threaded in (("threaded", True), ("inline", False)):
+        for name, mode in runs:
             cfg = run_config_from_dict(study)
             c0 = time.process_time()
-            m = ClosedLoopRun(cfg, Path(tmp) / name, cores=cores, fix_thread=threaded).run().metrics
+            m = ClosedLoopRun(cfg, Path(tmp) / name, cores=cores, fix_worker=mode).run().metrics
             t = m["timing"]
             from navfuse.fixsources.cvgl import CvglSourceConfig
 
             latency = float(cfg.fix_source.cvgl.options.get("latency_s", CvglSourceConfig.model_fields["latency_s"].default))
             out[name] = {"horizontal_rmse_m": m["fused"]["horizontal_rmse_m"], "fix_availability": m["fixes"]["fix_availability"],
                          "exposures": m["fixes"]["exposures"], "process_cpu_s": time.process_time() - c0, "timing": t,
+                         "uptime_after": _uptime(),
                          "bound": realtime_bound(t, m["fixes"]["exposures"], cfg.camera.rate_hz, latency,
                                                  DEFAULT_STEP_S["c172x"], cores)}
     out["same_result"] = out["threaded"]["horizontal_rmse_m"] == out["inline"]["horizontal_rmse_m"]
+    if "process" in out:
+        out["same_result_process"] = out["process"]["horizontal_rmse_m"] == out["inline"]["horizontal_rmse_m"]
+        out["loop_wall_ratio_threaded_over_process"] = out["threaded"]["timing"]["loop_wall_s"] / out["process"]["timing"]["loop_wall_s"]
     out["loop_wall_ratio_inline_over_threaded"] = out["inline"]["timing"]["loop_wall_s"] / out["threaded"]["timing"]["loop_wall_s"]
     return out
+
+
+def _uptime() -> str:
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
+    except OSError:
+        return ""
 
 
 def _flight_only_rtf(duration_s: float, seed: int) -> float:

@@ -429,12 +429,13 @@ _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NU
 
 
 def configure_threads(cores: int | None = None) -> dict[str, int]:
-    """One thread budget for the whole run: BLAS (threadpoolctl), numba and torch share ``cores``.
+    """One thread budget for the whole run: BLAS (threadpoolctl), numba, torch and OpenCV share ``cores``.
 
     ``cores`` None → the CPUs this process may use (its affinity mask). Sets the
     environment for libraries imported later, limits the BLAS/OpenMP pools already loaded,
-    and sets numba's and torch's thread counts when those are imported (a renderer or a
-    model loaded afterwards starts from the environment). Returns what was set.
+    and sets numba's, torch's and OpenCV's thread counts when those are imported (a renderer or a
+    model loaded afterwards starts from the environment; OpenCV from its default, all CPUs, so the
+    fix source calls this again once built). Returns what was set.
     """
     n = max(1, int(cores if cores is not None else len(os.sched_getaffinity(0))))
     for name in _THREAD_ENV:
@@ -453,6 +454,11 @@ def configure_threads(cores: int | None = None) -> dict[str, int]:
 
         torch.set_num_threads(n)
         out["torch"] = n
+    if "cv2" in sys.modules:  # OpenCV's own pthreads pool (registration), not governed by OMP_NUM_THREADS
+        import cv2
+
+        cv2.setNumThreads(n)
+        out["opencv"] = n
     return out
 
 
@@ -925,6 +931,7 @@ class FixJobs:
         self.frame_cpu_s = 0.0  # of which the report's sample frames
         self.warm_cpu_s = 0.0  # the worker process's reads of predicted terrain while idle
         self.wait_s = 0.0  # wall time the loop waited for a job
+        self.setup_wait_s = 0.0  # of which for the worker process to build its source (set-up, not loop)
         self.jobs: list[_FixJob] = []
         self._pool = None
         self._process = None
@@ -987,8 +994,12 @@ class FixJobs:
             job = self.jobs.pop(0)
             if job.future is not None:
                 w0 = time.perf_counter()
+                building = self._process is not None and self._process.ready is None
                 job.result = self._process.result() if job.future is self._process else job.future.result()
-                self.wait_s += time.perf_counter() - w0
+                w1 = time.perf_counter()
+                self.wait_s += w1 - w0
+                if building and self._process.t_ready is not None:  # the part spent on the worker's set-up
+                    self.setup_wait_s += max(0.0, min(w1, self._process.t_ready) - w0)
             fix = job.result.fix
             if fix is not None and fix.t_arrival < job.deadline - 1e-9:
                 raise RuntimeError(f"fix source {getattr(self.source, 'name', self.source)!r}: a fix of t = {fix.t:.3f} s "
@@ -1018,7 +1029,8 @@ class ClosedLoopRun:
 
     def __init__(self, config: RunConfig, out_dir: str | Path, *, open_loop: bool | None = None,
                  fix_source=None, progress: bool = False, cores: int | None = None, fix_thread: bool = True,
-                 fix_worker: Literal["auto", "process", "thread", "inline"] = "auto") -> None:
+                 fix_worker: Literal["auto", "process", "thread", "inline"] = "auto",
+                 fix_worker_threads: int | None = None) -> None:
         self.config = config
         #: where each exposure's fix is computed while the flight goes on (see :class:`FixJobs`):
         #: ``auto`` → a worker process for the study's own CVGL source on ≥ 2 cores, else a worker
@@ -1032,7 +1044,7 @@ class ClosedLoopRun:
         if self.fix_worker == "process":
             # this process does the loop's small algebra on one thread; the fix worker takes the rest
             self.threads = {**configure_threads(1), "cores": self.threads["cores"],
-                            "fix_worker": max(1, self.threads["cores"] - 1)}
+                            "fix_worker": int(fix_worker_threads or max(1, self.threads["cores"] - 1))}
         self.scenario = load_run_scenario(config)
         self.origin = self.scenario.origin.geo_origin()
         self._fix_source = fix_source
@@ -1092,6 +1104,10 @@ class ClosedLoopRun:
             source = cvgl_schedule(cfg, sc)  # the worker process builds the source itself
         else:
             source = self._fix_source if self._fix_source is not None else build_fix_source(cfg, sc)
+            if self._fix_source is None and cfg.fix_source.kind == "cvgl":
+                import cv2  # noqa: F401  (the registration's pool, imported now so that the budget holds for it)
+
+                configure_threads(self.threads["cores"])
         gnss = ParametricFixSource(derived_seed(cfg.seed, 1, cfg.gnss))
         sim = FlightSimulator(sc, navigation_source=PredictedNavigation(fused) if self.closed else None)
         nav_period = cfg.step_s or DEFAULT_STEP_S.get(sc.airframe, type(sim.controller).navigation_period_s)
@@ -1285,15 +1301,19 @@ class ClosedLoopRun:
     def _cpu_breakdown(t_sim: float, cpu: dict, jobs: FixJobs, setup_wall: float, setup_cpu: float, loop_wall: float,
                        loop_cpu: float) -> dict[str, Any]:
         """CPU seconds per simulated second of each part of the loop (thread CPU time), the loop's
-        own real-time factor (set-up — world, model, gallery — excluded) and its CPU utilisation."""
+        own real-time factor (set-up — world, model, gallery — excluded, also where a worker process
+        built them while the loop flew: ``fix_worker_setup_wait_s``) and its CPU utilisation."""
         parts = {**cpu, "fix_source": jobs.cpu_s}
         if jobs.render is not None:
             parts["render"] = jobs.render.cpu_s
             parts["fix_source"] = jobs.cpu_s - jobs.render.cpu_s - jobs.frame_cpu_s
             parts["report_frames"] = jobs.frame_cpu_s
         per_s = {k: v / t_sim if t_sim > 0 else float("nan") for k, v in parts.items()}
+        # a worker process builds the source while the loop flies: what the loop waited for that is set-up
+        loop_only = loop_wall - jobs.setup_wait_s
         return {"setup_wall_s": setup_wall, "setup_cpu_s": setup_cpu, "loop_wall_s": loop_wall, "loop_cpu_s": loop_cpu,
-                "loop_realtime_factor": t_sim / loop_wall if loop_wall > 0 else float("nan"),
+                "fix_worker_setup_wait_s": jobs.setup_wait_s,
+                "loop_realtime_factor": t_sim / loop_only if loop_only > 0 else float("nan"),
                 "loop_cpu_per_sim_s": loop_cpu / t_sim if t_sim > 0 else float("nan"),
                 "cpu_s": parts, "cpu_per_sim_s": per_s, "renders": jobs.render.calls if jobs.render is not None else 0,
                 "fix_thread": jobs.threaded, "fix_worker": jobs.mode, "fix_wait_s": jobs.wait_s,

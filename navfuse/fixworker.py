@@ -40,6 +40,13 @@ from typing import Any
 import numpy as np
 
 
+#: Idle pool threads of the worker sleep instead of spinning: the worker's second thread shares a
+#: core with the loop, which must get it back the moment the worker has answered (OpenMP: torch;
+#: OpenCV's pthreads pool). Set in the worker's environment before those libraries load.
+PASSIVE_WAIT_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OPENCV_THREAD_POOL_ACTIVE_WAIT_PAUSE_LIMIT": "0",
+                    "OPENCV_THREAD_POOL_ACTIVE_WAIT_WORKER": "0", "OPENCV_THREAD_POOL_ACTIVE_WAIT_MAIN": "0"}
+
+
 @dataclass
 class WorkerCpu:
     """Thread CPU seconds the worker spent, per part (``metrics.json`` → ``timing.cpu_s``)."""
@@ -74,7 +81,9 @@ def worker_main(conn, config, out_dir: str, threads: int) -> None:
         configure_threads(threads)
         scenario = load_run_scenario(config)
         source = build_fix_source(config, scenario)
-        configure_threads(threads)  # torch and numba are imported now: their pools too
+        import cv2  # noqa: F401  (the registration's; imported now so that its pool is limited too)
+
+        configure_threads(threads)  # torch, numba and OpenCV are imported now: their pools too
         origin = scenario.origin.geo_origin()
         render = source.render
         last_frame: list[Any] = [None]
@@ -166,13 +175,14 @@ class FixProcess:
         boot = ("import sys, json; sys.path[:] = json.loads(sys.argv[1]); "
                 "from navfuse.fixworker import serve; serve(int(sys.argv[2]))")
         env = {**os.environ, **{k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                                                          "NUMBA_NUM_THREADS")}}
+                                                          "NUMBA_NUM_THREADS")}, **PASSIVE_WAIT_ENV}
         self._proc = subprocess.Popen([sys.executable, "-c", boot, json.dumps(sys.path), str(theirs.fileno())],
                                       pass_fds=(theirs.fileno(),), env=env, start_new_session=True)
         theirs.close()
         self._conn = Connection(mine.detach())
         self._conn.send((config, str(out_dir), int(threads)))
         self.ready: dict | None = None
+        self.t_ready: float | None = None  # time.perf_counter() when the worker said it was ready
         self.cpu = WorkerCpu()
         self._warms_out = 0
 
@@ -190,7 +200,7 @@ class FixProcess:
             if msg[0] == "error":
                 raise RuntimeError(f"fix worker process failed to build the fix source:\n{msg[1]}")
             if msg[0] == "ready":
-                self.ready = msg[1]
+                self.ready, self.t_ready = msg[1], time.perf_counter()
                 continue
             return msg
 
