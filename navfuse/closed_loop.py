@@ -943,7 +943,7 @@ class FixJobs:
         if self.mode == "process":
             from navfuse.fixworker import FixProcess
 
-            self._process = FixProcess(config, run.out_dir, threads)
+            self._process = FixProcess(config, run.out_dir, threads, self._terrain_plan(config, run.scenario))
             self.render = _TimedRender(None)  # counts only: the worker renders
         else:
             if callable(getattr(source, "render", None)):
@@ -953,6 +953,20 @@ class FixJobs:
                 from concurrent.futures import ThreadPoolExecutor
 
                 self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navfuse-fix")
+
+    @staticmethod
+    def _terrain_plan(config: "RunConfig", scenario):
+        """The procedural city's tiles near the route flown while denied, for the terrain worker
+        (:func:`navfuse.fixworker.terrain_main`); None for other worlds (nothing to generate)."""
+        if config.world.source != "procedural" or not config.gnss_denied:
+            return None
+        from navfuse.fixworker import terrain_plan
+
+        cam = config.camera.camera_config()
+        # the footprint's half-diagonal at the route's height, plus the cross-track error of the turns
+        radius = 1.5 * float(scenario.route.altitude_agl_m) * math.tan(math.radians(cam.hfov_deg) / 2.0) + 100.0
+        t_first = min(a for a, _ in config.gnss_denied)
+        return terrain_plan(config, scenario, make_world(config, scenario), t_first, radius), "drone"
 
     def _work(self, job: _FixJob, estimate):
         c0 = time.thread_time()

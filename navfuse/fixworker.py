@@ -58,21 +58,114 @@ class WorkerCpu:
     renders: int = 0
 
 
-def serve(fd: int) -> None:
-    """Entry point of the worker interpreter: the socket ``fd``, whose first message is
-    ``(config, out_dir, threads)``."""
+def serve(fd: int, entry: str = "fix") -> None:
+    """Entry point of a worker interpreter: the socket ``fd``, whose first message is the
+    arguments of :func:`worker_main` (``entry`` "fix") or :func:`terrain_main` ("terrain")."""
     from multiprocessing.connection import Connection
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     conn = Connection(fd)
     try:
-        config, out_dir, threads = conn.recv()
+        args = conn.recv()
     except EOFError:
         return
-    worker_main(conn, config, out_dir, threads)
+    (worker_main if entry == "fix" else terrain_main)(conn, *args)
 
 
-def worker_main(conn, config, out_dir: str, threads: int) -> None:
+def _spawn(entry: str, args: tuple, env_extra: dict):
+    """(process, connection) of a worker interpreter running :func:`serve` for ``entry``."""
+    import json
+    import socket
+    import subprocess
+    import sys
+    from multiprocessing.connection import Connection
+
+    mine, theirs = socket.socketpair()
+    boot = ("import sys, json; sys.path[:] = json.loads(sys.argv[1]); "
+            "from navfuse.fixworker import serve; serve(int(sys.argv[2]), sys.argv[3])")
+    proc = subprocess.Popen([sys.executable, "-c", boot, json.dumps(sys.path), str(theirs.fileno()), entry],
+                            pass_fds=(theirs.fileno(),), env={**os.environ, **env_extra}, start_new_session=True)
+    theirs.close()
+    conn = Connection(mine.detach())
+    conn.send(args)
+    return proc, conn
+
+
+def _stop(proc, conn, wait: bool) -> None:
+    import subprocess
+
+    try:
+        if wait and proc.poll() is None:
+            conn.send(("stop",))
+            proc.wait(timeout=10.0)
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    conn.close()
+
+
+#: How far ahead of the flight (s of simulated time) the terrain worker generates tiles.
+TERRAIN_LOOKAHEAD_S = 60.0
+
+
+def terrain_main(conn, config, folder: str, plan: list[tuple[float, int, int]], variant: str) -> None:
+    """The terrain worker (niced: it runs on the cycles the loop and the fix worker leave): generate
+    the procedural world's tiles of ``plan`` — (route time, tile row, tile column), in time order —
+    into ``folder`` for the fix worker's :attr:`~sim.world.procedural.ProceduralCity.tile_store`,
+    at most :data:`TERRAIN_LOOKAHEAD_S` ahead of the time the loop last reported."""
+    try:
+        os.nice(10)
+    except OSError:
+        pass
+    from navfuse.closed_loop import configure_threads, load_run_scenario, make_world
+
+    configure_threads(1)
+    world = make_world(config, load_run_scenario(config))
+    world.config = world.config.model_copy(update={"cache_tiles": 16})  # the tiles go to disk, not memory
+    t_now, i = (plan[0][0] if plan else 0.0), 0
+    while True:
+        try:
+            while conn.poll() or i >= len(plan) or plan[i][0] > t_now + TERRAIN_LOOKAHEAD_S:
+                msg = conn.recv()
+                if msg[0] == "stop":
+                    return
+                t_now = float(msg[1])
+        except (EOFError, OSError):
+            return
+        _, ti, tj = plan[i]
+        i += 1
+        try:
+            world.store_tile(ti, tj, variant, folder)
+        except OSError:  # the folder went away: the run ended
+            return
+
+
+def terrain_plan(config, scenario, world, t_first: float, radius_m: float) -> list[tuple[float, int, int]]:
+    """(route time, tile row, tile column) of the procedural world's tiles within ``radius_m`` of
+    the route flown from ``t_first`` to the end, each at the first time the route comes near it."""
+    from navfuse.closed_loop import route_flown_ne
+
+    t_end = float(scenario.duration_s)
+    if t_end <= t_first:
+        return []
+    pts = route_flown_ne(scenario, t_first, t_end, slack=0.0)
+    times = np.linspace(t_first, t_end, len(pts))  # evenly spaced along the route at its speed
+    size = float(world.config.tile_size_m)
+    seen: dict[tuple[int, int], float] = {}
+    for (n, e), t in zip(pts, times):
+        for ti in range(int(np.floor((n - radius_m) / size)), int(np.floor((n + radius_m) / size)) + 1):
+            for tj in range(int(np.floor((e - radius_m) / size)), int(np.floor((e + radius_m) / size)) + 1):
+                seen.setdefault((ti, tj), float(t))
+    return sorted((t, ti, tj) for (ti, tj), t in seen.items())
+
+
+def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None = None) -> None:
     """The worker: build the study's fix source, then answer ``("job", ...)`` and ``("warm", ...)``
     messages until ``("stop",)`` or the connection closes."""
     try:
@@ -81,6 +174,8 @@ def worker_main(conn, config, out_dir: str, threads: int) -> None:
         configure_threads(threads)
         scenario = load_run_scenario(config)
         source = build_fix_source(config, scenario)
+        if tile_store is not None and hasattr(source.source, "tile_store"):
+            source.source.tile_store = tile_store  # tiles the terrain worker generated ahead
         import cv2  # noqa: F401  (the registration's; imported now so that its pool is limited too)
 
         configure_threads(threads)  # torch, numba and OpenCV are imported now: their pools too
@@ -94,6 +189,7 @@ def worker_main(conn, config, out_dir: str, threads: int) -> None:
             return out
 
         source.render = timed_render
+        _warm_renderer(source)
         conn.send(("ready", {"map": getattr(getattr(source, "config", None), "map", None), "pid": os.getpid(),
                              "threads": threads}))
     except Exception:
@@ -147,6 +243,27 @@ class _RenderClock:
             self.calls += 1
 
 
+def _warm_renderer(source) -> None:
+    """Render one frame over a flat synthetic square so that the renderer's compiled kernels are
+    loaded during set-up, not at the first exposure (≈ 1.5 s). Nothing of it is kept."""
+    from sim.camera.model import camera_pose
+    from sim.camera.render import Terrain, render
+    from sim.world.base import OrthoRaster
+    from sim.world.georef import GroundWindow
+
+    cfg = getattr(source, "config", None)
+    if cfg is None or not hasattr(cfg, "camera"):
+        return
+    n, g = 64, 8.0
+    win = GroundWindow(source.source.origin, n * g / 2, -n * g / 2, g, n, n)
+    raster = OrthoRaster(win, np.full((n, n, 3), 128, np.uint8), np.zeros((n, n), np.float32),
+                         np.zeros((n, n, 3), np.uint8), np.zeros((n, n), np.uint8))
+    try:
+        render(Terrain(raster), camera_pose(np.array([0.0, 0.0, -200.0]), np.array([1.0, 0.0, 0.0, 0.0]), cfg.camera, 0.0))
+    except Exception:  # a warm-up only
+        pass
+
+
 def _warm(source, t_exposure: float, truth_row) -> None:
     """Read the terrain the camera would see at ``truth_row``'s pose (a predicted one) into the
     world's tile cache: the tiles of the window :func:`sim.camera.render.render_view` reads, for a
@@ -164,23 +281,18 @@ def _warm(source, t_exposure: float, truth_row) -> None:
 class FixProcess:
     """The parent side: start the worker, send exposures, receive outcomes in order."""
 
-    def __init__(self, config, out_dir: Path, threads: int) -> None:
-        import json
-        import socket
-        import subprocess
-        import sys
-        from multiprocessing.connection import Connection
+    def __init__(self, config, out_dir: Path, threads: int, terrain: tuple[list, str] | None = None) -> None:
+        import tempfile
 
-        mine, theirs = socket.socketpair()
-        boot = ("import sys, json; sys.path[:] = json.loads(sys.argv[1]); "
-                "from navfuse.fixworker import serve; serve(int(sys.argv[2]))")
-        env = {**os.environ, **{k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                                                          "NUMBA_NUM_THREADS")}, **PASSIVE_WAIT_ENV}
-        self._proc = subprocess.Popen([sys.executable, "-c", boot, json.dumps(sys.path), str(theirs.fileno())],
-                                      pass_fds=(theirs.fileno(),), env=env, start_new_session=True)
-        theirs.close()
-        self._conn = Connection(mine.detach())
-        self._conn.send((config, str(out_dir), int(threads)))
+        env = {k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
+        env.update(PASSIVE_WAIT_ENV)
+        self._terrain = None
+        self.tile_store: str | None = None
+        if terrain is not None and terrain[0]:
+            self.tile_store = tempfile.mkdtemp(prefix="navfuse-terrain-")
+            self._terrain = _spawn("terrain", (config, self.tile_store, terrain[0], terrain[1]),
+                                   {**env, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"})
+        self._proc, self._conn = _spawn("fix", (config, str(out_dir), int(threads), self.tile_store), env)
         self.ready: dict | None = None
         self.t_ready: float | None = None  # time.perf_counter() when the worker said it was ready
         self.cpu = WorkerCpu()
@@ -206,6 +318,11 @@ class FixProcess:
 
     def submit(self, t_exposure: float, truth_row, estimate, sample: bool) -> None:
         self._conn.send(("job", float(t_exposure), truth_row, estimate, bool(sample)))
+        if self._terrain is not None:
+            try:
+                self._terrain[1].send(("time", float(t_exposure)))
+            except OSError:  # the terrain worker ended (its plan done, or failed): the fix worker generates
+                self._terrain = None
 
     def warm(self, t_exposure: float, truth_row) -> bool:
         """Ask the idle worker to read the terrain of a predicted pose (at most one request in
@@ -227,23 +344,16 @@ class FixProcess:
     def close(self, wait: bool = True) -> None:
         if self._proc is None:
             return
-        import subprocess
-
-        try:
-            if wait and self._proc.poll() is None:
-                self._conn.send(("stop",))
-                self._proc.wait(timeout=10.0)
-        except (OSError, subprocess.TimeoutExpired):
-            pass
-        if self._proc.poll() is None:
-            self._proc.terminate()
-            try:
-                self._proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.wait()
-        self._conn.close()
+        _stop(self._proc, self._conn, wait)
         self._proc = None
+        if self._terrain is not None:
+            _stop(*self._terrain, wait=False)
+            self._terrain = None
+        if self.tile_store is not None:
+            import shutil
+
+            shutil.rmtree(self.tile_store, ignore_errors=True)
+            self.tile_store = None
 
 
 def predicted_truth_row(truth_row, dt: float):

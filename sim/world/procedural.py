@@ -18,9 +18,12 @@ that touch it, so tiles meet seamlessly, and tiles are cached (LRU).
 
 from __future__ import annotations
 
+import os
+import zipfile
 from collections import OrderedDict
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -101,6 +104,8 @@ class ProceduralCity(TileSource):
         self._tiles: OrderedDict[tuple[int, int], GeometryLayers] = OrderedDict()
         self._colours: OrderedDict[tuple[int, int, str], tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._block_cache = lru_cache(maxsize=4096)(self._block_features)
+        #: a folder of tiles another process generated (:meth:`store_tile`), read before generating one
+        self.tile_store: Path | None = None
 
     @property
     def origin(self) -> GeoOrigin:
@@ -346,7 +351,8 @@ class ProceduralCity(TileSource):
         if key in self._tiles:
             self._tiles.move_to_end(key)
             return self._tiles[key]
-        layers = self._rasterize_tile(ti, tj)
+        stored = self._stored_tile(ti, tj)
+        layers = stored[0] if stored is not None else self._rasterize_tile(ti, tj)
         self._tiles[key] = layers
         if len(self._tiles) > self.config.cache_tiles:
             self._tiles.popitem(last=False)
@@ -507,6 +513,9 @@ class ProceduralCity(TileSource):
         if key in self._colours:
             self._colours.move_to_end(key)
             return self._colours[key]
+        stored = self._stored_tile(ti, tj, variant)
+        if stored is not None and stored[1] is not None:
+            return self._keep_colours(key, stored[1])
         tw = self.tile_window(ti, tj)
         m = self.config.shadow_margin_m
         padded = GroundWindow.covering(self._origin, tw.north_min_m - m, tw.north_max_m + m, tw.east_min_m - m, tw.east_max_m + m, tw.gsd_m)
@@ -521,10 +530,51 @@ class ProceduralCity(TileSource):
             box = colour_box(variant, native, crop)
             layers = self._assemble_box(native, box, (ti, tj))
             out = colourise(layers, native, variant, self.config.seed, crop=crop, method="fast", box=box)
+        return self._keep_colours(key, out)
+
+    def _keep_colours(self, key, out):
         self._colours[key] = out
         if len(self._colours) > self.config.cache_tiles:
             self._colours.popitem(last=False)
         return out
+
+    # ---------------------------------------------------------------- tiles shared between processes
+    def _tile_path(self, folder: Path, ti: int, tj: int, variant: str) -> Path:
+        return Path(folder) / f"tile_{ti}_{tj}_{variant}.npz"
+
+    def store_tile(self, ti: int, tj: int, variant: str, folder: str | Path) -> Path:
+        """Generate tile (ti, tj) — geometry and ``variant`` colours — and write it into ``folder``
+        (atomically: a reader sees a whole file or none) for another process's :attr:`tile_store`."""
+        layers = self.tile_layers(ti, tj)
+        rgb, facade = self.tile_colours(ti, tj, variant)
+        path = self._tile_path(folder, ti, tj, variant)
+        part = path.with_name("." + path.name + ".part")
+        with open(part, "wb") as fh:
+            np.savez(fh, material=layers.material, height_m=layers.height_m, building_id=layers.building_id,
+                     object_id=layers.object_id, rgb=rgb, facade=facade)
+        os.replace(part, path)
+        return path
+
+    def _stored_tile(self, ti: int, tj: int, variant: str | None = None):
+        """(geometry, colours or None) of tile (ti, tj) from :attr:`tile_store`, or None. The geometry
+        is a function of the indices and the seed, so any variant's file holds it."""
+        if self.tile_store is None:
+            return None
+        folder = Path(self.tile_store)
+        paths = [self._tile_path(folder, ti, tj, variant)] if variant else sorted(folder.glob(f"tile_{ti}_{tj}_*.npz"))
+        for path in paths:
+            try:
+                with np.load(path) as z:
+                    layers = GeometryLayers(z["material"], z["height_m"], z["building_id"], z["object_id"])
+                    colours = (z["rgb"], z["facade"]) if variant else None
+            except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+                continue
+            if (ti, tj) not in self._tiles:  # the geometry too, while the file is open
+                self._tiles[(ti, tj)] = layers
+                if len(self._tiles) > self.config.cache_tiles:
+                    self._tiles.popitem(last=False)
+            return layers, colours
+        return None
 
     def read(self, window: GroundWindow, variant: str = "satellite") -> OrthoRaster:
         """Ortho + DSM + facade colours of ``window`` in capture ``variant``."""
