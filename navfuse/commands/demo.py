@@ -41,8 +41,9 @@ def demo(
     backend: str = typer.Option("eskf", "--backend", help="Estimator backend: eskf or gtsam."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Override the scenario and fix-source seeds."),
     parametric: bool = typer.Option(False, "--parametric", help="The open-loop parametric study demo instead."),
-    cores: int = typer.Option(1, "--cores", min=1, help="Threads for the renderer, model and BLAS (1: the model's query "
-                              "took 1.1 s median on 2 threads of the loaded 2-core machine, 42 ms on 1)."),
+    cores: Optional[int] = typer.Option(None, "--cores", min=1, help="Cores the flight may use (default: all). On 2 or more "
+                                        "the CVGL fix runs in a worker process beside the loop, one thread each; on 1, "
+                                        "in a thread of the loop's process."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Fly this many seconds (default 120: 60 s with GNSS, 60 s denied)."),
 ) -> None:
     """Fly the default scenario in the closed loop with GNSS lost at 60 s and print horizontal RMSE and max of
