@@ -30,6 +30,7 @@ and a worker whose loop went away ends at the closed socket.
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import time
 import traceback
@@ -56,6 +57,7 @@ class WorkerCpu:
     report_frames: float = 0.0
     warm: float = 0.0
     renders: int = 0
+    peak_rss_mb: float = 0.0
 
 
 def serve(fd: int, entry: str = "fix") -> None:
@@ -227,6 +229,7 @@ def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None
         cpu.render, cpu.renders = r_cpu.cpu_s, r_cpu.calls
         cpu.localize = (c1 - c0) - r_cpu.cpu_s
         cpu.report_frames = c2 - c1
+        cpu.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         conn.send(("outcome", outcome, cpu))
 
 
@@ -339,6 +342,7 @@ class FixProcess:
         for name in ("render", "localize", "report_frames"):
             setattr(self.cpu, name, getattr(self.cpu, name) + getattr(cpu, name))
         self.cpu.renders += cpu.renders
+        self.cpu.peak_rss_mb = max(self.cpu.peak_rss_mb, cpu.peak_rss_mb)
         return outcome
 
     def close(self, wait: bool = True) -> None:
