@@ -176,7 +176,9 @@ def _profile(duration_s: float, seed: int, cores: int) -> dict:
     out["same_result"] = out["threaded"]["horizontal_rmse_m"] == out["inline"]["horizontal_rmse_m"]
     if "process" in out:
         out["same_result_process"] = out["process"]["horizontal_rmse_m"] == out["inline"]["horizontal_rmse_m"]
-        out["loop_wall_ratio_threaded_over_process"] = out["threaded"]["timing"]["loop_wall_s"] / out["process"]["timing"]["loop_wall_s"]
+        tp = out["process"]["timing"]  # the loop's wall without its wait for the worker's set-up
+        out["loop_wall_ratio_threaded_over_process"] = out["threaded"]["timing"]["loop_wall_s"] / (
+            tp["loop_wall_s"] - tp.get("fix_worker_setup_wait_s", 0.0))
     out["loop_wall_ratio_inline_over_threaded"] = out["inline"]["timing"]["loop_wall_s"] / out["threaded"]["timing"]["loop_wall_s"]
     return out
 
