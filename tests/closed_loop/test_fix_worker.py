@@ -106,3 +106,25 @@ def test_ctrl_c_while_waiting_for_the_worker_leaves_a_readable_folder(own_map, t
     assert (tmp_path / "fixes.jsonl").read_text() == ""
     with pytest.raises(ProcessLookupError):  # the worker was stopped and reaped
         os.kill(pids[0], 0)
+
+
+def test_terrain_plan_lists_the_tiles_near_the_route_at_the_time_it_reaches_them():
+    from types import SimpleNamespace
+
+    from navfuse.fixworker import terrain_plan
+
+    # 10 m/s north from (0, 0) for 50 s: the route covers north 0 … 500 m, sampled every ≤ 50 m (12 points,
+    # 500 / 11 = 45.45 m apart, 4.545 s apart); tiles of 256 m, row i = north 256·i … 256·(i + 1), column j =
+    # east 256·j … 256·(j + 1). Within 100 m of the route: rows floor(−100 / 256) = −1 … floor(600 / 256) = 2,
+    # columns −1 … 0. Rows −1 and 0 from the first sample (t = 0); row 1 (from 256 m) once a sample is north
+    # of 156 m: the 5th, 181.8 m, t = 18.18 s; row 2 (from 512 m) north of 412 m: the 11th, 454.5 m, t = 45.45 s.
+    route = SimpleNamespace(start_ne_m=(0.0, 0.0), waypoints_ne_m=[(2000.0, 0.0)], speed_mps=10.0, loop=False)
+    scenario = SimpleNamespace(route=route, duration_s=50.0)
+    world = SimpleNamespace(config=SimpleNamespace(tile_size_m=256.0))
+    plan = terrain_plan(None, scenario, world, 0.0, 100.0)
+    assert {(ti, tj) for _, ti, tj in plan} == {(i, j) for i in range(-1, 3) for j in (-1, 0)}
+    first = {(ti, tj): t for t, ti, tj in plan}
+    assert first[(-1, -1)] == first[(0, 0)] == 0.0
+    assert first[(1, -1)] == pytest.approx(4 * 50.0 / 11) and first[(1, 0)] == pytest.approx(4 * 50.0 / 11)
+    assert first[(2, -1)] == pytest.approx(10 * 50.0 / 11)
+    assert [t for t, _, _ in plan] == sorted(t for t, _, _ in plan)
