@@ -16,9 +16,11 @@ Per run: ``reacquired_within_s`` (time after the dropout's end until the horizon
 is < 3σ_fix = 9 m and stays there to the end of the flight; ``reacquired_rms20_within_s`` the
 same for the error's trailing 20 s RMS — with IMU and 0.2 Hz fixes alone the steady-state
 error itself crosses 9 m now and then), ``good_fixes_rejected_after_
-reacquisition`` (fraction of inlier fixes rejected after that time) and the longest run of
-inlier rejections (s, outliers in between do not end a run, a fused inlier does), horizontal
-RMSE outside and inside the dropout (after the denial), NEES in band, resets,
+reacquisition`` (fraction of inlier fixes rejected after that time; a fix held for agreement
+after a gap and then used by the consensus is not a rejection but counted apart, see
+:func:`good_fix_rejections`) and the longest run of inlier rejections (s), horizontal
+RMSE outside and inside the dropout (after the denial), NEES in band (3-D, and horizontal alone:
+no height source here, so the 3-D one also judges the unobserved vertical), resets,
 ``fraction_of_time_above_3sigma_fix_after_dropout`` (of the estimates from the dropout's end on); the
 ``no_initialize`` run reports ``converged_within_s`` (time from the first fix until the error
 is first < 10 m), ``converged_stays_within_s`` (… and stays there until the dropout) and
@@ -168,22 +170,51 @@ def _moving_rms(t: np.ndarray, err: np.ndarray, window_s: float) -> np.ndarray:
     return np.sqrt((c[1:] - c[lo]) / np.maximum(n, 1))
 
 
-def good_fix_rejections(result, t_from: float) -> tuple[float, float]:
-    """(fraction of inlier fixes valid after ``t_from`` that were rejected, longest run of inlier rejections in s)."""
+def good_fix_rejections(result, t_from: float) -> dict:
+    """Good (inlier) fixes valid after ``t_from`` that the estimator did not use.
+
+    A fix is *used* when it is fused at its own gate decision, or when it was **held for
+    agreement** (``reason == "consensus_hold"``: after a gap the gate is too wide to judge one
+    fix alone, :func:`navfuse.aiding.reset.consensus_hold_due`) and is among the fixes of a later
+    consensus event (``EstimatorEvent.fix_times`` of a ``"consensus"`` or ``"reset_to_fixes"``
+    event): its information then enters the estimate at that event, late by the hold. Rejected
+    are every other inlier decision — a gate rejection (even one a later reset to fixes uses:
+    the state was wrong meanwhile) and a held fix that never enters a consensus.
+
+    Returns ``good_fixes_rejected_after_reacquisition`` (fraction of the inlier decisions),
+    ``longest_good_fix_rejection_run_s`` (from the first rejected inlier of a run to the last
+    plus one fix interval; outliers in between do not end a run, a used inlier does),
+    ``good_fixes_held_for_agreement`` (fraction of the inlier decisions held and later used) and
+    ``longest_hold_s`` (the longest time from a held, later used inlier to its consensus event).
+    """
     inlier_t = {round(f.t, 6): not f.provenance.truth_outlier for f in result.fixes}
-    decisions = [(a.t, a.fused) for a in result.aid_log
-                 if a.source == "fix" and a.t >= t_from and inlier_t.get(round(a.t, 6), False)]
+    used_at = {}  # held fix time of validity → time of the consensus event that used it
+    for e in result.events:
+        if e.kind in ("consensus", "reset_to_fixes"):
+            for tf in getattr(e, "fix_times", ()):
+                used_at.setdefault(round(tf, 6), float(e.t))
+    decisions = []  # (t, used, held)
+    for a in result.aid_log:
+        if a.source != "fix" or a.t < t_from or not inlier_t.get(round(a.t, 6), False):
+            continue
+        held = (not a.fused) and a.reason == "consensus_hold" and round(a.t, 6) in used_at
+        decisions.append((a.t, a.fused or held, held))
+    nan = float("nan")
     if not decisions:
-        return float("nan"), float("nan")
-    rejected = [not fused for _, fused in decisions]
+        return {"good_fixes_rejected_after_reacquisition": nan, "longest_good_fix_rejection_run_s": nan,
+                "good_fixes_held_for_agreement": nan, "longest_hold_s": nan}
     longest, run_start = 0.0, None
-    for t, fused in decisions:
-        if not fused:
+    for t, used, _ in decisions:
+        if not used:
             run_start = t if run_start is None else run_start
             longest = max(longest, t - run_start + 1.0 / FIX_RATE_HZ)
         else:
             run_start = None
-    return float(np.mean(rejected)), float(longest)
+    holds = [used_at[round(t, 6)] - t for t, _, held in decisions if held]
+    return {"good_fixes_rejected_after_reacquisition": float(np.mean([not used for _, used, _ in decisions])),
+            "longest_good_fix_rejection_run_s": float(longest),
+            "good_fixes_held_for_agreement": float(np.mean([held for _, _, held in decisions])),
+            "longest_hold_s": float(max(holds)) if holds else 0.0}
 
 
 def sensor_bound(result, dropout: tuple[float, float]) -> dict:
@@ -241,6 +272,25 @@ def attitude_consistency(result, dropout: tuple[float, float], window_s: float =
     }
 
 
+def horizontal_nees_in_band(result) -> float:
+    """As ``nees_in_band_fraction`` (:func:`navfuse.metrics.nees_series`: 1 Hz over the denied part,
+    95 % two-sided χ² band) for the horizontal position alone (2 degrees of freedom). Without a
+    height source (no baro, no fix altitude) the 3-D NEES also judges the vertical channel's
+    honesty, which the fixes cannot observe; this one judges what they do observe."""
+    from scipy.stats import chi2
+
+    f, tr = result.fused, result.truth
+    idx = np.flatnonzero(f.t >= result.denied_from_s)
+    if len(idx) == 0:
+        return float("nan")
+    step = max(1, int(round(1.0 / np.median(np.diff(f.t))))) if len(f.t) > 1 else 1
+    idx = idx[::step]
+    e = f.p_ned[idx, :2] - tr.p_ned[idx, :2]
+    nees = np.einsum("ni,ni->n", e, np.linalg.solve(f.cov[idx, 0:2, 0:2], e[..., None])[..., 0])
+    lo, hi = chi2.ppf(0.025, 2), chi2.ppf(0.975, 2)
+    return float(np.mean((nees >= lo) & (nees <= hi)))
+
+
 def score(result, dropout: tuple[float, float], no_initialize: bool = False) -> dict:
     from navfuse.metrics import study_metrics
 
@@ -251,19 +301,19 @@ def score(result, dropout: tuple[float, float], no_initialize: bool = False) -> 
     inside = (t >= dropout[0]) & (t < dropout[1])
     outside = (t >= t_from) & ~inside
     t_reacq = _stays_below_from(t, err, 3.0 * FIX_SIGMA_M, dropout[1])
-    frac, longest = good_fix_rejections(result, t_reacq if math.isfinite(t_reacq) else dropout[1])
+    rejections = good_fix_rejections(result, t_reacq if math.isfinite(t_reacq) else dropout[1])
     m = study_metrics(result)
     rms20 = _moving_rms(t, err, 20.0)
     row = {
         "dropout_s": list(dropout),
         "reacquired_within_s": t_reacq - dropout[1],
         "reacquired_rms20_within_s": _stays_below_from(t, rms20, 3.0 * FIX_SIGMA_M, dropout[1] + 20.0) - dropout[1],
-        "good_fixes_rejected_after_reacquisition": frac,
-        "longest_good_fix_rejection_run_s": longest,
+        **rejections,
         "horizontal_rmse_outside_dropout_m": float(np.sqrt(np.mean(err[outside] ** 2))),
         "horizontal_rmse_inside_dropout_m": float(np.sqrt(np.mean(err[inside] ** 2))),
         "horizontal_max_after_reacquisition_m": float(np.max(err[t >= dropout[1]])),
         "nees_in_band_fraction": m["consistency"]["nees_in_band_fraction"],
+        "horizontal_nees_in_band_fraction": horizontal_nees_in_band(result),
         "resets": int(result.reset_counter),
         "events": sorted({e.kind for e in result.events}),
         "fuse_wall_s": result.timing.get("fuse_s", float("nan")),
@@ -306,6 +356,7 @@ def no_odometry_study(seeds: list[int], backends: list[str], flown: dict | None 
             m = study_metrics(run_study(cfg, flight_log=flights[s]))
             rows.append({"seed": s, "horizontal_rmse_m": m["fused"]["horizontal_rmse_m"],
                          "nees_in_band_fraction": m["consistency"]["nees_in_band_fraction"],
+        "horizontal_nees_in_band_fraction": horizontal_nees_in_band(result),
                          "resets": m["estimator"]["reset_counter"]})
             print(json.dumps({"study": "no_odometry", "backend": backend, **rows[-1]}), file=sys.stderr, flush=True)
         out[backend] = {"per_seed": rows, "summary": _summary(rows)}
@@ -419,7 +470,7 @@ def markdown(result: dict) -> str:
             bound = all("sensor_bound" in r for r in rows)
             lines += [f"**{backend}, {variant}** (seeds {', '.join(str(r['seed']) for r in rows)})", ""]
             head = ["seed", "RMSE outside dropout m" + (" / bound" if bound else ""), "inside m",
-                    "re-acquired after s", "good fixes rejected after", "NEES in band", "resets",
+                    "re-acquired after s", "good fixes rejected after", "held, then used (longest hold s)", "NEES in band 3-D / horizontal", "resets",
                     "yaw error / σ at dropout end °", "yaw error/σ RMS after / run"]
             if variant == "no_initialize":
                 head += ["converged < 10 m s", "stays < 10 m from s", "20 s RMS < 10 m from s"]
@@ -433,7 +484,8 @@ def markdown(result: dict) -> str:
                     rm += f" / {_fmt(block['sensor_bound_summary']['horizontal_rmse_outside_dropout_m']['mean'])}"
                 cells = [str(r["seed"]), rm, _fmt(r.get("horizontal_rmse_inside_dropout_m")),
                          _fmt(r.get("reacquired_within_s")), _fmt(r.get("good_fixes_rejected_after_reacquisition"), pct=True),
-                         _fmt(r.get("nees_in_band_fraction"), digits=3), _fmt(r.get("resets"), digits=1 if r["seed"] == "mean" else 0),
+                         f"{_fmt(r.get('good_fixes_held_for_agreement'), pct=True)} ({_fmt(r.get('longest_hold_s'))})",
+                         f"{_fmt(r.get('nees_in_band_fraction'), digits=3)} / {_fmt(r.get('horizontal_nees_in_band_fraction'), digits=3)}", _fmt(r.get("resets"), digits=1 if r["seed"] == "mean" else 0),
                          f"{_fmt(r.get('abs_yaw_error_at_dropout_end_deg'))} / {_fmt(r.get('yaw_sigma_at_dropout_end_deg'))}",
                          f"{_fmt(r.get('yaw_z_rms_after_dropout'), digits=2)} / {_fmt(r.get('yaw_z_rms'), digits=2)}"]
                 if variant == "no_initialize":

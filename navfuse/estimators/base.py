@@ -305,11 +305,15 @@ def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_co
 @dataclass(frozen=True)
 class EstimatorEvent:
     """Something the estimator did on its own: ``kind`` is ``"reset_to_fixes"``,
-    ``"divergence"`` or ``"recovery"``; ``detail`` says why, for people."""
+    ``"consensus"``, ``"reacquisition"``, ``"divergence"`` or ``"recovery"``; ``detail`` says
+    why, for people. ``fix_times``: for a consensus, reset or recovery, the times of validity
+    (s) of the fixes that agreed and were used — fixes that were held for agreement or gated
+    out one by one and enter the estimate through this event."""
 
     t: float
     kind: str
     detail: str = ""
+    fix_times: tuple[float, ...] = ()
 
 
 class InputCounters(Counter):

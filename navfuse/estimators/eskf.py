@@ -732,7 +732,7 @@ class EskfEstimator(Estimator):
             self._t_last_fix_fused = max(self._t_last_fix_fused, t)
             self._fix_fused_since_init = True
             self.events.append(EstimatorEvent(float(t), "consensus", found.detail + "; the tentative estimate that "
-                                              "fused exactly these fixes adopted"))
+                                              "fused exactly these fixes adopted", found.fix_times))
             return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
         H = np.zeros((4, N_ERR))
         H[0:2, 0:2] = np.eye(2)
@@ -750,14 +750,16 @@ class EskfEstimator(Estimator):
         ratio, S, _ = gate_measurement(mc, self._P, probability)
         if ratio <= 1.0 and self._update(mc, S):
             self._epochs[-1].events.append(("consensus", t, mc, True))
-            self.events.append(EstimatorEvent(float(t), "consensus", found.detail + f"; fused (test ratio {ratio:.2f})"))
+            self.events.append(EstimatorEvent(float(t), "consensus", found.detail + f"; fused (test ratio {ratio:.2f})",
+                                              found.fix_times))
         else:
             payload_r = (dp, found.R_ne, dv if found.R_v_ne is not None else None, found.R_v_ne, self._reopen_floors())
             self._shift_position(*payload_r)
             self._epochs[-1].events.append(("reset", t, payload_r, True))
             self.reset_counter += 1
             self.events.append(EstimatorEvent(float(t), "reset_to_fixes",
-                                              found.detail + f"; beyond the state's covariance (test ratio {ratio:.2f})"))
+                                              found.detail + f"; beyond the state's covariance (test ratio {ratio:.2f})",
+                                              found.fix_times))
         self._t_last_fix_fused = max(self._t_last_fix_fused, t)
         self._fix_fused_since_init = True
         self._reopen_if_due(t, gap, dp, "consensus shift")
@@ -912,7 +914,7 @@ class EskfEstimator(Estimator):
             self._P[3:5, 3:5] = np.diag(np.maximum(np.diag(reset.R_v_ne), 1.0))
         self._diverged = False
         self.reset_counter += 1
-        self.events.append(EstimatorEvent(float(t), "recovery", "after divergence: " + reset.detail))
+        self.events.append(EstimatorEvent(float(t), "recovery", "after divergence: " + reset.detail, reset.fix_times))
         self._epochs[-1].events.append(("recovery", t, (list(self._x[0:6]), self._P.copy()), True))
         self._last_healthy = (list(self._x), self._P.copy())
         return self._log(nominal_status(m, m.R, 0.0, True, "recovery"))
@@ -952,7 +954,7 @@ class EskfEstimator(Estimator):
         self._shift_position(*payload)
         self._epochs[-1].events.append(("reset", m.t, payload, True))
         self.reset_counter += 1
-        self.events.append(EstimatorEvent(float(m.t), "reset_to_fixes", reset.detail))
+        self.events.append(EstimatorEvent(float(m.t), "reset_to_fixes", reset.detail, reset.fix_times))
         return dataclasses.replace(status, fused=True, reason="reset_to_fixes")
 
     def _reopen_floors(self) -> np.ndarray:

@@ -627,9 +627,11 @@ class FactorGraphEstimator(Estimator):
         self._restart(self._t_imu, state, bias_k, widen_covariance(cov_k), sensor_bias)
 
     def _reset_position(self, delta_ne: np.ndarray, cov_ne: np.ndarray, kind: str, detail: str,
-                        delta_v_ne: np.ndarray | None = None, cov_v_ne: np.ndarray | None = None) -> None:
+                        delta_v_ne: np.ndarray | None = None, cov_v_ne: np.ndarray | None = None,
+                        fix_times: tuple[float, ...] = ()) -> None:
         """Shift the horizontal position at "now" by ``delta_ne`` (m), give it ``cov_ne``
-        (m², no cross terms) and restart the smoother there; ``kind`` is the event logged.
+        (m², no cross terms) and restart the smoother there; ``kind`` is the event logged
+        (``fix_times``: the agreeing fixes it used, :class:`~navfuse.estimators.base.EstimatorEvent`).
         After a divergence the other blocks restart from the wide-prior floors
         (:data:`WIDE_PRIOR_SIGMA`), as the ESKF's recovery prior."""
         nav = self._committed_estimate()
@@ -657,7 +659,7 @@ class FactorGraphEstimator(Estimator):
         bias = self._gtsam.imuBias.ConstantBias(nav.b_a, nav.b_g)
         self.reset_counter += 1
         self._diverged = False
-        self.events.append(EstimatorEvent(self._t_imu, kind, detail))
+        self.events.append(EstimatorEvent(self._t_imu, kind, detail, tuple(fix_times)))
         self._restart(self._t_imu, state, bias, cov, self._sensor_bias)
 
     # ----------------------------------------------------------------------------------
@@ -794,7 +796,7 @@ class FactorGraphEstimator(Estimator):
             state = self._gtsam.NavState(self._gtsam.Rot3.Quaternion(*e.q_nb), e.p_ned, e.v_ned)
             bias = self._gtsam.imuBias.ConstantBias(e.b_a, e.b_g)
             self.events.append(EstimatorEvent(float(fix.t), "consensus", found.detail + "; the tentative estimate that "
-                                              "fused exactly these fixes adopted"))
+                                              "fused exactly these fixes adopted", found.fix_times))
             self._restart(self._t_imu, state, bias, e.cov, self._sensor_bias)
             self._reopen_attitude_if_due(fix.t, gap, shift, "consensus shift")
             return self._log(nominal_status(m, S_ne, held_ratio, True, "consensus"))
@@ -807,7 +809,8 @@ class FactorGraphEstimator(Estimator):
             z = np.asarray(m.h[:2], float) + shift
             noise = self._gtsam.noiseModel.Gaussian.Covariance(np.asarray(found.R_ne, float))
             self._pending.append(_Pending(index, "fix", fix.t, z, noise))
-            self.events.append(EstimatorEvent(float(fix.t), "consensus", found.detail + f"; fused (test ratio {ratio:.2f})"))
+            self.events.append(EstimatorEvent(float(fix.t), "consensus", found.detail + f"; fused (test ratio {ratio:.2f})",
+                                              found.fix_times))
             if self.config.fix_update_at_once:
                 self._update_now()
             self._reopen_attitude_if_due(fix.t, gap, shift, "consensus shift")
@@ -938,7 +941,7 @@ class FactorGraphEstimator(Estimator):
     def _apply_reset(self, reset, kind: str, detail: str) -> None:
         R_v = reset.R_v_ne
         self._reset_position(reset.position_shift_at(self._t_imu), reset.R_ne, kind, detail,
-                             reset.velocity_shift_at(self._t_imu) if R_v is not None else None, R_v)
+                             reset.velocity_shift_at(self._t_imu) if R_v is not None else None, R_v, reset.fix_times)
 
     def feed_baro(self, t: float, alt_m: float, sigma_m: float) -> AidStatus:
         """Altitude (m, positive up, same datum as ``origin.h_m``) with 1σ ``sigma_m``."""

@@ -292,6 +292,8 @@ def test_first_fix_after_a_dropout_is_held_until_a_consensus_of_several():
     consensus = [e for e in est.events if e.kind == "consensus"]
     assert len(consensus) == 1 and consensus[0].detail.startswith("held; 3 fixes")
     assert consensus[0].t == pytest.approx(t_wrong + 15.0, abs=0.01)  # three good fixes: +5, +10, +15 s
+    # the event names the fixes it used: the three good ones, not the wrong match
+    assert consensus[0].fix_times == pytest.approx((t_wrong + 5.0, t_wrong + 10.0, t_wrong + 15.0), abs=1e-6)
     held = [s for s in est.aid_log if s.source == "fix" and s.reason == "consensus_hold"]
     assert len(held) == 3  # the wrong match and two good fixes, then the consensus fix
     # while held, estimate() reports the tentative estimate, which fused the wrong match by its own
@@ -418,3 +420,59 @@ def test_gyro_scale_factor_keeps_the_yaw_sigma_honest_in_and_after_a_turn():
     assert z_turn_plain > 4.0
     assert z_turn < 2.0 and z_after < 3.0
     assert s_z == pytest.approx(0.01, abs=0.005)
+
+
+def _bench_module(name):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_benchmark_counts_a_held_fix_used_by_the_consensus_as_used_not_rejected():
+    """``benchmarks/reacquisition.py``'s good-fix count on a hand-made log: good fixes at 0, 5, …, 45 s,
+    a wrong match at 50 s. 0 and 5 s are held for agreement and used by the consensus at 10 s
+    (its ``fix_times``); 15 s is held and never used; 25 and 30 s are gate rejections (later used by
+    a reset to fixes at 35 s: still rejections); the rest are fused. Rejected: 15, 25, 30 s = 3 of 10
+    good decisions; longest run 25–30 s = 5 + 5 = 10 s (15 s alone: 5 s); held then used: 2 of 10, the
+    longest hold 10 − 0 = 10 s. Counted as before (every unfused good decision), it was 5 of 10."""
+    from types import SimpleNamespace
+
+    from navfuse.estimators.base import EstimatorEvent
+
+    bench = _bench_module("reacquisition")
+    times = [5.0 * k for k in range(11)]
+    fixes = [SimpleNamespace(t=t, provenance=SimpleNamespace(truth_outlier=t == 50.0)) for t in times]
+    decision = {0.0: (False, "consensus_hold"), 5.0: (False, "consensus_hold"), 10.0: (True, "consensus"),
+                15.0: (False, "consensus_hold"), 25.0: (False, "gate"), 30.0: (False, "gate"),
+                35.0: (True, "reset_to_fixes"), 50.0: (False, "gate")}
+    aid_log = [SimpleNamespace(t=t, source="fix", fused=decision.get(t, (True, ""))[0], reason=decision.get(t, (True, ""))[1])
+               for t in times]
+    events = [EstimatorEvent(10.0, "consensus", "held; 3 fixes", (0.0, 5.0, 10.0)),
+              EstimatorEvent(35.0, "reset_to_fixes", "3 fixes", (25.0, 30.0, 35.0))]
+    r = bench.good_fix_rejections(SimpleNamespace(fixes=fixes, aid_log=aid_log, events=events), 0.0)
+    assert r["good_fixes_rejected_after_reacquisition"] == pytest.approx(0.3)
+    assert r["longest_good_fix_rejection_run_s"] == pytest.approx(10.0)
+    assert r["good_fixes_held_for_agreement"] == pytest.approx(0.2)
+    assert r["longest_hold_s"] == pytest.approx(10.0)
+
+
+def test_benchmark_horizontal_nees_leaves_the_vertical_out():
+    """Ten 1 Hz samples after the denial (60 s), unit horizontal covariance, a vertical σ of 1 m: horizontal
+    errors with NEES 1.0 (in the 2-dof 95 % band 0.0506–7.38) on samples 0–7, 9.0 on 8–9 (above it); a
+    vertical error of 10 m on every sample (3-D NEES ≥ 100). Horizontal in band: 8 of 10 = 0.8."""
+    from types import SimpleNamespace
+
+    bench = _bench_module("reacquisition")
+    t = 60.0 + np.arange(10.0)
+    e = np.zeros((10, 3))
+    e[:8, 0] = 1.0
+    e[8:, 0] = 3.0
+    e[:, 2] = 10.0
+    cov = np.tile(np.eye(15), (10, 1, 1))
+    result = SimpleNamespace(fused=SimpleNamespace(t=t, p_ned=e, cov=cov), truth=SimpleNamespace(p_ned=np.zeros((10, 3))),
+                             denied_from_s=60.0)
+    assert bench.horizontal_nees_in_band(result) == pytest.approx(0.8)

@@ -119,6 +119,8 @@ def test_first_fix_after_a_gap_is_held_until_a_consensus(flight_120s, make_estim
     consensus = [e for e in est.events if e.kind == "consensus"]
     assert len(consensus) == 1 and consensus[0].detail.startswith("held; 3 fixes")
     assert abs(consensus[0].t - (first.t + 15.0)) < 0.01
+    # the event names the fixes it used: the three good ones, not the wrong match
+    assert np.allclose(consensus[0].fix_times, [first.t + 5.0, first.t + 10.0, first.t + 15.0], atol=1e-6)
     e = est.estimate()
     assert np.hypot(*(e.p_ned[:2] - _truth_at(log, e.t)[:2])) < 5.0
     est0 = run(until_s=first.t + 1.0, reset=ResetConfig(consensus_after_gap=False))
