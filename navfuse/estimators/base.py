@@ -302,6 +302,17 @@ def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_co
     return np.asarray(cov_ne, dtype=float) * k
 
 
+def disputed_covariance(tentative: NavEstimate, committed: NavEstimate) -> np.ndarray:
+    """Covariance of the equal mixture of two estimates, moment-matched about the tentative
+    one's state: ``½(P_t + P_c) + ¼·d·dᵀ``, ``d`` the difference of their positions and
+    velocities (m, m/s; the attitude and bias blocks average, their difference left out)."""
+    d = np.zeros(15)
+    d[0:3] = np.asarray(committed.p_ned, float) - np.asarray(tentative.p_ned, float)
+    d[3:6] = np.asarray(committed.v_ned, float) - np.asarray(tentative.v_ned, float)
+    P = 0.5 * (np.asarray(tentative.cov, float) + np.asarray(committed.cov, float)) + 0.25 * np.outer(d, d)
+    return 0.5 * (P + P.T)
+
+
 @dataclass(frozen=True)
 class EstimatorEvent:
     """Something the estimator did on its own: ``kind`` is ``"reset_to_fixes"``,
@@ -346,6 +357,8 @@ class Estimator(ABC):
         #: forms); nothing of it is committed: the first fix this estimator fuses (the consensus,
         #: a reset, a fix the gate passes) drops it.
         self._tentative: "Estimator | None" = None
+        #: The tentative estimate's gate rejected the newest held fix (see :meth:`estimate`).
+        self._tentative_disputed = False
         self._fix_fused_since_init = True
 
     # ------------------------------------------------------------------ shared bookkeeping
@@ -471,9 +484,20 @@ class Estimator(ABC):
 
     def estimate(self) -> NavEstimate:
         """The state at the latest IMU time, with its covariance (while fixes are held for a
-        consensus, the tentative estimate that fuses them one by one: :attr:`_tentative`)."""
+        consensus, the tentative estimate that fuses them one by one: :attr:`_tentative`).
+
+        While the newest held fix is one the tentative estimate's gate rejected, the tentative
+        estimate and the held fixes disagree: either may be the wrong one (a wrong match fused
+        first, measured on seed 4 of ``benchmarks/reacquisition.py``: the tentative estimate
+        375 m off at σ 70 m for 25 s), and the committed prediction is as plausible. The reported
+        covariance is then the moment-matched equal mixture of the two,
+        ``½(P_t + P_c) + ¼·d·dᵀ`` (``d``: their position and velocity difference), the state the
+        tentative one's."""
         if self._tentative is not None:
-            return replace(self._tentative.estimate(), reset_counter=self.reset_counter)
+            e = self._tentative.estimate()
+            if self._tentative_disputed:
+                e = replace(e, cov=disputed_covariance(e, self._committed_estimate()))
+            return replace(e, reset_counter=self.reset_counter)
         return self._committed_estimate()
 
     def estimate_at(self, t: float) -> NavEstimate:
@@ -501,6 +525,7 @@ class Estimator(ABC):
             tent._t_started = float(e.t)
             self._tentative = tent
             self._tentative_fused_t = []
+            self._tentative_disputed = False
         tent = self._tentative
         t_valid = float(fix.t)
         if fix.t < tent._t_started:
@@ -511,8 +536,10 @@ class Estimator(ABC):
             z = fix_position_ne(fix, self.origin) + shift
             fix = Fix.from_ned(self.origin, z[0], z[1], fix.cov_ne, t=tent._t_started, t_arrival=tent._t_started,
                                confidence=fix.confidence, provenance=fix.provenance, alt_m=fix.alt_m, alt_var_m2=fix.alt_var_m2)
-        if tent.feed_fix(fix).fused:
+        status = tent.feed_fix(fix)
+        if status.fused:
             self._tentative_fused_t.append(t_valid)
+        self._tentative_disputed = not status.fused and status.reason == "gate"
 
     def _tentative_agrees(self, reset) -> "Estimator | None":
         """The tentative estimate when it fused exactly the fixes of the consensus ``reset``

@@ -302,6 +302,13 @@ def test_first_fix_after_a_dropout_is_held_until_a_consensus_of_several():
     err_all = np.array([o[1] for o in out])
     assert np.all(err_all[(t_all > t_wrong + 0.5) & (t_all < t_wrong + 5.0)] > 100.0)
     assert "adopted" not in consensus[0].detail
+    # once the tentative estimate's gate rejects a held good fix (+5 s on), the two disagree: the
+    # reported covariance is the mixture of the tentative estimate and the prediction, whose σ
+    # covers the > 100 m error (before: a few metres, error/σ ≫ 3)
+    sig_all = np.array([o[2] for o in out])
+    disputed = (t_all > t_wrong + 5.5) & (t_all < consensus[0].t - 0.5)
+    assert disputed.sum() >= 8 and np.all(err_all[disputed] > 100.0)
+    assert np.all(err_all[disputed] < 3.0 * sig_all[disputed]), (err_all[disputed] / sig_all[disputed]).max()
     t = np.array([o[0] for o in out])
     err = np.array([o[1] for o in out])
     assert np.all(err[t >= consensus[0].t + 0.5] < 3.0 * math.sqrt(2.0) * 3.0), err[t >= consensus[0].t + 0.5].max()

@@ -123,6 +123,13 @@ def test_first_fix_after_a_gap_is_held_until_a_consensus(flight_120s, make_estim
     assert np.allclose(consensus[0].fix_times, [first.t + 5.0, first.t + 10.0, first.t + 15.0], atol=1e-6)
     e = est.estimate()
     assert np.hypot(*(e.p_ned[:2] - _truth_at(log, e.t)[:2])) < 5.0
+    # 1 s after the first good fix (held; the tentative estimate, which fused the wrong match, gates
+    # it out): the estimate is the tentative one, > 100 m off, and its σ covers that (the mixture
+    # with the prediction, as the ESKF; before: error/σ ≫ 3)
+    est1 = run(until_s=first.t + 6.0)
+    e1 = est1.estimate()
+    err1 = np.hypot(*(e1.p_ned[:2] - _truth_at(log, e1.t)[:2]))
+    assert err1 > 100.0 and err1 < 3.0 * np.sqrt(e1.cov[0, 0] + e1.cov[1, 1]), (err1, np.sqrt(e1.cov[0, 0] + e1.cov[1, 1]))
     est0 = run(until_s=first.t + 1.0, reset=ResetConfig(consensus_after_gap=False))
     assert next(s for s in est0.aid_log if s.source == "fix" and abs(s.t - first.t) < 1e-6).fused
     e0 = est0.estimate()
