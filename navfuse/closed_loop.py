@@ -763,7 +763,7 @@ def registration_map(world, area, tiles_dir: str | Path, margin_m: float = 100.0
 
 def build_cvgl_source(config: RunConfig, scenario, world):
     """The CVGL source of the study: its model, and its gallery and map caches (built over the route when not given)."""
-    from navfuse.fixsources.cvgl import CvglFixSource, CvglSourceConfig, load_model_spec
+    from navfuse.fixsources.cvgl import CvglFixSource, CvglSourceConfig, check_model_data_settings, load_model_spec
 
     c = config.fix_source.cvgl
     fields = _cvgl_fields(config, scenario)
@@ -772,6 +772,7 @@ def build_cvgl_source(config: RunConfig, scenario, world):
         from sim.world.gallery import GalleryConfig
 
         model, _, data = load_model_spec(c.model)
+        check_model_data_settings(data, c.model)  # before the gallery is built, not after
         tile_size_m = c.gallery_tile_size_m or float(getattr(data, "tile_size_m", None) or 200.0)
         t_first = min((a for a, _ in config.gnss_denied), default=0.0)
         pts = route_flown_ne(scenario, t_first, scenario.duration_s)

@@ -98,7 +98,7 @@ class CvglFixSource:
         shipped_calibration, data = None, None
         if model is None:
             model, shipped_calibration, data = load_model_spec(config.model)
-            _check_data_settings(data, config)
+            check_model_data_settings(data, config.model)
         if config.gallery is None or config.map is None:
             raise ValueError("CvglSourceConfig.gallery and .map must name the gallery and map caches "
                              "(build them with mgs2net.localize.build_area_gallery)")
@@ -294,12 +294,13 @@ def load_model_spec(spec: str):
     return load_model(Path(spec)), None, None
 
 
-def _check_data_settings(data, config: CvglSourceConfig) -> None:
-    """A model trained on raw oblique frames cannot read rectified views (and back)."""
+def check_model_data_settings(data, model_spec: str) -> None:
+    """A model trained on raw oblique frames cannot read rectified views (and back):
+    ``data`` is the checkpoint's recorded :class:`~mgs2net.shipped.DataSettings` (None: not recorded)."""
     if data is None:
         return
     if getattr(data, "query", "rectified") != "rectified":
-        raise ValueError(f"model {config.model!r} was trained on {data.query!r} queries; the CVGL source feeds rectified views")
+        raise ValueError(f"model {model_spec!r} was trained on {data.query!r} queries; the CVGL source feeds rectified views")
 
 
 def cvgl_source_from_scenario(scenario, source, config: CvglSourceConfig | None = None, model=None) -> CvglFixSource:
