@@ -10,7 +10,8 @@ The runs go through :mod:`navfuse.campaign` (a LocalCluster of ``--workers`` sin
 workers), so finished runs in ``--work`` are reused.
 
 Memory: ``peak_rss_mb`` of one closed-loop flight of ``--rss-long-s`` (default 1 h) against one
-of ``--rss-short-s`` (10 min), each in its own process (``navfuse run``), and their ratio.
+of ``--rss-short-s`` (10 min), each in its own process (``navfuse run``), and their ratio; the fix source
+is ``--rss-source`` (parametric by default; ``cvgl``: the shipped model and its gallery in the same process).
 Speed baseline measured in the same run: the flight alone (``sim.flight.simulator.simulate``,
 JSBSim + guidance + sensors, no estimator) over the same duration.
 
@@ -98,11 +99,13 @@ def _aggregate(rows: list[dict], sources) -> dict:
     return out
 
 
-def _rss_run(duration_s: float, seed: int) -> dict:
-    """One closed-loop flight in a fresh process; its metrics' timing block."""
+def _rss_run(duration_s: float, seed: int, source: str = "parametric") -> dict:
+    """One closed-loop flight in a fresh process (``source``: its fix source, the shipped model for
+    ``cvgl``, the fix computed in the loop's process); its metrics' timing block."""
     with tempfile.TemporaryDirectory() as tmp:
         study = Path(tmp) / "study.yaml"
-        study.write_text(json.dumps({"duration_s": duration_s, "seed": seed, "report": {"plots": False, "html": False}}))
+        study.write_text(json.dumps({"duration_s": duration_s, "seed": seed, "fix_source": {"kind": source},
+                                     "report": {"plots": False, "html": False}}))
         subprocess.run([sys.executable, "-m", "navfuse.cli", "run", str(study), "--out", str(Path(tmp) / "run"),
                         "--no-progress", "--cores", "1"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
         return json.loads((Path(tmp) / "run" / "metrics.json").read_text())["timing"]
@@ -214,6 +217,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rss-long-s", type=float, default=3600.0)
     ap.add_argument("--no-rss", action="store_true", help="skip the two memory flights")
     ap.add_argument("--rss-only", action="store_true", help="only the two memory flights")
+    ap.add_argument("--rss-source", default="parametric", choices=["parametric", "cvgl"],
+                    help="fix source of the two memory flights (cvgl: the shipped model in the same process)")
     ap.add_argument("--workers", type=int, default=len(os.sched_getaffinity(0)))
     ap.add_argument("--work", type=Path, default=Path("out/bench_closed_loop"), help="campaign folders (runs reused)")
     ap.add_argument("--out", type=Path, default=None)
@@ -250,8 +255,9 @@ def main(argv=None) -> int:
     if not args.rss_only:
         result["flight_only_realtime_factor"] = _flight_only_rtf(dur, args.seeds[0])
     if not args.no_rss:
-        short, long_ = _rss_run(args.rss_short_s, args.seeds[0]), _rss_run(args.rss_long_s, args.seeds[0])
-        result["memory"] = {"short_s": args.rss_short_s, "long_s": args.rss_long_s,
+        short = _rss_run(args.rss_short_s, args.seeds[0], args.rss_source)
+        long_ = _rss_run(args.rss_long_s, args.seeds[0], args.rss_source)
+        result["memory"] = {"source": args.rss_source, "short_s": args.rss_short_s, "long_s": args.rss_long_s,
                             "peak_rss_mb_short": short["peak_rss_mb"], "peak_rss_mb_long": long_["peak_rss_mb"],
                             "ratio": long_["peak_rss_mb"] / short["peak_rss_mb"],
                             "realtime_factor_short": short["realtime_factor"], "realtime_factor_long": long_["realtime_factor"]}
