@@ -18,37 +18,11 @@ import pytest
 from sim.world import example_map as em
 
 
-def _study(root, duration_s: float = 8.0):
-    # the F450 at 100 m over the map's covered part (see test_own_map_run), GNSS lost at 3 s
-    return {
-        "scenario": {"duration_s": duration_s, "seed": 3, "origin": {"lat_deg": 60.17, "lon_deg": 24.94}, "airframe": "F450",
-                     "route": {"start_ne_m": [150.0, -100.0], "waypoints_ne_m": [[150.0, 60.0]], "altitude_agl_m": 100.0,
-                               "speed_mps": 12.0, "loop": False}},
-        "world": {"source": "geotiff", "path": str(root / "ortho.tif"), "dsm": str(root / "dsm.tif")},
-        "camera": {"rate_hz": 1.0, "width": 128, "height": 128, "hfov_deg": 60.0},
-        "gnss_denied": [[3.0, None]],
-        "fix_source": {"kind": "cvgl", "cvgl": {"model": str(root / "tiny.pt"), "cache_dir": str(root / "cache"),
-                                                "gallery_margin_m": 120.0}},
-        "report": {"plots": False, "html": False},
-    }
-
-
 @pytest.fixture(scope="module")
-def own_map(tmp_path_factory):
-    import torch
-
-    from mgs2net.model.net import MGS2Net, save_checkpoint
-    from mgs2net.model.presets import get_preset
-    from mgs2net.shipped import DataSettings
-
+def own_map(tmp_path_factory, save_tiny_cvgl_model):
     root = tmp_path_factory.mktemp("fix_worker")
     em.write_geotiffs(root, gsd_m=1.0)
-    torch.set_num_threads(1)
-    with torch.random.fork_rng():
-        torch.manual_seed(0)
-        model = MGS2Net(get_preset("tiny")[0]).eval()
-    data = DataSettings(image_size=model.config.img_size_test, query="rectified", tile_size_m=100.0)
-    save_checkpoint(root / "tiny.pt", model, {"data_settings": data.to_dict()})
+    save_tiny_cvgl_model(root / "tiny.pt")
     return root
 
 
@@ -64,10 +38,10 @@ def _fix_log(path):
     return lines
 
 
-def test_worker_process_gives_the_inline_run(own_map, tmp_path):
+def test_worker_process_gives_the_inline_run(own_map, f450_map_study, tmp_path):
     from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
 
-    cfg = run_config_from_dict(_study(own_map))
+    cfg = run_config_from_dict(f450_map_study(own_map, "tiny.pt"))
     inline = ClosedLoopRun(cfg, tmp_path / "inline", cores=1, fix_worker="inline").run()
     worker = ClosedLoopRun(cfg, tmp_path / "process", cores=1, fix_worker="process").run()
     assert inline.metrics["timing"]["fix_worker"] == "inline" and worker.metrics["timing"]["fix_worker"] == "process"
@@ -85,7 +59,7 @@ def test_worker_process_gives_the_inline_run(own_map, tmp_path):
     assert named and all((worker.out_dir / n).is_file() for n in named)
 
 
-def test_ctrl_c_while_waiting_for_the_worker_leaves_a_readable_folder(own_map, tmp_path, monkeypatch):
+def test_ctrl_c_while_waiting_for_the_worker_leaves_a_readable_folder(own_map, f450_map_study, tmp_path, monkeypatch):
     from navfuse import fixworker
     from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
 
@@ -95,7 +69,7 @@ def test_ctrl_c_while_waiting_for_the_worker_leaves_a_readable_folder(own_map, t
 
     pids: list[int] = []
     monkeypatch.setattr(fixworker.FixProcess, "result", interrupted)
-    r = ClosedLoopRun(run_config_from_dict(_study(own_map)), tmp_path, cores=1, fix_worker="process").run()
+    r = ClosedLoopRun(run_config_from_dict(f450_map_study(own_map, "tiny.pt")), tmp_path, cores=1, fix_worker="process").run()
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["status"] == "interrupted" and r.status == "interrupted"
     # the exposure at 3 s is due at 3.25 s (its latency): the loop stopped before feeding the step to 3.25 s

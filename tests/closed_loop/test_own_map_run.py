@@ -83,22 +83,11 @@ def _study(root, **world):
 
 
 @pytest.fixture(scope="module")
-def own_map(tmp_path_factory):
-    import torch
-
-    from mgs2net.model.net import MGS2Net, save_checkpoint
-    from mgs2net.model.presets import get_preset
-    from mgs2net.shipped import DataSettings
-
+def own_map(tmp_path_factory, save_tiny_cvgl_model):
     root = tmp_path_factory.mktemp("own_map_run")
     em.write_geotiffs(root, gsd_m=GSD)
-    torch.set_num_threads(1)
-    with torch.random.fork_rng():
-        torch.manual_seed(0)
-        model = MGS2Net(get_preset("tiny")[0]).eval()
     # 100 m tiles (the gallery takes the model's): smaller than the localizer's 128 m registered square
-    data = DataSettings(image_size=model.config.img_size_test, query="rectified", tile_size_m=100.0)
-    save_checkpoint(root / "tiny.pt", model, {"data_settings": data.to_dict()})
+    save_tiny_cvgl_model(root / "tiny.pt")
     return root
 
 
