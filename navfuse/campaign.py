@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import logging
 import math
 import shutil
 import time
@@ -35,6 +36,8 @@ from typing import Any, Callable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+log = logging.getLogger(__name__)
 
 
 class RandomParameter(BaseModel):
@@ -318,7 +321,18 @@ def on_cluster(fn: Callable, tasks: list[tuple], *, scheduler: str | None = None
             client.cancel(pending)
         client.close()
         if cluster is not None:
-            cluster.close()
+            _close_local_cluster(cluster)
+
+
+def _close_local_cluster(cluster) -> None:
+    """Close a LocalCluster whose results are all in. Its nannies give each worker process a few
+    seconds to exit; on a loaded machine (a niced campaign beside other jobs) one can take longer,
+    and the close raises ``TimeoutError`` — after every run finished into its folder. That must not
+    lose the campaign's table: warn instead (the nanny still ends its worker process)."""
+    try:
+        cluster.close()
+    except TimeoutError as err:
+        log.warning("the local Dask cluster did not close in time (%s); every run had finished", err or "TimeoutError")
 
 
 def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, base: Path | None = None, scheduler: str | None = None,

@@ -52,3 +52,26 @@ def test_changed_study_is_flown_again_not_reused(tmp_path):
 
     (run_dir,) = (tmp_path / "runs").iterdir()
     assert json.loads((run_dir / "metrics.json").read_text())["duration_s"] == 10.0
+
+
+def test_a_local_cluster_that_closes_late_keeps_every_result(monkeypatch, caplog):
+    """On a loaded machine a nanny can take longer than its timeout to end its worker process, and
+    LocalCluster.close raises TimeoutError after every task finished: the results must still come."""
+    import logging
+    import operator
+
+    from distributed import LocalCluster
+
+    from navfuse.campaign import on_cluster
+
+    real_close = LocalCluster.close
+
+    def late_close(self, *args, **kwargs):
+        real_close(self, *args, **kwargs)
+        raise TimeoutError("nanny: worker process did not exit in time")
+
+    monkeypatch.setattr(LocalCluster, "close", late_close)
+    with caplog.at_level(logging.WARNING, logger="navfuse.campaign"):
+        got = sorted(value for _, value, err in on_cluster(operator.mul, [(1, 1), (2, 2), (3, 3)], workers=1))
+    assert got == [1, 4, 9]
+    assert "did not close in time" in caplog.text
