@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cvgl_accuracy import evaluate_dataset  # noqa: E402
+from cvgl_accuracy import depth_source, emit, evaluate_dataset  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -100,15 +100,10 @@ def steps_per_s(run: Path) -> float | None:
 
 
 def evaluate(run: Path, test_data: Path, args) -> dict:
-    from mgs2net.data.depth_sources import RelativeDepth, StoredDepth
     from mgs2net.shipped import load_checkpoint_bundle
 
     bundle = load_checkpoint_bundle(run / "last.pt")
-    rel = bundle.data.relative_depth or {}
-    depth = (RelativeDepth(seed=args.seed, scale_range=tuple(rel.get("scale_range", (0.2, 5.0))),
-                           shift_range=tuple(rel.get("shift_range", (0.0, 0.5))), noise_std=rel.get("noise_std", 0.03))
-             if bundle.data.depth == "relative" else StoredDepth())
-    r = evaluate_dataset(bundle, test_data, "test", depth, args.prior_sigma, args.seed)
+    r = evaluate_dataset(bundle, test_data, "test", depth_source(bundle, args.seed), args.prior_sigma, args.seed)
     r.pop("_margins"), r.pop("_strict1")
     return r
 
@@ -190,15 +185,7 @@ def main(argv=None) -> int:
         **meta, "variants": variants, "timing": timing,
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "torch": torch.__version__},
     }
-    text = json.dumps(payload, indent=1)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(markdown(payload))
-    return 0
+    return emit(payload, args.out, args.markdown, markdown)
 
 
 if __name__ == "__main__":

@@ -227,6 +227,30 @@ def markdown(payload: dict) -> str:
     return "\n".join(out)
 
 
+def depth_source(bundle, seed: int):
+    """The depth a checkpoint was trained on: its recorded relative-depth degradation (seeded), or the stored depth."""
+    from mgs2net.data.depth_sources import RelativeDepth, StoredDepth
+
+    rel = bundle.data.relative_depth or {}
+    if bundle.data.depth != "relative":
+        return StoredDepth()
+    return RelativeDepth(seed=seed, scale_range=tuple(rel.get("scale_range", (0.2, 5.0))),
+                         shift_range=tuple(rel.get("shift_range", (0.0, 0.5))), noise_std=rel.get("noise_std", 0.03))
+
+
+def emit(payload: dict, out: Path | None, md_path: Path | None, to_markdown) -> int:
+    """Print the JSON; write it to ``out`` and ``to_markdown(payload)`` to ``md_path`` when given."""
+    text = json.dumps(payload, indent=1)
+    print(text)
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+    if md_path:
+        md_path.parent.mkdir(parents=True, exist_ok=True)
+        md_path.write_text(to_markdown(payload))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", type=Path, default=None, help="default: the shipped model")
@@ -240,15 +264,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    from mgs2net.data.depth_sources import RelativeDepth, StoredDepth
     from mgs2net.shipped import SHIPPED_CHECKPOINT, load_checkpoint_bundle
 
     ckpt = args.checkpoint or SHIPPED_CHECKPOINT
     bundle = load_checkpoint_bundle(ckpt)
-    rel = bundle.data.relative_depth or {}
-    depth = (RelativeDepth(seed=args.seed, scale_range=tuple(rel.get("scale_range", (0.2, 5.0))),
-                           shift_range=tuple(rel.get("shift_range", (0.0, 0.5))), noise_std=rel.get("noise_std", 0.03))
-             if bundle.data.depth == "relative" else StoredDepth())
+    depth = depth_source(bundle, args.seed)
     # baseline for the speed ratio: the model's batch-1 forward on random input, same run
     size = bundle.model.config.img_size_test
     x, dd = torch.randn(1, 3, size, size), torch.rand(1, 1, size, size) + 1
@@ -297,15 +317,7 @@ def main(argv=None) -> int:
         "results": results,
         "machine": {"platform": platform.platform(), "torch": torch.__version__, "threads": args.threads},
     }
-    text = json.dumps(payload, indent=1)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(markdown(payload))
-    return 0
+    return emit(payload, args.out, args.markdown, markdown)
 
 
 if __name__ == "__main__":
