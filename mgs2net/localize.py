@@ -238,6 +238,9 @@ class LocalizerConfig(BaseModel):
     min_sharpness: float = Field(0.03, description="sweep peak − second peak below → registration_failed (ambiguous)")
     prior_gate_chi2: float = Field(13.8, gt=0.0, description="2-dof Mahalanobis² of the ground point against the prior (99.9 %)")
     heading_sigma_deg: float = Field(0.4, gt=0.0)
+    sweep_sigma_k: float | None = Field(
+        3.0, gt=0.0, description="the registration's rotation sweep covers ± (k·σ + one coarse step), σ the estimate's attitude "
+                                 "σ (largest axis), at most the registration's sweep_deg; None: always ± sweep_deg")
     map_sigma_m: float = Field(0.0, ge=0.0, description="1σ georeference error of the map, added to the ground point")
     margin_ref: float = Field(0.1, gt=0.0, description="raw (uncalibrated) confidence scale of the margin")
     confidence_margin: Literal["top2", "non_neighbour"] = Field(
@@ -491,6 +494,14 @@ class FrameLocalizer:
         t3, cpu3 = time.perf_counter(), time.process_time()
         sweeps, sweep_regs = [], {}
         rc = self.registration
+        P_att = None if attitude_cov_ned is None else np.asarray(attitude_cov_ned, float)
+        if c.sweep_sigma_k is not None and P_att is not None and P_att.shape == (3, 3) and np.all(np.isfinite(P_att)):
+            # prior-constrained rotation: the view is rotated by the estimate's yaw error, which its covariance bounds
+            sigma_deg = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(0.5 * (P_att + P_att.T)).max(), 0.0))))
+            sweep = c.sweep_sigma_k * sigma_deg + rc.coarse_step_deg
+            if sweep < rc.sweep_deg:
+                rc = rc.model_copy(update={"sweep_deg": sweep})
+        details["sweep_deg"] = rc.sweep_deg
         try:
             qfeat = QueryFeatures(q_grey, q_valid, rc)
         except RegistrationError as err:

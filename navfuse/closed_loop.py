@@ -931,6 +931,7 @@ class FixJobs:
         self.cpu_s = 0.0  # worker CPU of the whole job (render, localisation, sample frame)
         self.frame_cpu_s = 0.0  # of which the report's sample frames
         self.warm_cpu_s = 0.0  # the worker process's reads of predicted terrain while idle
+        self.worker_busy_wall_s = 0.0  # the worker process's wall time on jobs (receipt to answer)
         self.worker_peak_rss_mb = 0.0  # the worker process's peak resident memory (the model, gallery, map, tiles)
         self.wait_s = 0.0  # wall time the loop waited for a job
         self.setup_wait_s = 0.0  # of which for the worker process to build its source (set-up, not loop)
@@ -1029,6 +1030,7 @@ class FixJobs:
             self.cpu_s = c.render + c.localize + c.report_frames
             self.warm_cpu_s = c.warm
             self.worker_peak_rss_mb = c.peak_rss_mb
+            self.worker_busy_wall_s = c.busy_wall
         return out
 
     def close(self, interrupted: bool = False) -> None:
@@ -1334,7 +1336,8 @@ class ClosedLoopRun:
                 "loop_cpu_per_sim_s": loop_cpu / t_sim if t_sim > 0 else float("nan"),
                 "cpu_s": parts, "cpu_per_sim_s": per_s, "renders": jobs.render.calls if jobs.render is not None else 0,
                 "fix_thread": jobs.threaded, "fix_worker": jobs.mode, "fix_wait_s": jobs.wait_s,
-                "fix_warm_cpu_s": jobs.warm_cpu_s, "fix_worker_peak_rss_mb": jobs.worker_peak_rss_mb, "load_avg": list(os.getloadavg())}
+                "fix_warm_cpu_s": jobs.warm_cpu_s, "fix_worker_peak_rss_mb": jobs.worker_peak_rss_mb,
+                "fix_worker_busy_wall_s": jobs.worker_busy_wall_s, "load_avg": list(os.getloadavg())}
 
     def _sample_frame(self, source, t: float, truth_row, outcome, render: "_TimedRender | None" = None) -> None:
         frame = render.last if render is not None else None

@@ -56,6 +56,8 @@ class WorkerCpu:
     localize: float = 0.0
     report_frames: float = 0.0
     warm: float = 0.0
+    #: wall seconds from receiving a job to sending its outcome (beside the thread CPU above)
+    busy_wall: float = 0.0
     renders: int = 0
     peak_rss_mb: float = 0.0
 
@@ -215,6 +217,7 @@ def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None
             else:
                 conn.send(("warmed", 0.0))
             continue
+        w0 = time.perf_counter()
         _, t_exposure, truth_row, estimate, sample = msg
         cpu = WorkerCpu()
         c0 = time.thread_time()
@@ -230,6 +233,7 @@ def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None
         cpu.localize = (c1 - c0) - r_cpu.cpu_s
         cpu.report_frames = c2 - c1
         cpu.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        cpu.busy_wall = time.perf_counter() - w0
         conn.send(("outcome", outcome, cpu))
 
 
@@ -339,7 +343,7 @@ class FixProcess:
     def result(self):
         """The outcome of the oldest exposure not yet returned."""
         _, outcome, cpu = self._recv()
-        for name in ("render", "localize", "report_frames"):
+        for name in ("render", "localize", "report_frames", "busy_wall"):
             setattr(self.cpu, name, getattr(self.cpu, name) + getattr(cpu, name))
         self.cpu.renders += cpu.renders
         self.cpu.peak_rss_mb = max(self.cpu.peak_rss_mb, cpu.peak_rss_mb)

@@ -22,7 +22,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.stats import chi2
 
 if TYPE_CHECKING:
     from navfuse.runner import StudyResult, Trajectory
@@ -55,6 +54,8 @@ def distance_flown(p_true: np.ndarray) -> float:
 def nees_band(dof: int = NEES_DOF, probability: float = NEES_BAND_PROBABILITY) -> tuple[float, float]:
     """Two-sided χ² band of one NEES sample: ``(χ²_dof((1−p)/2), χ²_dof((1+p)/2))``."""
     a = (1.0 - probability) / 2.0
+    from scipy.stats import chi2  # imported here: scipy.stats costs ≈ 0.8 s at start-up
+
     return float(chi2.ppf(a, dof)), float(chi2.ppf(1.0 - a, dof))
 
 

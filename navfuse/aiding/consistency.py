@@ -23,7 +23,6 @@ from collections import deque
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
 
 
 class NisMonitor:
@@ -65,4 +64,6 @@ class NisMonitor:
 @lru_cache(maxsize=64)
 def _chi2_median(dof: int) -> float:
     """χ²_dof median (cached: scipy's costs ≈ 0.1 ms, asked once per fix)."""
+    from scipy.stats import chi2  # imported here: scipy.stats costs ≈ 0.8 s at start-up
+
     return float(chi2.median(dof))

@@ -43,7 +43,6 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
 from navfuse.estimators.base import ResetConfig
 from navfuse.records import AidStatus
@@ -283,6 +282,8 @@ class FixResetRule:
                 if order <= 1:
                     line_resid = resid
                 dof = 2 * (len(items) - order - 1)
+                from scipy.stats import chi2
+
                 if x2 > chi2.ppf(rule.consistency_probability, dof):
                     continue
                 if order == 2 and float(np.hypot(*(2.0 * coef[2]))) > rule.max_drift_accel_mps2:

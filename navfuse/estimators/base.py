@@ -33,7 +33,6 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.stats import chi2
 
 from navfuse.aiding.altitude import LocalVertical
 from navfuse.aiding.consistency import NisMonitor
@@ -263,6 +262,8 @@ class EstimatorConfig(BaseModel):
 def chi2_threshold(dof: int, probability: float) -> float:
     """χ²_dof quantile at ``probability``: the gate on the normalised innovation squared (cached:
     scipy's ``ppf`` costs ≈ 0.1 ms, and every fix asks it again)."""
+    from scipy.stats import chi2  # imported here: scipy.stats costs ≈ 0.8 s at start-up
+
     return float(chi2.ppf(probability, dof))
 
 

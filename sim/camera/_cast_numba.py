@@ -459,3 +459,10 @@ def any_channel_kernel(rgb):
                     out[r, c] = True
                     break
     return out
+
+
+#: The two parallel kernels compiled without ``parallel``: the same loops on the calling thread.
+#: With one numba thread the parallel launch hands the loop to the work queue's thread and
+#: waits for it; in a fix worker process that hand-off cost ≈ 10 ms of wall time per frame.
+cast_kernel_serial = njit(cache=True, fastmath=FASTMATH, error_model="numpy")(cast_kernel.py_func)
+shade_kernel_serial = njit(cache=True, fastmath=FASTMATH, error_model="numpy")(shade_kernel.py_func)

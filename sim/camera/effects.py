@@ -13,6 +13,8 @@ All random draws come from the ``numpy.random.Generator`` passed in.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -62,11 +64,20 @@ def motion_blur(image: np.ndarray, blur_px: np.ndarray) -> np.ndarray:
 
 def vignette(image: np.ndarray, intrinsics: CameraIntrinsics, strength: float) -> np.ndarray:
     """Multiply by ``1 − strength·(1 − cos⁴θ)``, θ the angle from the optical axis."""
-    v, u = np.mgrid[0 : image.shape[0], 0 : image.shape[1]].astype(np.float32)
-    tan2 = ((u - intrinsics.cx) / intrinsics.fx) ** 2 + ((v - intrinsics.cy) / intrinsics.fy) ** 2
+    gain = _vignette_gain(image.shape[0], image.shape[1], float(intrinsics.fx), float(intrinsics.fy),
+                          float(intrinsics.cx), float(intrinsics.cy), float(strength))
+    return np.clip(image.astype(np.float32) * gain[..., None], 0, 255).astype(np.uint8)
+
+
+@lru_cache(maxsize=8)
+def _vignette_gain(h: int, w: int, fx: float, fy: float, cx: float, cy: float, strength: float) -> np.ndarray:
+    """The gain map of :func:`vignette` (the same for every frame of a camera: computed once)."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    tan2 = ((u - cx) / fx) ** 2 + ((v - cy) / fy) ** 2
     cos4 = 1.0 / (1.0 + tan2) ** 2
     gain = 1.0 - strength * (1.0 - cos4)
-    return np.clip(image.astype(np.float32) * gain[..., None], 0, 255).astype(np.uint8)
+    gain.flags.writeable = False
+    return gain
 
 
 def add_noise(image: np.ndarray, rng: np.random.Generator, read_noise_dn: float, shot_noise_gain: float) -> np.ndarray:

@@ -292,14 +292,16 @@ def _camera_rays(width: int, height: int, fx: float, fy: float, cx: float, cy: f
 
 
 def _shade_numba(terrain: Terrain, c, rays, t_hit, facade, k, sky_rgb) -> RenderResult:
-    from sim.camera._cast_numba import shade_kernel
+    from numba import get_num_threads
+
+    from sim.camera._cast_numba import shade_kernel, shade_kernel_serial
 
     n = rays.shape[0]
     out_rgb = np.empty((n, 3), np.float32)
     out_normal = np.empty((n, 3), np.float32)
     t_np = np.asarray(t_hit, dtype=np.float64)
     facade = np.asarray(facade)
-    shade_kernel(
+    (shade_kernel if get_num_threads() > 1 else shade_kernel_serial)(
         c, rays, t_np, facade, terrain.dsm_np,
         terrain.rgb_u8, terrain.facade_u8, terrain.has_facade_np, terrain.normal_np, terrain.gsd, terrain.north_max,
         terrain.east_min, terrain.sun_ned.numpy().astype(np.float64), np.asarray(sky_rgb, np.float64), FLOOR_HEIGHT_M,
@@ -354,13 +356,13 @@ def cast_numba(terrain: Terrain, c, rays, bisection_steps: int = 7, facade_toler
 def _cast_numba_np(terrain: Terrain, c: np.ndarray, rays: np.ndarray, bisection_steps: int, facade_tolerance_m: float):
     from numba import get_num_threads
 
-    from sim.camera._cast_numba import cast_kernel
+    from sim.camera._cast_numba import cast_kernel, cast_kernel_serial
 
     n = rays.shape[0]
     t_hit = np.empty(n, np.float64)
     t_above = np.empty(n, np.float64)
     facade = np.empty(n, np.bool_)
-    cast_kernel(
+    (cast_kernel if get_num_threads() > 1 else cast_kernel_serial)(
         c, np.ascontiguousarray(rays, dtype=np.float64), terrain.dsm_np, terrain.gsd, terrain.north_max,
         terrain.east_min, terrain.clearance_np, terrain.level_tops_np, terrain.coarse_factor, terrain.h_max,
         terrain.h_min, float(facade_tolerance_m), int(bisection_steps), t_hit, t_above, facade, get_num_threads(),

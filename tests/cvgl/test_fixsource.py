@@ -170,3 +170,35 @@ def test_saved_fix_calibration_is_loaded_by_the_config_and_sets_the_confidence(a
     FixCalibration(margin_only, with_reg, "with_registration", "top2", "0123456789abcdef").save(tmp_path / "other.json")
     with pytest.raises(ValueError, match="refit"):
         CvglFixSource.from_config(config.model_copy(update={"calibration": str(tmp_path / "other.json")}), city, model=tiny_model)
+
+
+def _cov_with_yaw_sigma(sigma_deg: float, sigma_p: float = 15.0) -> np.ndarray:
+    return np.diag([sigma_p**2, sigma_p**2, 4.0] + [0.25] * 3 + [np.radians(0.1) ** 2] * 2 + [np.radians(sigma_deg) ** 2] + [1e-4] * 6)
+
+
+@pytest.mark.parametrize("yaw_sigma_deg, yaw_error_deg", [(0.2, 0.4), (1.0, 2.5)])
+def test_rotation_sweep_follows_the_estimates_yaw_sigma_and_still_finds_the_yaw(source, city, yaw_sigma_deg, yaw_error_deg):
+    n, e = AREA_CENTRE_NE
+    truth = _truth(n + 20.0, e - 30.0, 180.0)
+    est = _estimate(truth, city.origin, dyaw=np.radians(yaw_error_deg), cov=_cov_with_yaw_sigma(yaw_sigma_deg))
+    out = source.observe(5.0, truth, est, city.origin)
+    # ± (3σ + one 1.5° coarse step) of the largest attitude σ, by hand: 2.1° and 4.5°, below the 6° cap
+    assert out.details["sweep_deg"] == pytest.approx(3.0 * yaw_sigma_deg + 1.5)
+    assert out.reason == "", out.details
+    assert abs(np.degrees(out.fix.yaw_rad - YAW)) < 0.6 * yaw_error_deg
+    assert out.details["truth_ground_error_m"] < 3.0
+
+
+def test_rotation_sweep_is_capped_and_can_be_switched_off(source, city):
+    n, e = AREA_CENTRE_NE
+    truth = _truth(n + 20.0, e - 30.0, 180.0)
+    wide = source.observe(5.0, truth, _estimate(truth, city.origin, cov=_cov_with_yaw_sigma(5.0)), city.origin)
+    assert wide.details["sweep_deg"] == pytest.approx(6.0)  # the registration's own ± sweep_deg
+    loc = source.localizer
+    old = loc.config
+    loc.config = old.model_copy(update={"sweep_sigma_k": None})
+    try:
+        fixed = source.observe(5.0, truth, _estimate(truth, city.origin, cov=_cov_with_yaw_sigma(0.2)), city.origin)
+    finally:
+        loc.config = old
+    assert fixed.details["sweep_deg"] == pytest.approx(6.0)
