@@ -85,3 +85,19 @@ def test_point_info_reports_height_and_material(origin, city):
     info = city.point_info(float(north), float(east))
     assert info["height_m"] == pytest.approx(float(layers.height_m.max()))
     assert info["material"] in ("ROOF_FLAT", "ROOF_PITCHED")
+
+
+def test_the_tile_cache_is_bounded_and_changes_neither_tiles_nor_fingerprint(origin):
+    small = ProceduralCity(origin, ProceduralCityConfig(seed=3, cache_tiles=2))
+    big = ProceduralCity(origin, ProceduralCityConfig(seed=3))
+    assert small.fingerprint() == big.fingerprint()  # gallery and map caches keyed on it stay valid
+    assert small.fingerprint() != ProceduralCity(origin, ProceduralCityConfig(seed=4, cache_tiles=2)).fingerprint()
+    # a window over 3 × 2 tiles of 256 m, read twice: the second read regenerates what was evicted
+    win = GroundWindow(origin, 256.0, -384.0, 2.0, 384, 256)
+    first = small.read(win, "drone")
+    assert len(small._tiles) <= 2 and len(small._colours) <= 2
+    again = small.read(win, "drone")
+    ref = big.read(win, "drone")
+    np.testing.assert_array_equal(first.rgb, ref.rgb)
+    np.testing.assert_array_equal(again.rgb, ref.rgb)
+    np.testing.assert_array_equal(again.dsm_m, ref.dsm_m)
