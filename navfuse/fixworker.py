@@ -141,6 +141,10 @@ def terrain_main(conn, config, folder: str, plan: list[tuple[float, int, int]], 
                     return
                 t_now = float(msg[1])
         except (EOFError, OSError):
+            # the loop went away without stopping us (killed): nobody else will remove the tiles
+            import shutil
+
+            shutil.rmtree(folder, ignore_errors=True)
             return
         _, ti, tj = plan[i]
         i += 1

@@ -102,3 +102,31 @@ def test_terrain_plan_lists_the_tiles_near_the_route_at_the_time_it_reaches_them
     assert first[(1, -1)] == pytest.approx(4 * 50.0 / 11) and first[(1, 0)] == pytest.approx(4 * 50.0 / 11)
     assert first[(2, -1)] == pytest.approx(10 * 50.0 / 11)
     assert [t for t, _, _ in plan] == sorted(t for t, _, _ in plan)
+
+
+def test_terrain_worker_removes_its_tiles_when_the_loop_is_killed(tmp_path):
+    """A loop killed with SIGKILL never calls ``close``: the kernel closes its end of the socket,
+    and the terrain worker, seeing it closed, removes the tile folder itself."""
+    import time
+
+    from navfuse.closed_loop import run_config_from_dict
+    from navfuse.fixworker import _spawn
+
+    folder = tmp_path / "navfuse-terrain-x"
+    folder.mkdir()
+    (folder / "0_0_drone.npz").write_bytes(b"tile")
+    plan = [(1.0e6, 0, 0)]  # far ahead of the loop's time: the worker only listens
+    proc, conn = _spawn("terrain", (run_config_from_dict({"duration_s": 120.0}), str(folder), plan, "drone"),
+                        {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"})
+    try:
+        conn.close()  # what the kernel does for a killed loop
+        proc.wait(timeout=60)
+        for _ in range(50):
+            if not folder.exists():
+                break
+            time.sleep(0.1)
+        assert not folder.exists()
+        assert proc.returncode == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
