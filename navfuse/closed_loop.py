@@ -1145,6 +1145,8 @@ class ClosedLoopRun:
             streamer.encoder.prepare(self.origin.lat_deg, self.origin.lon_deg)
 
         jobs = FixJobs(source, self.origin, self, self.fix_worker, cfg, self.threads.get("fix_worker", 1))
+        import scipy.stats  # noqa: F401  (the estimators' gates import it at their first fix: here, in set-up, not in the loop)
+
         first = sim.run_until(0.0)  # the initial state row
         t0_row = first.truth[0]
         P0 = initial_covariance(InitSigma(), est_cfg.imu)
