@@ -54,12 +54,9 @@ class ProceduralCityConfig(BaseModel):
     river_width_m: float = Field(45.0, ge=0.0)
     tile_size_m: float = Field(256.0, gt=8.0)
     native_gsd_m: float = Field(0.5, gt=0.0)
-    #: generated tiles kept in memory (geometry and each capture's colours counted separately, ≈ 3.6
-    #: and 2.9 MB a tile): a drone view from 300 m touches ~9 tiles, neighbouring places share most of
-    #: them, and a tile left behind is generated again (or read from :attr:`ProceduralCity.tile_store`)
-    #: when the route comes back. 96 bound a flight's tile memory at ≈ 0.6 GB, reached within its first
-    #: ~100 tiles: a 10-minute flight already holds what a 1-hour one does.
-    cache_tiles: int = Field(96, ge=1)
+    #: generated tiles kept in memory (geometry and each capture's colours counted separately); a
+    #: drone view from 300 m touches ~9 tiles, neighbouring places share most of them
+    cache_tiles: int = Field(256, ge=1)
     shadow_margin_m: float = Field(48.0, ge=0.0)
 
 
