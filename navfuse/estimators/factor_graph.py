@@ -192,6 +192,11 @@ SENSOR_BIAS_SYMBOL = {
     "baro": lambda segment: (ord("z") << 56) | segment,  # gtsam.Symbol("z", segment)
     "heading": lambda segment: (ord("h") << 56) | segment,
 }
+#: Re-anchor the smoother (:meth:`FactorGraphEstimator._reanchor`) when a key held at its
+#: linearisation point by the fixed lag's marginal has moved beyond this from it: twice the
+#: relinearisation thresholds of :data:`ISAM2_RELINEARIZE_THRESHOLDS` (attitude rad, position m,
+#: velocity m/s).
+REANCHOR_DELTA = {"theta_rad": 0.02, "p_m": 10.0, "v_mps": 10.0}
 #: Floors of the "wide prior" used when restarting after a divergence (1σ).
 WIDE_PRIOR_SIGMA = {"p_h": 100.0, "p_d": 20.0, "v": 5.0, "theta": 0.05, "b_a": 0.1, "b_g": 0.01}
 
@@ -229,13 +234,19 @@ def ned_covariance_from_keys(R_nb: np.ndarray, cov_pose: np.ndarray, cov_v: np.n
 def ned_covariance_from_joint(R_nb: np.ndarray, cov_tangent: np.ndarray) -> np.ndarray:
     """15×15 NavEstimate covariance from the joint marginal of (X, V, B) in GTSAM's
     tangent order ``[δθ_b, δt_b, δv, δb_a, δb_g]``: ``δp = R δt_b``, ``δθ_n = R δθ_b``."""
-    M = np.zeros((15, 15))
-    M[0:3, 3:6] = R_nb  # δp ← δt_b
-    M[3:6, 6:9] = np.eye(3)  # δv
-    M[6:9, 0:3] = R_nb  # δθ_n ← δθ_b
-    M[9:15, 9:15] = np.eye(6)
+    M = _ned_map(R_nb)
     cov = M @ cov_tangent @ M.T
     return 0.5 * (cov + cov.T)
+
+
+def _ned_map(R_nb: np.ndarray) -> np.ndarray:
+    """The linear map of :func:`ned_covariance_from_joint`: GTSAM tangent ``[δθ_b, δt_b, δv, δb]`` → NED order."""
+    M = np.zeros((15, 15))
+    M[0:3, 3:6] = R_nb
+    M[3:6, 6:9] = np.eye(3)
+    M[6:9, 0:3] = R_nb
+    M[9:15, 9:15] = np.eye(6)
+    return M
 
 
 def pose_covariance_from_ned(R_nb: np.ndarray, cov_ned: np.ndarray) -> np.ndarray:
@@ -290,6 +301,8 @@ class FactorGraphEstimator(Estimator):
         self._lag_s = self._wanted_lag_s(-np.inf)
         #: How often the smoother lag switched (module doc, "Lag").
         self.lag_changes = 0
+        #: How often the smoother was re-anchored on its newest keyframe (:meth:`_reanchor`).
+        self.reanchors = 0
 
     # ----------------------------------------------------------------------------------
     # setup
@@ -364,11 +377,17 @@ class FactorGraphEstimator(Estimator):
         self._tentative = None
         self._initialized = True
 
-    def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None) -> None:
-        """Fresh smoother with priors on a new keyframe at ``t`` (used by init, reset, recovery).
+    def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None, *, joint_cov: np.ndarray | None = None,
+                 reanchor: bool = False) -> None:
+        """Fresh smoother with a prior on a new keyframe at ``t`` (used by init, reset, recovery, re-anchoring).
 
-        ``sensor_bias``: {"baro"|"heading": (mean, variance)} to carry over; None → zero
-        mean with the configured turn-on σ.
+        The prior is one joint Gaussian on ``(X, V, B)`` and the sensor-bias keys in the NED
+        error of :func:`.factor_graph_factors.ned_prior_error` (position error in NED, not in the
+        body frame of a Pose3 prior: see :meth:`_reanchor`). ``sensor_bias``: {"baro"|"heading":
+        (mean, variance)} to carry over; None → zero mean with the configured turn-on σ.
+        ``joint_cov``: the 17×17 covariance of ``[NED 15, baro bias, heading bias]`` with its cross
+        terms (re-anchoring); else ``cov_ned`` and the sensor-bias variances, uncorrelated.
+        ``reanchor``: keep the fix-reset rule's state and the measurements queued for later keyframes.
         """
         gtsam = self._gtsam
         from gtsam.symbol_shorthand import B, V, X
@@ -376,12 +395,6 @@ class FactorGraphEstimator(Estimator):
         k = self._key_index + 1
         R = state.attitude().matrix()
         graph = gtsam.NonlinearFactorGraph()
-        pose_noise = gtsam.noiseModel.Gaussian.Covariance(pose_covariance_from_ned(R, cov_ned))
-        graph.add(gtsam.PriorFactorPose3(X(k), state.pose(), pose_noise))
-        graph.add(gtsam.PriorFactorVector(V(k), state.velocity(), gtsam.noiseModel.Gaussian.Covariance(cov_ned[3:6, 3:6])))
-        graph.add(
-            gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Gaussian.Covariance(cov_ned[9:15, 9:15]))
-        )
         values = gtsam.Values()
         values.insert(X(k), state.pose())
         values.insert(V(k), state.velocity())
@@ -390,11 +403,19 @@ class FactorGraphEstimator(Estimator):
         self._segment = self._segment + 1 if hasattr(self, "_segment") else 0
         if sensor_bias is None:
             sensor_bias = {kind: (0.0, sigma0**2) for kind, (sigma0, _) in self._sensor_bias_model().items()}
+        extra_keys, extra_mean, extra_var = [], [], []
         for kind, (mean, variance) in sensor_bias.items():
             key = SENSOR_BIAS_SYMBOL[kind](self._segment)
-            graph.add(gtsam.PriorFactorDouble(key, float(mean), gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(variance)))))
             values.insert(key, float(mean))
             timestamps[key] = t
+            extra_keys.append(key), extra_mean.append(float(mean)), extra_var.append(float(variance))
+        if joint_cov is None:
+            joint_cov = np.zeros((15 + len(extra_keys),) * 2)
+            joint_cov[0:15, 0:15] = cov_ned
+            joint_cov[15:, 15:] = np.diag(extra_var)
+        graph.add(ff.make_ned_prior([X(k), V(k), B(k), *extra_keys], R, np.asarray(state.position(), float),
+                                    np.asarray(state.velocity(), float), np.asarray(bias.vector(), float),
+                                    np.array(extra_mean), 0.5 * (joint_cov + joint_cov.T)))
         self._smoother = self._new_smoother()
         try:
             self._smoother.update(graph, values, timestamps)
@@ -404,21 +425,24 @@ class FactorGraphEstimator(Estimator):
             if np.allclose(cov_ned, floors):
                 raise
             self._segment -= 1
-            self._restart(t, state, bias, floors, sensor_bias)
+            self._restart(t, state, bias, floors, sensor_bias, reanchor=reanchor)
             return
         self._sensor_bias = dict(sensor_bias)
         self._key_segment = {k: self._segment}
         self._t_next_segment = t + SENSOR_BIAS_SEGMENT_S
         self._key_index = k
         self._key_times = {k: t}
-        self._pending: list[_Pending] = []
+        # queued for the next keyframe (index k before the restart, whose index the new one took)
+        pending = [dataclasses.replace(i, key_index=i.key_index + 1) for i in getattr(self, "_pending", []) if i.key_index >= k]
+        self._pending: list[_Pending] = pending if reanchor else []
         self._t_imu = t
         self._t_next_keyframe = t + self._keyframe_dt
         self._omega_b = np.zeros(3)
         self._state_k, self._bias_k, self._cov_k = state, bias, 0.5 * (cov_ned + cov_ned.T)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._gravity_correction_b = self._gravity_correction(state)
-        self._reset_rule.clear()
+        if not reanchor:
+            self._reset_rule.clear()
 
     # ----------------------------------------------------------------------------------
     # IMU and keyframes
@@ -477,8 +501,9 @@ class FactorGraphEstimator(Estimator):
         self._t_next_keyframe += self._keyframe_dt
         if self._t_next_keyframe <= t:  # after an IMU gap, re-anchor the grid
             self._t_next_keyframe = t + self._keyframe_dt
-        self.update_times_s.append(time.perf_counter() - start)
         self._check_bounds(last_good)
+        self._reanchor_if_due()
+        self.update_times_s.append(time.perf_counter() - start)
 
     @staticmethod
     def _expiry_stamp(t: float) -> float:
@@ -581,15 +606,32 @@ class FactorGraphEstimator(Estimator):
         delta = g_ned - np.array([0.0, 0.0, self.gravity_mps2])
         return state.attitude().matrix().T @ delta
 
-    def _key_covariance(self, k: int, R_nb: np.ndarray) -> np.ndarray:
-        """15×15 NED covariance of keyframe ``k``: iSAM2's joint marginal of X, V, B
-        (cross terms included), mapped by :func:`ned_covariance_from_joint`."""
+    def _key_covariance(self, k: int, R_nb: np.ndarray, extra_keys: tuple[int, ...] = ()) -> np.ndarray:
+        """15×15 NED covariance of keyframe ``k`` (``extra_keys``: scalar keys appended after it):
+        iSAM2's joint marginal of X, V, B (cross terms included), mapped by
+        :func:`ned_covariance_from_joint`.
+
+        iSAM2's marginal lives on the tangent at the *linearisation point* θ of ``X(k)``, while
+        the estimate is ``θ·Exp(δ)``: the linear system's position is ``p_θ + R_θ·δt_b``, so the
+        translation block is mapped by ``R_θ = R_nb·Exp(δθ)ᵀ``, the attitude block by
+        ``R_nb·J_r(δθ)`` (``R_nb``: the estimate's attitude). Mapped by ``R_nb`` alone, a δ of
+        0.01 rad turned a 3.6 km vertical σ into 25 m of horizontal σ.
+        """
         from gtsam.symbol_shorthand import B, V, X
 
-        keys = [X(k), V(k), B(k)]
-        joint = self._smoother.getISAM2().jointMarginalCovariance(keys)
-        tangent = np.block([[joint.at(a, b) for b in keys] for a in keys])
-        return ned_covariance_from_joint(R_nb, tangent)
+        keys = [X(k), V(k), B(k), *extra_keys]
+        isam = self._smoother.getISAM2()
+        joint = isam.jointMarginalCovariance(keys)
+        tangent = np.block([[np.atleast_2d(joint.at(a, b)) for b in keys] for a in keys])
+        d_theta = np.asarray(isam.getDelta().at(X(k)), dtype=float)[:3]
+        Rot3 = self._gtsam.Rot3
+        M = np.eye(len(tangent))
+        M[0:15, 0:15] = _ned_map(R_nb)
+        M[0:3, 3:6] = R_nb @ Rot3.Expmap(d_theta).matrix().T
+        M[6:9, 0:3] = R_nb @ np.asarray(Rot3.ExpmapDerivative(d_theta))
+        cov = M @ tangent @ M.T
+        cov = 0.5 * (cov + cov.T)
+        return cov if extra_keys else cov[0:15, 0:15]
 
     def _prune_key_times(self) -> None:
         oldest = self._t_imu - self._lag_s + self._keyframe_dt
@@ -924,6 +966,61 @@ class FactorGraphEstimator(Estimator):
             self._recover_from_divergence(last_good, "GTSAM solver error in the smoother update")
             return
         self._check_bounds(last_good)
+        self._reanchor_if_due()
+
+    def _reanchor_if_due(self) -> None:
+        """Re-anchor (:meth:`_reanchor`) when a key that the fixed lag's marginal holds at its
+        linearisation point has an estimate beyond :data:`REANCHOR_DELTA` of it."""
+        from gtsam.symbol_shorthand import V, X
+
+        isam = self._smoother.getISAM2()
+        fixed = list(isam.getFixedVariables())
+        if not fixed:
+            return
+        delta = isam.getDelta()
+        for key in fixed:
+            kind = chr(self._gtsam.Symbol(key).chr())
+            if kind not in ("x", "v"):
+                continue
+            d = np.asarray(delta.at(key), dtype=float)
+            if kind == "x":
+                far = np.linalg.norm(d[:3]) > REANCHOR_DELTA["theta_rad"] or np.linalg.norm(d[3:]) > REANCHOR_DELTA["p_m"]
+            else:
+                far = np.linalg.norm(d) > REANCHOR_DELTA["v_mps"]
+            if far:
+                self._reanchor()
+                return
+
+    def _reanchor(self) -> None:
+        """A fresh smoother on the newest keyframe, its prior the joint marginal of that
+        keyframe and the sensor biases (cross terms kept) in the NED error of
+        :func:`.factor_graph_factors.ned_prior_error`.
+
+        Why: the fixed lag's marginal is a linear factor, and iSAM2 holds the keys it ties at
+        their linearisation points (first-estimate Jacobians). When a fix moves those keys far
+        — without a height source a horizontal fix moves the km-wide vertical by hundreds of
+        metres — their neighbours relinearise and the IMU factor between them is linearised at a
+        point that violates it by as much; its rotation Jacobian carries that residual as a
+        lever arm (``[R_iᵀ(p_j − p_i − …)]×``), so a 0.06 rad attitude delta stood for 50 m of
+        horizontal position and the next fixes "explained" themselves with vertical velocity
+        (traced on the re-acquisition benchmark's seed 4: the fixed key 274 → 823 m and
+        0.058 rad from its linearisation point, the IMU factor beside it 508–810 m from
+        consistency; the down position moved +1.3, +2.7, +2.0 km on three fixes, the ESKF's
+        +0.1, +0.5, +0.5 km). Restarting from the joint marginal keeps the estimate and its
+        covariance; what is lost is the smoothing of the window behind it (a late measurement
+        valid before the restart time is counted ``*_missed_window``). ``reanchors`` counts them."""
+        from gtsam.symbol_shorthand import X
+
+        k = self._key_index
+        extra_kinds = list(SENSOR_BIAS_SYMBOL)
+        extra_keys = tuple(SENSOR_BIAS_SYMBOL[kind](self._key_segment[k]) for kind in extra_kinds)
+        R = self._state_k.attitude().matrix()
+        joint = self._key_covariance(k, R, extra_keys)
+        means = {kind: float(self._smoother.calculateEstimateDouble(key)) for kind, key in zip(extra_kinds, extra_keys)}
+        sensor_bias = {kind: (means[kind], float(joint[15 + i, 15 + i])) for i, kind in enumerate(extra_kinds)}
+        self.reanchors += 1
+        self._restart(self._key_times[k], self._state_k, self._bias_k, joint[0:15, 0:15], sensor_bias, joint_cov=joint,
+                      reanchor=True)
 
     def _track_rejections(self, status: AidStatus, m: Measurement) -> AidStatus:
         """Apply the re-acquisition rule (:mod:`navfuse.aiding.reset`), as the ESKF does; the fix

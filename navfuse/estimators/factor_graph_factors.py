@@ -178,3 +178,85 @@ def make_factor(kind: str, keys: list[int], dt_s: float, measurement, noise_mode
     residual_fn = partial(RESIDUALS[kind], radius_m=float(radius_m)) if kind in HEIGHT_KINDS else RESIDUALS[kind]
     error_fn = partial(_custom_error, residual_fn, float(dt_s), measurement, kind == "heading")
     return gtsam.CustomFactor(noise_model, list(keys), error_fn)
+
+
+# --------------------------------------------------------------------------------------
+# Joint prior in NED (re-anchoring the smoother, see FactorGraphEstimator._reanchor)
+# --------------------------------------------------------------------------------------
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix (rad)."""
+    c = float(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
+    angle = float(np.arccos(c))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-8:
+        return 0.5 * w
+    return angle / (2.0 * np.sin(angle)) * w
+
+
+def so3_left_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
+    """``J_l(φ)⁻¹``: ``Log(Exp(δ)·Exp(φ)) ≈ φ + J_l(φ)⁻¹ δ``."""
+    angle = float(np.linalg.norm(phi))
+    K = skew(phi)
+    if angle < 1e-8:
+        return np.eye(3) - 0.5 * K
+    return np.eye(3) - 0.5 * K + (1.0 / angle**2 - (1.0 + np.cos(angle)) / (2.0 * angle * np.sin(angle))) * (K @ K)
+
+
+def ned_prior_error(
+    R_nb: np.ndarray, p_ned: np.ndarray, v_ned: np.ndarray, bias: np.ndarray, extra: np.ndarray, mean: dict
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Residual of a joint Gaussian prior on one keyframe written in the NED error of
+    :class:`~navfuse.records.NavEstimate`, ``[δp, δv, δθ_ned, δb_a, δb_g, extra…]``, and its
+    Jacobians on the Pose3 tangent ``[δθ_b, δt_b]``, the NED velocity, the bias
+    ``[b_a, b_g]`` and the scalar ``extra`` keys (sensor biases).
+
+    ``δp = p − p₀`` in NED: unlike a Pose3 prior (whose translation error lives in the
+    body frame of its linearisation point), the position error does not turn with the
+    attitude, so an unobserved, km-wide vertical stays vertical when the attitude
+    moves. ``δθ_ned = Log(R R₀ᵀ)``; with ``R ← R·Exp(δθ_b)`` its Jacobian is ``J_l⁻¹·R``;
+    ``∂p/∂δt_b = R`` (Pose3's retraction at zero).
+    """
+    e_theta = so3_log(R_nb @ mean["R_nb"].T)
+    n = 15 + len(extra)
+    residual = np.concatenate([p_ned - mean["p_ned"], v_ned - mean["v_ned"], e_theta, bias - mean["bias"],
+                               np.asarray(extra, float) - mean["extra"]])
+    H_pose = np.zeros((n, 6))
+    H_pose[0:3, 3:6] = R_nb
+    H_pose[6:9, 0:3] = so3_left_jacobian_inverse(e_theta) @ R_nb
+    H_vel = np.zeros((n, 3))
+    H_vel[3:6, :] = np.eye(3)
+    H_bias = np.zeros((n, 6))
+    H_bias[9:15, :] = np.eye(6)
+    H_extra = np.zeros((n, len(extra)))
+    H_extra[15:, :] = np.eye(len(extra))
+    return residual, H_pose, H_vel, H_bias, H_extra
+
+
+def _ned_prior_custom_error(mean, this, values, jacobians):
+    keys = this.keys()
+    pose = values.atPose3(keys[0])
+    bias = values.atConstantBias(keys[2]).vector()
+    extra = np.array([values.atDouble(k) for k in keys[3:]])
+    residual, H_pose, H_vel, H_bias, H_extra = ned_prior_error(
+        pose.rotation().matrix(), pose.translation(), values.atVector(keys[1]), np.asarray(bias), extra, mean)
+    if jacobians is not None:
+        jacobians[0] = H_pose
+        jacobians[1] = H_vel
+        jacobians[2] = H_bias
+        for i in range(len(keys) - 3):
+            jacobians[3 + i] = H_extra[:, i : i + 1].copy()
+    return residual
+
+
+def make_ned_prior(keys: list[int], R_nb: np.ndarray, p_ned: np.ndarray, v_ned: np.ndarray, bias: np.ndarray,
+                   extra: np.ndarray, cov: np.ndarray):
+    """A ``gtsam.CustomFactor`` joint prior (:func:`ned_prior_error`) on ``keys = [X, V, B, extra…]``
+    with mean (R_nb, p, v, bias ``[b_a, b_g]``, extra) and covariance ``cov`` in that error's order."""
+    import gtsam
+
+    mean = {"R_nb": np.asarray(R_nb, float), "p_ned": np.asarray(p_ned, float), "v_ned": np.asarray(v_ned, float),
+            "bias": np.asarray(bias, float), "extra": np.asarray(extra, float)}
+    return gtsam.CustomFactor(gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, float)), list(keys),
+                              partial(_ned_prior_custom_error, mean))
