@@ -377,16 +377,15 @@ class FactorGraphEstimator(Estimator):
         self._tentative = None
         self._initialized = True
 
-    def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None, *, joint_cov: np.ndarray | None = None,
-                 reanchor: bool = False) -> None:
+    def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None, *, reanchor: bool = False) -> None:
         """Fresh smoother with a prior on a new keyframe at ``t`` (used by init, reset, recovery, re-anchoring).
 
-        The prior is one joint Gaussian on ``(X, V, B)`` and the sensor-bias keys in the NED
-        error of :func:`.factor_graph_factors.ned_prior_error` (position error in NED, not in the
-        body frame of a Pose3 prior: see :meth:`_reanchor`). ``sensor_bias``: {"baro"|"heading":
-        (mean, variance)} to carry over; None → zero mean with the configured turn-on σ.
-        ``joint_cov``: the 17×17 covariance of ``[NED 15, baro bias, heading bias]`` with its cross
-        terms (re-anchoring); else ``cov_ned`` and the sensor-bias variances, uncorrelated.
+        The prior is one joint Gaussian on ``(X, V, B)`` with the 15×15 ``cov_ned`` (cross terms
+        kept) in the NED error of :func:`.factor_graph_factors.ned_prior_error` — position error in
+        NED, not in the body frame of a Pose3 prior (see :meth:`_reanchor`). ``sensor_bias``:
+        {"baro"|"heading": (mean, variance)} to carry over, each its own prior (their cross terms
+        with the state are dropped: tying them into the joint prior made every read of their
+        marginal ≈ 4× dearer); None → zero mean with the configured turn-on σ.
         ``reanchor``: keep the fix-reset rule's state and the measurements queued for later keyframes.
         """
         gtsam = self._gtsam
@@ -403,19 +402,14 @@ class FactorGraphEstimator(Estimator):
         self._segment = self._segment + 1 if hasattr(self, "_segment") else 0
         if sensor_bias is None:
             sensor_bias = {kind: (0.0, sigma0**2) for kind, (sigma0, _) in self._sensor_bias_model().items()}
-        extra_keys, extra_mean, extra_var = [], [], []
         for kind, (mean, variance) in sensor_bias.items():
             key = SENSOR_BIAS_SYMBOL[kind](self._segment)
+            graph.add(gtsam.PriorFactorDouble(key, float(mean), gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(variance)))))
             values.insert(key, float(mean))
             timestamps[key] = t
-            extra_keys.append(key), extra_mean.append(float(mean)), extra_var.append(float(variance))
-        if joint_cov is None:
-            joint_cov = np.zeros((15 + len(extra_keys),) * 2)
-            joint_cov[0:15, 0:15] = cov_ned
-            joint_cov[15:, 15:] = np.diag(extra_var)
-        graph.add(ff.make_ned_prior([X(k), V(k), B(k), *extra_keys], R, np.asarray(state.position(), float),
+        graph.add(ff.make_ned_prior([X(k), V(k), B(k)], R, np.asarray(state.position(), float),
                                     np.asarray(state.velocity(), float), np.asarray(bias.vector(), float),
-                                    np.array(extra_mean), 0.5 * (joint_cov + joint_cov.T)))
+                                    np.zeros(0), 0.5 * (cov_ned + cov_ned.T)))
         self._smoother = self._new_smoother()
         try:
             self._smoother.update(graph, values, timestamps)
@@ -606,9 +600,8 @@ class FactorGraphEstimator(Estimator):
         delta = g_ned - np.array([0.0, 0.0, self.gravity_mps2])
         return state.attitude().matrix().T @ delta
 
-    def _key_covariance(self, k: int, R_nb: np.ndarray, extra_keys: tuple[int, ...] = ()) -> np.ndarray:
-        """15×15 NED covariance of keyframe ``k`` (``extra_keys``: scalar keys appended after it):
-        iSAM2's joint marginal of X, V, B (cross terms included), mapped by
+    def _key_covariance(self, k: int, R_nb: np.ndarray) -> np.ndarray:
+        """15×15 NED covariance of keyframe ``k``: iSAM2's joint marginal of X, V, B (cross terms included), mapped by
         :func:`ned_covariance_from_joint`.
 
         iSAM2's marginal lives on the tangent at the *linearisation point* θ of ``X(k)``, while
@@ -619,19 +612,17 @@ class FactorGraphEstimator(Estimator):
         """
         from gtsam.symbol_shorthand import B, V, X
 
-        keys = [X(k), V(k), B(k), *extra_keys]
+        keys = [X(k), V(k), B(k)]
         isam = self._smoother.getISAM2()
         joint = isam.jointMarginalCovariance(keys)
-        tangent = np.block([[np.atleast_2d(joint.at(a, b)) for b in keys] for a in keys])
+        tangent = np.block([[joint.at(a, b) for b in keys] for a in keys])
         d_theta = np.asarray(isam.getDelta().at(X(k)), dtype=float)[:3]
         Rot3 = self._gtsam.Rot3
-        M = np.eye(len(tangent))
-        M[0:15, 0:15] = _ned_map(R_nb)
+        M = _ned_map(R_nb)
         M[0:3, 3:6] = R_nb @ Rot3.Expmap(d_theta).matrix().T
         M[6:9, 0:3] = R_nb @ np.asarray(Rot3.ExpmapDerivative(d_theta))
         cov = M @ tangent @ M.T
-        cov = 0.5 * (cov + cov.T)
-        return cov if extra_keys else cov[0:15, 0:15]
+        return 0.5 * (cov + cov.T)
 
     def _prune_key_times(self) -> None:
         oldest = self._t_imu - self._lag_s + self._keyframe_dt
@@ -1009,18 +1000,10 @@ class FactorGraphEstimator(Estimator):
         +0.1, +0.5, +0.5 km). Restarting from the joint marginal keeps the estimate and its
         covariance; what is lost is the smoothing of the window behind it (a late measurement
         valid before the restart time is counted ``*_missed_window``). ``reanchors`` counts them."""
-        from gtsam.symbol_shorthand import X
-
         k = self._key_index
-        extra_kinds = list(SENSOR_BIAS_SYMBOL)
-        extra_keys = tuple(SENSOR_BIAS_SYMBOL[kind](self._key_segment[k]) for kind in extra_kinds)
-        R = self._state_k.attitude().matrix()
-        joint = self._key_covariance(k, R, extra_keys)
-        means = {kind: float(self._smoother.calculateEstimateDouble(key)) for kind, key in zip(extra_kinds, extra_keys)}
-        sensor_bias = {kind: (means[kind], float(joint[15 + i, 15 + i])) for i, kind in enumerate(extra_kinds)}
         self.reanchors += 1
-        self._restart(self._key_times[k], self._state_k, self._bias_k, joint[0:15, 0:15], sensor_bias, joint_cov=joint,
-                      reanchor=True)
+        cov = self._key_covariance(k, self._state_k.attitude().matrix())
+        self._restart(self._key_times[k], self._state_k, self._bias_k, cov, dict(self._sensor_bias), reanchor=True)
 
     def _track_rejections(self, status: AidStatus, m: Measurement) -> AidStatus:
         """Apply the re-acquisition rule (:mod:`navfuse.aiding.reset`), as the ESKF does; the fix
