@@ -75,9 +75,21 @@ those of the plain 5 s smoother bit for bit (``lag_changes`` counts the switches
 
 Covariance
 ----------
-iSAM2's joint marginal of a keyframe's ``X`` (tangent ``[δθ_b, δt_b]``), ``V`` and ``B``
-(cross terms included) is mapped into NavEstimate's 15×15 order: ``δp_ned = R δt_b``,
-``δθ_ned = R δθ_b``. :meth:`FactorGraphEstimator.estimate` adds the
+iSAM2's joint marginal of a keyframe's ``X`` (tangent ``[δθ_b, δt_b]`` at the key's
+linearisation point θ), ``V`` and ``B`` (cross terms included) is mapped into NavEstimate's
+15×15 order: ``δp_ned = R_θ δt_b``, ``δθ_ned = R J_r(δθ) δθ_b`` (``R`` the estimate's
+attitude, ``R_θ`` the linearisation point's; see ``_key_covariance``).
+
+Re-anchoring
+------------
+iSAM2 holds the keys tied to the fixed lag's linear marginal at their linearisation points.
+When an update moves such a key beyond :data:`REANCHOR_DELTA` (0.02 rad, 10 m, 10 m/s) — a
+fix after a gap, or, without a height source, any horizontal fix moving the km-wide
+vertical — the smoother restarts on its newest keyframe from its estimate and joint
+marginal (:meth:`FactorGraphEstimator._reanchor`), because the IMU factor beside the held key is
+otherwise linearised where it is violated by hundreds of metres and couples attitude to
+position through that residual. Every restart's prior is one joint Gaussian on
+``(X, V, B)`` whose position error is in NED (:func:`.factor_graph_factors.ned_prior_error`). :meth:`FactorGraphEstimator.estimate` adds the
 pending preintegration's covariance and the ``δp += δv·Δt`` coupling since the keyframe.
 
 Failures
