@@ -447,6 +447,7 @@ class FactorGraphEstimator(Estimator):
         self._state_k, self._bias_k, self._cov_k = state, bias, 0.5 * (cov_ned + cov_ned.T)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._gravity_correction_b = self._gravity_correction(state)
+        self._previous_window = None
         if not reanchor:
             self._reset_rule.clear()
 
@@ -612,7 +613,7 @@ class FactorGraphEstimator(Estimator):
         delta = g_ned - np.array([0.0, 0.0, self.gravity_mps2])
         return state.attitude().matrix().T @ delta
 
-    def _key_covariance(self, k: int, R_nb: np.ndarray) -> np.ndarray:
+    def _key_covariance(self, k: int, R_nb: np.ndarray, smoother=None) -> np.ndarray:
         """15×15 NED covariance of keyframe ``k``: iSAM2's joint marginal of X, V, B (cross terms included), mapped by
         :func:`ned_covariance_from_joint`.
 
@@ -625,7 +626,7 @@ class FactorGraphEstimator(Estimator):
         from gtsam.symbol_shorthand import B, V, X
 
         keys = [X(k), V(k), B(k)]
-        isam = self._smoother.getISAM2()
+        isam = (smoother or self._smoother).getISAM2()
         joint = isam.jointMarginalCovariance(keys)
         tangent = np.block([[joint.at(a, b) for b in keys] for a in keys])
         d_theta = np.asarray(isam.getDelta().at(X(k)), dtype=float)[:3]
@@ -1011,11 +1012,14 @@ class FactorGraphEstimator(Estimator):
         consistency; the down position moved +1.3, +2.7, +2.0 km on three fixes, the ESKF's
         +0.1, +0.5, +0.5 km). Restarting from the joint marginal keeps the estimate and its
         covariance; what is lost is the smoothing of the window behind it (a late measurement
-        valid before the restart time is counted ``*_missed_window``). ``reanchors`` counts them."""
+        valid before the restart time is refused as ``outside_window``); :meth:`estimate_at`
+        still reads the window before the restart. ``reanchors`` counts them."""
         k = self._key_index
         self.reanchors += 1
         cov = self._key_covariance(k, self._state_k.attitude().matrix())
+        previous = (self._smoother, dict(self._key_times))
         self._restart(self._key_times[k], self._state_k, self._bias_k, cov, dict(self._sensor_bias), reanchor=True)
+        self._previous_window = previous  # estimate_at() inside the lag still reads the old window
 
     def _track_rejections(self, status: AidStatus, m: Measurement) -> AidStatus:
         """Apply the re-acquisition rule (:mod:`navfuse.aiding.reset`), as the ESKF does; the fix
@@ -1125,6 +1129,14 @@ class FactorGraphEstimator(Estimator):
         if t >= self._t_imu:
             return self._committed_estimate()
         times = sorted(self._key_times.items(), key=lambda kv: kv[1])
+        previous = getattr(self, "_previous_window", None)
+        if t < times[0][1] and previous is not None and t >= min(previous[1].values()):
+            smoother, key_times = previous  # the window before the last re-anchoring (_reanchor)
+            old = sorted(key_times.items(), key=lambda kv: kv[1])
+            before = max(i for i, (_, tk) in enumerate(old) if tk <= t)
+            first = self._key_estimate(old[before][0], old[before][1], smoother)
+            second = self._key_estimate(old[before + 1][0], old[before + 1][1], smoother) if before + 1 < len(old) else first
+            return _interpolate(first, second, t, self.reset_counter)
         if t < times[0][1]:
             raise ValueError(f"estimate_at: t={t:.6f} s is before the smoother's oldest keyframe ({times[0][1]:.6f} s; "
                              f"smoother lag {self._lag_s:g} s)")
@@ -1133,16 +1145,17 @@ class FactorGraphEstimator(Estimator):
         second = self._key_estimate(*times[before + 1]) if before + 1 < len(times) else self._committed_estimate()
         return _interpolate(first, second, t, self.reset_counter)
 
-    def _key_estimate(self, k: int, t_k: float) -> NavEstimate:
+    def _key_estimate(self, k: int, t_k: float, smoother=None) -> NavEstimate:
         from gtsam.symbol_shorthand import B, V, X
 
-        if k == self._key_index:
+        if k == self._key_index and smoother is None:
             R, p, v, bias, cov = self._state_k.attitude(), self._state_k.position(), self._state_k.velocity(), self._bias_k, self._cov_k
         else:
-            pose = self._smoother.calculateEstimatePose3(X(k))
-            R, p, v = pose.rotation(), pose.translation(), self._smoother.calculateEstimateVector(V(k))
-            bias = self._smoother.calculateEstimateConstantBias(B(k))
-            cov = self._key_covariance(k, R.matrix())
+            smoother = smoother or self._smoother
+            pose = smoother.calculateEstimatePose3(X(k))
+            R, p, v = pose.rotation(), pose.translation(), smoother.calculateEstimateVector(V(k))
+            bias = smoother.calculateEstimateConstantBias(B(k))
+            cov = self._key_covariance(k, R.matrix(), smoother)
         q = R.toQuaternion()
         return NavEstimate(
             t=float(t_k), origin=self.origin, p_ned=np.asarray(p, dtype=float), v_ned=np.asarray(v, dtype=float),

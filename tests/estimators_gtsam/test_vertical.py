@@ -69,3 +69,32 @@ def test_a_horizontal_fix_never_widens_the_horizontal_covariance(seed4_run):
         after = int(np.searchsorted(f.t, arrival + 0.2))  # after the keyframe update that adds it
         growth = sigma_h[before] * 1.05  # ≤ 0.3 s of IMU propagation between the samples
         assert sigma_h[after] <= growth, (a.t, sigma_h[before], sigma_h[after])
+
+
+def test_reanchoring_keeps_the_state_its_covariance_and_the_past_inside_the_lag(flight_120s, make_estimator):
+    """On the ideal-IMU analytic flight with 1 Hz exact fixes: re-anchoring at 20 s keeps the
+    estimate and its 15×15 covariance (to 1e-9 relative: the restart's prior is that
+    marginal), ``estimate_at`` 0.5–3 s back still answers from the window before it (within
+    0.1 m of the truth then; the estimate now is 30 m/s × Δt away), and tracking goes on (< 0.5 m at 40 s)."""
+    from estimators_gtsam.replay import initialize_from_truth, replay, truth_fixes
+
+    log = flight_120s
+    est = make_estimator(log)
+    initialize_from_truth(est, log)
+    fixes = truth_fixes(log)
+    replay(est, log, fixes, until_s=20.0)
+    before = est.estimate()
+    est._reanchor()
+    after = est.estimate()
+    assert est.reanchors == 1
+    assert np.array_equal(after.p_ned, before.p_ned) and np.array_equal(after.q_nb, before.q_nb)
+    assert np.max(np.abs(after.cov - before.cov)) <= 1e-9 * np.max(np.abs(before.cov))
+    t_truth = log.truth["t"]
+    for back_s in (0.5, 1.26, 3.0):
+        i = int(np.searchsorted(t_truth, before.t - back_s))
+        at = est.estimate_at(float(t_truth[i]))
+        assert np.linalg.norm(at.p_ned - log.truth["p_ned"][i]) < 0.1
+    start = int(np.searchsorted(log.imu["t"], before.t, side="right"))
+    replay(est, log, [f for f in fixes if f.t > before.t], until_s=40.0, start_index=start)
+    i = int(np.searchsorted(t_truth, est.estimate().t))
+    assert np.hypot(*(est.estimate().p_ned[:2] - log.truth["p_ned"][i][:2])) < 0.5
