@@ -86,7 +86,7 @@ iSAM2 holds the keys tied to the fixed lag's linear marginal at their linearisat
 When an update moves such a key beyond :data:`REANCHOR_DELTA` (0.02 rad, 10 m, 10 m/s) — a
 fix after a gap, or, without a height source, any horizontal fix moving the km-wide
 vertical — the smoother restarts on its newest keyframe from its estimate and joint
-marginal (:meth:`FactorGraphEstimator._reanchor`), because the IMU factor beside the held key is
+marginal (:meth:`FactorGraphEstimator._reanchor`; not while a baro is fused), because the IMU factor beside the held key is
 otherwise linearised where it is violated by hundreds of metres and couples attitude to
 position through that residual. Every restart's prior is one joint Gaussian on
 ``(X, V, B)`` whose position error is in NED (:func:`.factor_graph_factors.ned_prior_error`). :meth:`FactorGraphEstimator.estimate` adds the
@@ -209,6 +209,9 @@ SENSOR_BIAS_SYMBOL = {
 #: relinearisation thresholds of :data:`ISAM2_RELINEARIZE_THRESHOLDS` (attitude rad, position m,
 #: velocity m/s).
 REANCHOR_DELTA = {"theta_rad": 0.02, "p_m": 10.0, "v_mps": 10.0}
+#: No re-anchoring while the baro bias is correlated with the state beyond this (a height source
+#: is in use): the restart's prior would drop that correlation (see :meth:`FactorGraphEstimator._reanchor`).
+REANCHOR_BIAS_CORRELATION = 0.01
 #: Floors of the "wide prior" used when restarting after a divergence (1σ).
 WIDE_PRIOR_SIGMA = {"p_h": 100.0, "p_d": 20.0, "v": 5.0, "theta": 0.05, "b_a": 0.1, "b_g": 0.01}
 
@@ -395,10 +398,8 @@ class FactorGraphEstimator(Estimator):
         The prior is one joint Gaussian on ``(X, V, B)`` with the 15×15 ``cov_ned`` (cross terms
         kept) in the NED error of :func:`.factor_graph_factors.ned_prior_error` — position error in
         NED, not in the body frame of a Pose3 prior (see :meth:`_reanchor`). ``sensor_bias``:
-        {"baro"|"heading": (mean, variance)} to carry over, each its own prior (their cross terms
-        with the state are dropped: tying them into the joint prior made every read of their
-        marginal ≈ 4× dearer); None → zero mean with the configured turn-on σ.
-        ``reanchor``: keep the fix-reset rule's state and the measurements queued for later keyframes.
+        {"baro"|"heading": (mean, variance)} to carry over, each its own prior (cross terms with
+        the state dropped); None → zero mean with the configured turn-on σ. ``reanchor``: keep the fix-reset rule's state and the measurements queued for later keyframes.
         """
         gtsam = self._gtsam
         from gtsam.symbol_shorthand import B, V, X
@@ -445,6 +446,7 @@ class FactorGraphEstimator(Estimator):
         self._t_next_keyframe = t + self._keyframe_dt
         self._omega_b = np.zeros(3)
         self._state_k, self._bias_k, self._cov_k = state, bias, 0.5 * (cov_ned + cov_ned.T)
+        self._baro_correlation = 0.0  # the restart's priors are uncorrelated
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._gravity_correction_b = self._gravity_correction(state)
         self._previous_window = None
@@ -590,12 +592,17 @@ class FactorGraphEstimator(Estimator):
         velocity = self._smoother.calculateEstimateVector(V(k))
         self._bias_k = self._smoother.calculateEstimateConstantBias(B(k))
         self._state_k = self._gtsam.NavState(pose, velocity)
-        self._cov_k = self._key_covariance(k, pose.rotation().matrix())
+        extra = tuple(symbol(self._segment) for symbol in SENSOR_BIAS_SYMBOL.values())
+        # one joint marginal of (X, V, B) and the sensor biases (the baro bias's correlation decides a re-anchoring)
+        joint = self._key_covariance(k, pose.rotation().matrix(), extra_keys=extra)
+        self._cov_k = joint[0:15, 0:15]
         self._pim.resetIntegrationAndSetBias(self._bias_k)
         self._gravity_correction_b = self._gravity_correction(self._state_k)
-        for kind, symbol in SENSOR_BIAS_SYMBOL.items():
-            key = symbol(self._segment)
-            self._sensor_bias[kind] = (self._smoother.calculateEstimateDouble(key), float(self._smoother.marginalCovariance(key)[0, 0]))
+        for i, (kind, key) in enumerate(zip(SENSOR_BIAS_SYMBOL, extra)):
+            self._sensor_bias[kind] = (self._smoother.calculateEstimateDouble(key), float(joint[15 + i, 15 + i]))
+        sd = np.sqrt(np.diag(joint))
+        baro = 15 + list(SENSOR_BIAS_SYMBOL).index("baro")
+        self._baro_correlation = float(np.max(np.abs(joint[baro, 0:15]) / (sd[baro] * sd[0:15])))
 
     def _gravity_correction(self, state) -> np.ndarray:
         """Specific-force correction (body, m/s²) that turns preintegration's constant
@@ -613,8 +620,9 @@ class FactorGraphEstimator(Estimator):
         delta = g_ned - np.array([0.0, 0.0, self.gravity_mps2])
         return state.attitude().matrix().T @ delta
 
-    def _key_covariance(self, k: int, R_nb: np.ndarray, smoother=None) -> np.ndarray:
-        """15×15 NED covariance of keyframe ``k``: iSAM2's joint marginal of X, V, B (cross terms included), mapped by
+    def _key_covariance(self, k: int, R_nb: np.ndarray, smoother=None, extra_keys: tuple[int, ...] = ()) -> np.ndarray:
+        """15×15 NED covariance of keyframe ``k`` (``extra_keys``: scalar keys appended after it, the
+        sensor biases): iSAM2's joint marginal of X, V, B (cross terms included), mapped by
         :func:`ned_covariance_from_joint`.
 
         iSAM2's marginal lives on the tangent at the *linearisation point* θ of ``X(k)``, while
@@ -625,13 +633,14 @@ class FactorGraphEstimator(Estimator):
         """
         from gtsam.symbol_shorthand import B, V, X
 
-        keys = [X(k), V(k), B(k)]
+        keys = [X(k), V(k), B(k), *extra_keys]
         isam = (smoother or self._smoother).getISAM2()
         joint = isam.jointMarginalCovariance(keys)
-        tangent = np.block([[joint.at(a, b) for b in keys] for a in keys])
+        tangent = np.block([[np.atleast_2d(joint.at(a, b)) for b in keys] for a in keys])
         d_theta = np.asarray(isam.getDelta().at(X(k)), dtype=float)[:3]
         Rot3 = self._gtsam.Rot3
-        M = _ned_map(R_nb)
+        M = np.eye(len(tangent))
+        M[0:15, 0:15] = _ned_map(R_nb)
         M[0:3, 3:6] = R_nb @ Rot3.Expmap(d_theta).matrix().T
         M[6:9, 0:3] = R_nb @ np.asarray(Rot3.ExpmapDerivative(d_theta))
         cov = M @ tangent @ M.T
@@ -974,12 +983,14 @@ class FactorGraphEstimator(Estimator):
 
     def _reanchor_if_due(self) -> None:
         """Re-anchor (:meth:`_reanchor`) when a key that the fixed lag's marginal holds at its
-        linearisation point has an estimate beyond :data:`REANCHOR_DELTA` of it."""
+        linearisation point has an estimate beyond :data:`REANCHOR_DELTA` of it — unless a height
+        source is in use (the baro bias correlated with the state beyond
+        :data:`REANCHOR_BIAS_CORRELATION`): the restart's prior drops that correlation."""
         from gtsam.symbol_shorthand import V, X
 
         isam = self._smoother.getISAM2()
         fixed = list(isam.getFixedVariables())
-        if not fixed:
+        if not fixed or self._baro_correlation > REANCHOR_BIAS_CORRELATION:
             return
         delta = isam.getDelta()
         for key in fixed:
@@ -1013,12 +1024,20 @@ class FactorGraphEstimator(Estimator):
         +0.1, +0.5, +0.5 km). Restarting from the joint marginal keeps the estimate and its
         covariance; what is lost is the smoothing of the window behind it (a late measurement
         valid before the restart time is refused as ``outside_window``); :meth:`estimate_at`
-        still reads the window before the restart. ``reanchors`` counts them."""
+        still reads the window before the restart. ``reanchors`` counts them.
+
+        The sensor biases get their own priors (cross terms with the state dropped), so it is not
+        done while a baro is fused (:meth:`_reanchor_if_due`). Measured on the fusion study without
+        odometry (baro and heading on, seeds 1–5): re-anchoring there with the biases apart gave
+        16.9 / 16.7 / 12.0 / 11.0 / 19.8 m (mean 15.3 m, against 18.8 m without), but seed 5's
+        height became 3σ overconfident (NEES in band 0.965 → 0.782: the baro bias–height
+        correlation dropped); with the baro bias inside the joint prior seed 5 was consistent
+        (0.965, 17.9 m) but seed 1 made 46.2 m (16.9 apart, 26.6 without re-anchoring), and with
+        both biases inside 44.0 / 31.8 / 12.1 / – / 28.0 m — not kept."""
         k = self._key_index
         self.reanchors += 1
-        cov = self._key_covariance(k, self._state_k.attitude().matrix())
         previous = (self._smoother, dict(self._key_times))
-        self._restart(self._key_times[k], self._state_k, self._bias_k, cov, dict(self._sensor_bias), reanchor=True)
+        self._restart(self._key_times[k], self._state_k, self._bias_k, self._cov_k, dict(self._sensor_bias), reanchor=True)
         self._previous_window = previous  # estimate_at() inside the lag still reads the old window
 
     def _track_rejections(self, status: AidStatus, m: Measurement) -> AidStatus:
