@@ -1008,8 +1008,8 @@ class FactorGraphEstimator(Estimator):
 
     def _reanchor(self) -> None:
         """A fresh smoother on the newest keyframe, its prior the joint marginal of that
-        keyframe and the sensor biases (cross terms kept) in the NED error of
-        :func:`.factor_graph_factors.ned_prior_error`.
+        keyframe's (X, V, B) (cross terms kept) in the NED error of
+        :func:`.factor_graph_factors.ned_prior_error`, the sensor biases on their own priors.
 
         Why: the fixed lag's marginal is a linear factor, and iSAM2 holds the keys it ties at
         their linearisation points (first-estimate Jacobians). When a fix moves those keys far
@@ -1020,8 +1020,8 @@ class FactorGraphEstimator(Estimator):
         horizontal position and the next fixes "explained" themselves with vertical velocity
         (traced on the re-acquisition benchmark's seed 4: the fixed key 274 → 823 m and
         0.058 rad from its linearisation point, the IMU factor beside it 508–810 m from
-        consistency; the down position moved +1.3, +2.7, +2.0 km on three fixes, the ESKF's
-        +0.1, +0.5, +0.5 km). Restarting from the joint marginal keeps the estimate and its
+        consistency; the fixes at 360–375 s moved the down position by +4.7 km, the ESKF's by
+        +0.64 km). Restarting from the joint marginal keeps the estimate and its
         covariance; what is lost is the smoothing of the window behind it (a late measurement
         valid before the restart time is refused as ``outside_window``); :meth:`estimate_at`
         still reads the window before the restart. ``reanchors`` counts them.
