@@ -75,9 +75,21 @@ those of the plain 5 s smoother bit for bit (``lag_changes`` counts the switches
 
 Covariance
 ----------
-iSAM2's joint marginal of a keyframe's ``X`` (tangent ``[δθ_b, δt_b]``), ``V`` and ``B``
-(cross terms included) is mapped into NavEstimate's 15×15 order: ``δp_ned = R δt_b``,
-``δθ_ned = R δθ_b``. :meth:`FactorGraphEstimator.estimate` adds the
+iSAM2's joint marginal of a keyframe's ``X`` (tangent ``[δθ_b, δt_b]`` at the key's
+linearisation point θ), ``V`` and ``B`` (cross terms included) is mapped into NavEstimate's
+15×15 order: ``δp_ned = R_θ δt_b``, ``δθ_ned = R J_r(δθ) δθ_b`` (``R`` the estimate's
+attitude, ``R_θ`` the linearisation point's; see ``_key_covariance``).
+
+Re-anchoring
+------------
+iSAM2 holds the keys tied to the fixed lag's linear marginal at their linearisation points.
+When an update moves such a key beyond :data:`REANCHOR_DELTA` (0.02 rad, 10 m, 10 m/s) — a
+fix after a gap, or, without a height source, any horizontal fix moving the km-wide
+vertical — the smoother restarts on its newest keyframe from its estimate and joint
+marginal (:meth:`FactorGraphEstimator._reanchor`; not while a baro is fused), because the IMU factor beside the held key is
+otherwise linearised where it is violated by hundreds of metres and couples attitude to
+position through that residual. Every restart's prior is one joint Gaussian on
+``(X, V, B)`` whose position error is in NED (:func:`.factor_graph_factors.ned_prior_error`). :meth:`FactorGraphEstimator.estimate` adds the
 pending preintegration's covariance and the ``δp += δv·Δt`` coupling since the keyframe.
 
 Failures
@@ -192,6 +204,14 @@ SENSOR_BIAS_SYMBOL = {
     "baro": lambda segment: (ord("z") << 56) | segment,  # gtsam.Symbol("z", segment)
     "heading": lambda segment: (ord("h") << 56) | segment,
 }
+#: Re-anchor the smoother (:meth:`FactorGraphEstimator._reanchor`) when a key held at its
+#: linearisation point by the fixed lag's marginal has moved beyond this from it: twice the
+#: relinearisation thresholds of :data:`ISAM2_RELINEARIZE_THRESHOLDS` (attitude rad, position m,
+#: velocity m/s).
+REANCHOR_DELTA = {"theta_rad": 0.02, "p_m": 10.0, "v_mps": 10.0}
+#: No re-anchoring while the baro bias is correlated with the state beyond this (a height source
+#: is in use): the restart's prior would drop that correlation (see :meth:`FactorGraphEstimator._reanchor`).
+REANCHOR_BIAS_CORRELATION = 0.01
 #: Floors of the "wide prior" used when restarting after a divergence (1σ).
 WIDE_PRIOR_SIGMA = {"p_h": 100.0, "p_d": 20.0, "v": 5.0, "theta": 0.05, "b_a": 0.1, "b_g": 0.01}
 
@@ -229,13 +249,19 @@ def ned_covariance_from_keys(R_nb: np.ndarray, cov_pose: np.ndarray, cov_v: np.n
 def ned_covariance_from_joint(R_nb: np.ndarray, cov_tangent: np.ndarray) -> np.ndarray:
     """15×15 NavEstimate covariance from the joint marginal of (X, V, B) in GTSAM's
     tangent order ``[δθ_b, δt_b, δv, δb_a, δb_g]``: ``δp = R δt_b``, ``δθ_n = R δθ_b``."""
-    M = np.zeros((15, 15))
-    M[0:3, 3:6] = R_nb  # δp ← δt_b
-    M[3:6, 6:9] = np.eye(3)  # δv
-    M[6:9, 0:3] = R_nb  # δθ_n ← δθ_b
-    M[9:15, 9:15] = np.eye(6)
+    M = _ned_map(R_nb)
     cov = M @ cov_tangent @ M.T
     return 0.5 * (cov + cov.T)
+
+
+def _ned_map(R_nb: np.ndarray) -> np.ndarray:
+    """The linear map of :func:`ned_covariance_from_joint`: GTSAM tangent ``[δθ_b, δt_b, δv, δb]`` → NED order."""
+    M = np.zeros((15, 15))
+    M[0:3, 3:6] = R_nb
+    M[3:6, 6:9] = np.eye(3)
+    M[6:9, 0:3] = R_nb
+    M[9:15, 9:15] = np.eye(6)
+    return M
 
 
 def pose_covariance_from_ned(R_nb: np.ndarray, cov_ned: np.ndarray) -> np.ndarray:
@@ -290,6 +316,8 @@ class FactorGraphEstimator(Estimator):
         self._lag_s = self._wanted_lag_s(-np.inf)
         #: How often the smoother lag switched (module doc, "Lag").
         self.lag_changes = 0
+        #: How often the smoother was re-anchored on its newest keyframe (:meth:`_reanchor`).
+        self.reanchors = 0
 
     # ----------------------------------------------------------------------------------
     # setup
@@ -364,11 +392,14 @@ class FactorGraphEstimator(Estimator):
         self._tentative = None
         self._initialized = True
 
-    def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None) -> None:
-        """Fresh smoother with priors on a new keyframe at ``t`` (used by init, reset, recovery).
+    def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None, *, reanchor: bool = False) -> None:
+        """Fresh smoother with a prior on a new keyframe at ``t`` (used by init, reset, recovery, re-anchoring).
 
-        ``sensor_bias``: {"baro"|"heading": (mean, variance)} to carry over; None → zero
-        mean with the configured turn-on σ.
+        The prior is one joint Gaussian on ``(X, V, B)`` with the 15×15 ``cov_ned`` (cross terms
+        kept) in the NED error of :func:`.factor_graph_factors.ned_prior_error` — position error in
+        NED, not in the body frame of a Pose3 prior (see :meth:`_reanchor`). ``sensor_bias``:
+        {"baro"|"heading": (mean, variance)} to carry over, each its own prior (cross terms with
+        the state dropped); None → zero mean with the configured turn-on σ. ``reanchor``: keep the fix-reset rule's state and the measurements queued for later keyframes.
         """
         gtsam = self._gtsam
         from gtsam.symbol_shorthand import B, V, X
@@ -376,12 +407,6 @@ class FactorGraphEstimator(Estimator):
         k = self._key_index + 1
         R = state.attitude().matrix()
         graph = gtsam.NonlinearFactorGraph()
-        pose_noise = gtsam.noiseModel.Gaussian.Covariance(pose_covariance_from_ned(R, cov_ned))
-        graph.add(gtsam.PriorFactorPose3(X(k), state.pose(), pose_noise))
-        graph.add(gtsam.PriorFactorVector(V(k), state.velocity(), gtsam.noiseModel.Gaussian.Covariance(cov_ned[3:6, 3:6])))
-        graph.add(
-            gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Gaussian.Covariance(cov_ned[9:15, 9:15]))
-        )
         values = gtsam.Values()
         values.insert(X(k), state.pose())
         values.insert(V(k), state.velocity())
@@ -395,6 +420,9 @@ class FactorGraphEstimator(Estimator):
             graph.add(gtsam.PriorFactorDouble(key, float(mean), gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(variance)))))
             values.insert(key, float(mean))
             timestamps[key] = t
+        graph.add(ff.make_ned_prior([X(k), V(k), B(k)], R, np.asarray(state.position(), float),
+                                    np.asarray(state.velocity(), float), np.asarray(bias.vector(), float),
+                                    np.zeros(0), 0.5 * (cov_ned + cov_ned.T)))
         self._smoother = self._new_smoother()
         try:
             self._smoother.update(graph, values, timestamps)
@@ -404,21 +432,26 @@ class FactorGraphEstimator(Estimator):
             if np.allclose(cov_ned, floors):
                 raise
             self._segment -= 1
-            self._restart(t, state, bias, floors, sensor_bias)
+            self._restart(t, state, bias, floors, sensor_bias, reanchor=reanchor)
             return
         self._sensor_bias = dict(sensor_bias)
         self._key_segment = {k: self._segment}
         self._t_next_segment = t + SENSOR_BIAS_SEGMENT_S
         self._key_index = k
         self._key_times = {k: t}
-        self._pending: list[_Pending] = []
+        # queued for the next keyframe (index k before the restart, whose index the new one took)
+        pending = [dataclasses.replace(i, key_index=i.key_index + 1) for i in getattr(self, "_pending", []) if i.key_index >= k]
+        self._pending: list[_Pending] = pending if reanchor else []
         self._t_imu = t
         self._t_next_keyframe = t + self._keyframe_dt
         self._omega_b = np.zeros(3)
         self._state_k, self._bias_k, self._cov_k = state, bias, 0.5 * (cov_ned + cov_ned.T)
+        self._baro_correlation = 0.0  # the restart's priors are uncorrelated
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._gravity_correction_b = self._gravity_correction(state)
-        self._reset_rule.clear()
+        self._previous_window = None
+        if not reanchor:
+            self._reset_rule.clear()
 
     # ----------------------------------------------------------------------------------
     # IMU and keyframes
@@ -477,8 +510,9 @@ class FactorGraphEstimator(Estimator):
         self._t_next_keyframe += self._keyframe_dt
         if self._t_next_keyframe <= t:  # after an IMU gap, re-anchor the grid
             self._t_next_keyframe = t + self._keyframe_dt
-        self.update_times_s.append(time.perf_counter() - start)
         self._check_bounds(last_good)
+        self._reanchor_if_due()
+        self.update_times_s.append(time.perf_counter() - start)
 
     @staticmethod
     def _expiry_stamp(t: float) -> float:
@@ -558,12 +592,17 @@ class FactorGraphEstimator(Estimator):
         velocity = self._smoother.calculateEstimateVector(V(k))
         self._bias_k = self._smoother.calculateEstimateConstantBias(B(k))
         self._state_k = self._gtsam.NavState(pose, velocity)
-        self._cov_k = self._key_covariance(k, pose.rotation().matrix())
+        extra = tuple(symbol(self._segment) for symbol in SENSOR_BIAS_SYMBOL.values())
+        # one joint marginal of (X, V, B) and the sensor biases (the baro bias's correlation decides a re-anchoring)
+        joint = self._key_covariance(k, pose.rotation().matrix(), extra_keys=extra)
+        self._cov_k = joint[0:15, 0:15]
         self._pim.resetIntegrationAndSetBias(self._bias_k)
         self._gravity_correction_b = self._gravity_correction(self._state_k)
-        for kind, symbol in SENSOR_BIAS_SYMBOL.items():
-            key = symbol(self._segment)
-            self._sensor_bias[kind] = (self._smoother.calculateEstimateDouble(key), float(self._smoother.marginalCovariance(key)[0, 0]))
+        for i, (kind, key) in enumerate(zip(SENSOR_BIAS_SYMBOL, extra)):
+            self._sensor_bias[kind] = (self._smoother.calculateEstimateDouble(key), float(joint[15 + i, 15 + i]))
+        sd = np.sqrt(np.diag(joint))
+        baro = 15 + list(SENSOR_BIAS_SYMBOL).index("baro")
+        self._baro_correlation = float(np.max(np.abs(joint[baro, 0:15]) / (sd[baro] * sd[0:15])))
 
     def _gravity_correction(self, state) -> np.ndarray:
         """Specific-force correction (body, m/s²) that turns preintegration's constant
@@ -581,15 +620,31 @@ class FactorGraphEstimator(Estimator):
         delta = g_ned - np.array([0.0, 0.0, self.gravity_mps2])
         return state.attitude().matrix().T @ delta
 
-    def _key_covariance(self, k: int, R_nb: np.ndarray) -> np.ndarray:
-        """15×15 NED covariance of keyframe ``k``: iSAM2's joint marginal of X, V, B
-        (cross terms included), mapped by :func:`ned_covariance_from_joint`."""
+    def _key_covariance(self, k: int, R_nb: np.ndarray, smoother=None, extra_keys: tuple[int, ...] = ()) -> np.ndarray:
+        """15×15 NED covariance of keyframe ``k`` (``extra_keys``: scalar keys appended after it, the
+        sensor biases): iSAM2's joint marginal of X, V, B (cross terms included), mapped by
+        :func:`ned_covariance_from_joint`.
+
+        iSAM2's marginal lives on the tangent at the *linearisation point* θ of ``X(k)``, while
+        the estimate is ``θ·Exp(δ)``: the linear system's position is ``p_θ + R_θ·δt_b``, so the
+        translation block is mapped by ``R_θ = R_nb·Exp(δθ)ᵀ``, the attitude block by
+        ``R_nb·J_r(δθ)`` (``R_nb``: the estimate's attitude). Mapped by ``R_nb`` alone, a δ of
+        0.01 rad turned a 3.6 km vertical σ into 25 m of horizontal σ.
+        """
         from gtsam.symbol_shorthand import B, V, X
 
-        keys = [X(k), V(k), B(k)]
-        joint = self._smoother.getISAM2().jointMarginalCovariance(keys)
-        tangent = np.block([[joint.at(a, b) for b in keys] for a in keys])
-        return ned_covariance_from_joint(R_nb, tangent)
+        keys = [X(k), V(k), B(k), *extra_keys]
+        isam = (smoother or self._smoother).getISAM2()
+        joint = isam.jointMarginalCovariance(keys)
+        tangent = np.block([[np.atleast_2d(joint.at(a, b)) for b in keys] for a in keys])
+        d_theta = np.asarray(isam.getDelta().at(X(k)), dtype=float)[:3]
+        Rot3 = self._gtsam.Rot3
+        M = np.eye(len(tangent))
+        M[0:15, 0:15] = _ned_map(R_nb)
+        M[0:3, 3:6] = R_nb @ Rot3.Expmap(d_theta).matrix().T
+        M[6:9, 0:3] = R_nb @ np.asarray(Rot3.ExpmapDerivative(d_theta))
+        cov = M @ tangent @ M.T
+        return 0.5 * (cov + cov.T)
 
     def _prune_key_times(self) -> None:
         oldest = self._t_imu - self._lag_s + self._keyframe_dt
@@ -924,6 +979,66 @@ class FactorGraphEstimator(Estimator):
             self._recover_from_divergence(last_good, "GTSAM solver error in the smoother update")
             return
         self._check_bounds(last_good)
+        self._reanchor_if_due()
+
+    def _reanchor_if_due(self) -> None:
+        """Re-anchor (:meth:`_reanchor`) when a key that the fixed lag's marginal holds at its
+        linearisation point has an estimate beyond :data:`REANCHOR_DELTA` of it — unless a height
+        source is in use (the baro bias correlated with the state beyond
+        :data:`REANCHOR_BIAS_CORRELATION`): the restart's prior drops that correlation."""
+        from gtsam.symbol_shorthand import V, X
+
+        isam = self._smoother.getISAM2()
+        fixed = list(isam.getFixedVariables())
+        if not fixed or self._baro_correlation > REANCHOR_BIAS_CORRELATION:
+            return
+        delta = isam.getDelta()
+        for key in fixed:
+            kind = chr(self._gtsam.Symbol(key).chr())
+            if kind not in ("x", "v"):
+                continue
+            d = np.asarray(delta.at(key), dtype=float)
+            if kind == "x":
+                far = np.linalg.norm(d[:3]) > REANCHOR_DELTA["theta_rad"] or np.linalg.norm(d[3:]) > REANCHOR_DELTA["p_m"]
+            else:
+                far = np.linalg.norm(d) > REANCHOR_DELTA["v_mps"]
+            if far:
+                self._reanchor()
+                return
+
+    def _reanchor(self) -> None:
+        """A fresh smoother on the newest keyframe, its prior the joint marginal of that
+        keyframe's (X, V, B) (cross terms kept) in the NED error of
+        :func:`.factor_graph_factors.ned_prior_error`, the sensor biases on their own priors.
+
+        Why: the fixed lag's marginal is a linear factor, and iSAM2 holds the keys it ties at
+        their linearisation points (first-estimate Jacobians). When a fix moves those keys far
+        — without a height source a horizontal fix moves the km-wide vertical by hundreds of
+        metres — their neighbours relinearise and the IMU factor between them is linearised at a
+        point that violates it by as much; its rotation Jacobian carries that residual as a
+        lever arm (``[R_iᵀ(p_j − p_i − …)]×``), so a 0.06 rad attitude delta stood for 50 m of
+        horizontal position and the next fixes "explained" themselves with vertical velocity
+        (traced on the re-acquisition benchmark's seed 4: the fixed key 274 → 823 m and
+        0.058 rad from its linearisation point, the IMU factor beside it 508–810 m from
+        consistency; the fixes at 360–375 s moved the down position by +4.7 km, the ESKF's by
+        +0.64 km). Restarting from the joint marginal keeps the estimate and its
+        covariance; what is lost is the smoothing of the window behind it (a late measurement
+        valid before the restart time is refused as ``outside_window``); :meth:`estimate_at`
+        still reads the window before the restart. ``reanchors`` counts them.
+
+        The sensor biases get their own priors (cross terms with the state dropped), so it is not
+        done while a baro is fused (:meth:`_reanchor_if_due`). Measured on the fusion study without
+        odometry (baro and heading on, seeds 1–5): re-anchoring there with the biases apart gave
+        16.9 / 16.7 / 12.0 / 11.0 / 19.8 m (mean 15.3 m, against 18.8 m without), but seed 5's
+        height became 3σ overconfident (NEES in band 0.965 → 0.782: the baro bias–height
+        correlation dropped); with the baro bias inside the joint prior seed 5 was consistent
+        (0.965, 17.9 m) but seed 1 made 46.2 m (16.9 apart, 26.6 without re-anchoring), and with
+        both biases inside 44.0 / 31.8 / 12.1 / – / 28.0 m — not kept."""
+        k = self._key_index
+        self.reanchors += 1
+        previous = (self._smoother, dict(self._key_times))
+        self._restart(self._key_times[k], self._state_k, self._bias_k, self._cov_k, dict(self._sensor_bias), reanchor=True)
+        self._previous_window = previous  # estimate_at() inside the lag still reads the old window
 
     def _track_rejections(self, status: AidStatus, m: Measurement) -> AidStatus:
         """Apply the re-acquisition rule (:mod:`navfuse.aiding.reset`), as the ESKF does; the fix
@@ -1033,6 +1148,14 @@ class FactorGraphEstimator(Estimator):
         if t >= self._t_imu:
             return self._committed_estimate()
         times = sorted(self._key_times.items(), key=lambda kv: kv[1])
+        previous = getattr(self, "_previous_window", None)
+        if t < times[0][1] and previous is not None and t >= min(previous[1].values()):
+            smoother, key_times = previous  # the window before the last re-anchoring (_reanchor)
+            old = sorted(key_times.items(), key=lambda kv: kv[1])
+            before = max(i for i, (_, tk) in enumerate(old) if tk <= t)
+            first = self._key_estimate(old[before][0], old[before][1], smoother)
+            second = self._key_estimate(old[before + 1][0], old[before + 1][1], smoother) if before + 1 < len(old) else first
+            return _interpolate(first, second, t, self.reset_counter)
         if t < times[0][1]:
             raise ValueError(f"estimate_at: t={t:.6f} s is before the smoother's oldest keyframe ({times[0][1]:.6f} s; "
                              f"smoother lag {self._lag_s:g} s)")
@@ -1041,16 +1164,17 @@ class FactorGraphEstimator(Estimator):
         second = self._key_estimate(*times[before + 1]) if before + 1 < len(times) else self._committed_estimate()
         return _interpolate(first, second, t, self.reset_counter)
 
-    def _key_estimate(self, k: int, t_k: float) -> NavEstimate:
+    def _key_estimate(self, k: int, t_k: float, smoother=None) -> NavEstimate:
         from gtsam.symbol_shorthand import B, V, X
 
-        if k == self._key_index:
+        if k == self._key_index and smoother is None:
             R, p, v, bias, cov = self._state_k.attitude(), self._state_k.position(), self._state_k.velocity(), self._bias_k, self._cov_k
         else:
-            pose = self._smoother.calculateEstimatePose3(X(k))
-            R, p, v = pose.rotation(), pose.translation(), self._smoother.calculateEstimateVector(V(k))
-            bias = self._smoother.calculateEstimateConstantBias(B(k))
-            cov = self._key_covariance(k, R.matrix())
+            smoother = smoother or self._smoother
+            pose = smoother.calculateEstimatePose3(X(k))
+            R, p, v = pose.rotation(), pose.translation(), smoother.calculateEstimateVector(V(k))
+            bias = smoother.calculateEstimateConstantBias(B(k))
+            cov = self._key_covariance(k, R.matrix(), smoother)
         q = R.toQuaternion()
         return NavEstimate(
             t=float(t_k), origin=self.origin, p_ned=np.asarray(p, dtype=float), v_ned=np.asarray(v, dtype=float),
