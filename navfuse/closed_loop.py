@@ -428,6 +428,30 @@ def _anchor_on_map(config: RunConfig, scenario, source: str):
 _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
+#: Allocations at least this large get their own mapping (glibc ``M_MMAP_THRESHOLD``, see :func:`bound_heap`).
+MMAP_THRESHOLD_BYTES = 1 << 20
+
+
+def bound_heap() -> bool:
+    """Give every allocation ≥ :data:`MMAP_THRESHOLD_BYTES` its own mapping, returned to the
+    system when freed (glibc ``mallopt(M_MMAP_THRESHOLD)``; the same as ``MALLOC_MMAP_THRESHOLD_``
+    in the environment). By default glibc raises that threshold to the size of each large block
+    freed, after which blocks of that size come from the heap, whose freed holes the process keeps:
+    a CVGL flight, making and dropping tile arrays of a few MB all along, reached 1924 MB RSS in
+    10 minutes and 2331 MB in an hour that way; with the threshold fixed, 1859 and 1901 MB. True
+    when set (glibc), False elsewhere (nothing changed)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    M_MMAP_THRESHOLD = -3
+    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES))
+
+
 def configure_threads(cores: int | None = None) -> dict[str, int]:
     """One thread budget for the whole run: BLAS (threadpoolctl), numba, torch and OpenCV share ``cores``.
 
@@ -1116,6 +1140,7 @@ class ClosedLoopRun:
             {"study": cfg.model_dump(mode="json"), "scenario": sc.as_dict(), "closed_loop": self.closed,
              "threads": self.threads}, indent=2, default=_json_default))
         wall0, cpu0 = time.perf_counter(), time.process_time()
+        bound_heap()
         est_cfg = self._estimator_config()
         fused = create(self.origin, est_cfg)
         imu_only = create(self.origin, est_cfg.model_copy(update={"backend": "eskf"}))

@@ -68,6 +68,9 @@ def serve(fd: int, entry: str = "fix") -> None:
     from multiprocessing.connection import Connection
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from navfuse.closed_loop import bound_heap
+
+    bound_heap()  # the worker makes and drops the tile and frame arrays (see bound_heap)
     conn = Connection(fd)
     try:
         args = conn.recv()
