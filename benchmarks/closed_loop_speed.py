@@ -15,11 +15,13 @@ as ``docs/results/closed_loop.md`` does.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from closed_loop import _emit  # noqa: E402  (the benchmarks' JSON print and --out)
 
 ROOT = Path(os.environ.get("PYTHONPATH", "").split(os.pathsep)[0] or Path(__file__).resolve().parents[1])
 
@@ -45,12 +47,7 @@ def main(argv=None) -> int:
            "fix_wait_s": t["fix_wait_s"], "fix_worker_setup_wait_s": t.get("fix_worker_setup_wait_s", 0.0),
            "loop_cpu_s": t["loop_cpu_s"], "load_avg": t.get("load_avg"),
            "horizontal_rmse_m": m["fused"]["horizontal_rmse_m"], "fix_availability": m["fixes"]["fix_availability"]}
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
-    return 0
+    return _emit(out, args.out)
 
 
 if __name__ == "__main__":

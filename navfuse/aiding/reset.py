@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from navfuse.estimators.base import ResetConfig
+from navfuse.estimators.base import ResetConfig, chi2_threshold
 from navfuse.records import AidStatus
 
 #: The newest fixes of a run searched over all their pairs for a consensus (66 pairs at 12).
@@ -282,9 +282,7 @@ class FixResetRule:
                 if order <= 1:
                     line_resid = resid
                 dof = 2 * (len(items) - order - 1)
-                from scipy.stats import chi2
-
-                if x2 > chi2.ppf(rule.consistency_probability, dof):
+                if x2 > chi2_threshold(dof, rule.consistency_probability):
                     continue
                 if order == 2 and float(np.hypot(*(2.0 * coef[2]))) > rule.max_drift_accel_mps2:
                     continue

@@ -185,16 +185,6 @@ def make_factor(kind: str, keys: list[int], dt_s: float, measurement, noise_mode
 # --------------------------------------------------------------------------------------
 
 
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix (rad)."""
-    c = float(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
-    angle = float(np.arccos(c))
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if angle < 1e-8:
-        return 0.5 * w
-    return angle / (2.0 * np.sin(angle)) * w
-
-
 def so3_left_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
     """``J_l(φ)⁻¹``: ``Log(Exp(δ)·Exp(φ)) ≈ φ + J_l(φ)⁻¹ δ``."""
     angle = float(np.linalg.norm(phi))
@@ -218,7 +208,9 @@ def ned_prior_error(
     moves. ``δθ_ned = Log(R R₀ᵀ)``; with ``R ← R·Exp(δθ_b)`` its Jacobian is ``J_l⁻¹·R``;
     ``∂p/∂δt_b = R`` (Pose3's retraction at zero).
     """
-    e_theta = so3_log(R_nb @ mean["R_nb"].T)
+    import gtsam
+
+    e_theta = np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R_nb @ mean["R_nb"].T)))
     n = 15 + len(extra)
     residual = np.concatenate([p_ned - mean["p_ned"], v_ned - mean["v_ned"], e_theta, bias - mean["bias"],
                                np.asarray(extra, float) - mean["extra"]])
