@@ -295,6 +295,36 @@ def image_tensor(rgb: np.ndarray, size: int):
     return (t - torch.tensor(IMAGENET_MEAN).view(3, 1, 1)) / torch.tensor(IMAGENET_STD).view(3, 1, 1)
 
 
+def _trace_descriptor(model, image, depth, expected):
+    """A TorchScript trace of ``model``'s descriptor for inputs shaped as ``image``/``depth``,
+    or None when tracing fails or the trace's descriptor differs from ``expected`` at all."""
+    import warnings
+
+    import torch
+
+    class _Descriptor(torch.nn.Module):
+        def __init__(self, net) -> None:
+            super().__init__()
+            self.net = net
+
+        def forward(self, image, depth=None):
+            return self.net(image, depth).descriptor
+
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # tracer warnings about shape-derived Python ints
+            wrapper = _Descriptor(model).eval()
+            traced = torch.jit.trace(wrapper, (image,) if depth is None else (image, depth), check_trace=False)
+        with torch.inference_mode():
+            for _ in range(3):  # the profiling executor re-plans during its first runs
+                got = traced(image) if depth is None else traced(image, depth)
+                if not torch.equal(got, expected):
+                    return None
+    except Exception:  # noqa: BLE001  (any model the tracer cannot follow runs eagerly)
+        return None
+    return traced
+
+
 def centre_ground_point(pose: CameraPose, ground_d_m: float) -> np.ndarray | None:
     """Where the optical axis of ``pose`` meets the plane ``d = ground_d_m`` (NE, m), or None."""
     axis = pose.R_nc[:, 2]
@@ -355,6 +385,8 @@ class FrameLocalizer:
         self.registration = registration
         self.calibration = calibration
         self.registration_calibration = registration_calibration
+        #: (image shape, depth shape) → the forward pass's trace, or None where it runs eagerly (:meth:`_forward`)
+        self._traced: dict = {}
         self.gsd_m = float(gallery.gsd_m)
         if abs(geomap.window.gsd_m - self.gsd_m) > 1e-6:
             raise ValueError(f"map GSD {geomap.window.gsd_m} m differs from the gallery's {self.gsd_m} m")
@@ -374,11 +406,28 @@ class FrameLocalizer:
             # already in eval mode: the forward pass alone (``describe`` switches the whole
             # module tree to eval and back on every call)
             with torch.inference_mode():
-                desc = self.model(image, depth).descriptor
+                desc = self._forward(image, depth)
         else:
             with torch.no_grad():
                 desc = self.model.describe(image, depth)
         return desc[0].numpy().astype(np.float32)
+
+    def _forward(self, image, depth):
+        """The model's descriptor of one frame, through a TorchScript trace of the forward pass
+        made at the first frame: the same operations, run without the interpreter between them
+        (≈ 1.5× faster for the shipped model on one thread) and without holding the GIL, which the
+        registration's lanes (:mod:`sim.lanes`) need meanwhile. The trace is kept only when it
+        gives the eager pass's descriptor bit for bit on that frame; otherwise (or when the model
+        cannot be traced) the eager pass runs."""
+        key = (tuple(image.shape), None if depth is None else tuple(depth.shape))
+        traced = self._traced.get(key, False)
+        if traced is False:
+            eager = self.model(image, depth).descriptor
+            self._traced[key] = _trace_descriptor(self.model, image, depth, eager)
+            return eager
+        if traced is None:
+            return self.model(image, depth).descriptor
+        return traced(image) if depth is None else traced(image, depth)
 
     def candidates(self, desc: np.ndarray, prior_ne, prior_sigma_m: float | None) -> tuple[str, np.ndarray, np.ndarray]:
         """(search mode, similarities, gallery rows) of the top-k candidates."""
@@ -475,12 +524,31 @@ class FrameLocalizer:
             details["map_coverage_fraction"] = covered
             if covered < c.min_valid_fraction:
                 return LocalizeResult("outside_coverage", details=details)
+        # the registration's rotation sweep, bounded by the estimate's attitude σ (prior-constrained: the
+        # view is rotated by the estimate's yaw error, which its covariance bounds)
+        rc = self.registration
+        P_att = None if attitude_cov_ned is None else np.asarray(attitude_cov_ned, float)
+        if c.sweep_sigma_k is not None and P_att is not None and P_att.shape == (3, 3) and np.all(np.isfinite(P_att)):
+            sigma_deg = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(0.5 * (P_att + P_att.T)).max(), 0.0))))
+            sweep = c.sweep_sigma_k * sigma_deg + rc.coarse_step_deg
+            if sweep < rc.sweep_deg:
+                rc = rc.model_copy(update={"sweep_deg": sweep})
+        try:
+            qfeat, qfeat_error = QueryFeatures(q_grey, q_valid, rc), None
+        except RegistrationError as err:
+            qfeat, qfeat_error = None, err
+        # while the descriptor is computed, another lane (sim.lanes) sweeps the candidates a prior search
+        # will hold, nearest first: a coarse sweep depends on the view and the tile, not on the ranking
+        early = _EarlySweeps(self, q_grey, q_valid, rc, qfeat, None if global_search else centre, prior_sigma)
         # --- describe + retrieve -------------------------------------------------------------
         t1, cpu1 = time.perf_counter(), time.process_time()
         try:
             desc = self.describe(view, view_depth)
         except (ValueError, RuntimeError) as err:
+            early.stop()
             return LocalizeResult("bad_input", details={**details, "error": f"descriptor: {err}"})
+        early_sweeps = early.stop()
+        ms["early_sweeps"] = len(early_sweeps)
         ms["descriptor"] = 1e3 * (time.perf_counter() - t1)
         ms["descriptor_cpu"] = 1e3 * (time.process_time() - cpu1)
         t2, cpu2 = time.perf_counter(), time.process_time()
@@ -493,28 +561,23 @@ class FrameLocalizer:
         # --- register: sweep every candidate, refine the best -------------------------------
         t3, cpu3 = time.perf_counter(), time.process_time()
         sweeps, sweep_regs = [], {}
-        rc = self.registration
-        P_att = None if attitude_cov_ned is None else np.asarray(attitude_cov_ned, float)
-        if c.sweep_sigma_k is not None and P_att is not None and P_att.shape == (3, 3) and np.all(np.isfinite(P_att)):
-            # prior-constrained rotation: the view is rotated by the estimate's yaw error, which its covariance bounds
-            sigma_deg = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(0.5 * (P_att + P_att.T)).max(), 0.0))))
-            sweep = c.sweep_sigma_k * sigma_deg + rc.coarse_step_deg
-            if sweep < rc.sweep_deg:
-                rc = rc.model_copy(update={"sweep_deg": sweep})
         details["sweep_deg"] = rc.sweep_deg
-        try:
-            qfeat = QueryFeatures(q_grey, q_valid, rc)
-        except RegistrationError as err:
-            return LocalizeResult("registration_failed", search_mode=mode, descriptor=desc, details={**details, "error": str(err), "ms": ms})
+        if qfeat_error is not None:
+            return LocalizeResult("registration_failed", search_mode=mode, descriptor=desc,
+                                  details={**details, "error": str(qfeat_error), "ms": ms})
         for rank, row in enumerate(rows):
             crop = self._neighbourhood(row)
             if crop is None:
                 continue
             m_grey, m_valid, m_win = crop
             feats = self._map_features(m_win, m_grey.shape)
-            try:
-                reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats, coarse_only=True, query_features=qfeat)
-            except RegistrationError:
+            reg = early_sweeps.get(int(row))
+            if reg is None:
+                try:
+                    reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats, coarse_only=True, query_features=qfeat)
+                except RegistrationError as err:
+                    reg = err
+            if isinstance(reg, RegistrationError):
                 continue
             sweeps.append((reg.sweep_peak, rank, row, m_win, crop, feats, reg.sharpness))
             sweep_regs[row] = reg
@@ -533,7 +596,8 @@ class FrameLocalizer:
                 continue
             refined.append(place)
             try:
-                reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats, query_features=qfeat)
+                reg = register(q_grey, q_valid, m_grey, self.gsd_m, rc, m_valid, feats, query_features=qfeat,
+                               coarse=sweep_regs[row])
             except RegistrationError:
                 continue
             if best is None or reg.score > best[0].score:
@@ -609,6 +673,65 @@ class FrameLocalizer:
             full = self.geomap.orientation(f, self.registration.orientation_sigma_px)
             out[f] = np.ascontiguousarray(full[r0 // f : r0 // f + shape[0] // f, c0 // f : c0 // f + shape[1] // f])
         return out
+
+
+class _EarlySweeps:
+    """Coarse sweeps of the tiles a prior search will consider, computed on another lane
+    (:mod:`sim.lanes`) while the frame's descriptor is computed on this one.
+
+    The rows are those :meth:`FrameLocalizer.candidates` takes in a prior search
+    (:meth:`~mgs2net.index.Gallery.tiles_within` the same radius), nearest to the predicted ground
+    point first; the lane stops at the row it is on once :meth:`stop` is called. A coarse sweep
+    is a function of the view and the tile alone, so the localiser uses one found here exactly
+    where it would have computed it. Nothing runs with one lane, a global search or no usable
+    query."""
+
+    #: at most this many rows are swept ahead (a wide prior holds many tiles; the nearest are the likely ones)
+    MAX_ROWS = 4
+
+    def __init__(self, loc: "FrameLocalizer", q_grey, q_valid, rc, qfeat, prior_ne, prior_sigma_m) -> None:
+        import threading
+
+        from sim.lanes import lanes, submit
+
+        self._done = threading.Event()
+        self._future = None
+        self.results: dict[int, object] = {}
+        c = loc.config
+        if (lanes() < 2 or qfeat is None or prior_ne is None or prior_sigma_m is None
+                or prior_sigma_m > c.global_when_sigma_above_m):
+            return
+        g = loc.gallery
+        radius = max(c.prior_sigma_k * prior_sigma_m, c.min_search_radius_m, 0.75 * float(g.stride_m))
+        rows = g.tiles_within(prior_ne, radius)
+        if rows.size == 0:
+            return
+        d = np.hypot(*(g.centres_ne_m[rows] - np.asarray(prior_ne, float)).T)
+        rows = rows[np.argsort(d, kind="stable")][: self.MAX_ROWS]
+
+        def sweep_rows():
+            for row in rows:
+                if self._done.is_set():
+                    return
+                crop = loc._neighbourhood(int(row))
+                if crop is None:
+                    continue
+                m_grey, m_valid, m_win = crop
+                feats = loc._map_features(m_win, m_grey.shape)
+                try:
+                    self.results[int(row)] = register(q_grey, q_valid, m_grey, loc.gsd_m, rc, m_valid, feats,
+                                                      coarse_only=True, query_features=qfeat)
+                except RegistrationError as err:
+                    self.results[int(row)] = err
+
+        self._future = submit(sweep_rows)
+
+    def stop(self) -> dict[int, object]:
+        """Stop after the row in progress; the rows swept: Registration or the RegistrationError raised."""
+        self._done.set()
+        if self._future is not None:
+            self._future.result()
+        return self.results
 
 
 def _wrap(angle: float) -> float:

@@ -33,7 +33,7 @@ rotation from north towards east (the sense of yaw).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from typing import Literal
@@ -96,6 +96,9 @@ class Registration:
     scale: float
     cov_px: np.ndarray
     ecc_converged: bool
+    #: the coarse sweep's raw result (peak, angle, loc, template transform, correlation map) of a
+    #: ``coarse_only`` registration, from which :func:`register`'s ``coarse`` continues
+    coarse: tuple | None = field(default=None, repr=False, compare=False)
 
     def map_pixel(self, col, row) -> np.ndarray:
         """Map pixel (col, row) of query pixel(s) (col, row)."""
@@ -175,24 +178,32 @@ def _rotated_template(feat: np.ndarray, mask: np.ndarray, angle_rad: float):
 
 def _sweep(map_feat, templates, angles, map_valid=None):
     """Best (score, angle, loc (col, row) of the template's top-left, T, corr map) over angles;
-    ``templates(angle)`` gives :func:`_rotated_template`'s result for the query at that angle."""
+    ``templates(angle)`` gives :func:`_rotated_template`'s result for the query at that angle.
+
+    The angles are dealt to :mod:`sim.lanes` (OpenCV's template matching releases the GIL) and
+    judged in their order afterwards: the same result for any lane count."""
     import cv2
 
-    best = None
-    for a in angles:
+    from sim.lanes import map_ordered
+
+    def one(a):
         got = templates(a)
         if got is None:
-            continue
+            return None
         tpl, tmask2, T = got
         if tpl.shape[0] > map_feat.shape[0] or tpl.shape[1] > map_feat.shape[1]:
-            continue
+            return None
         corr = cv2.matchTemplate(map_feat, tpl, cv2.TM_CCORR_NORMED, mask=tmask2)
         corr[~np.isfinite(corr)] = -1.0
         if map_valid is not None:
             corr = np.where(map_valid[: corr.shape[0], : corr.shape[1]], corr, -1.0)
         _, peak, _, loc = cv2.minMaxLoc(corr)
-        if best is None or peak > best[0]:
-            best = (float(peak), float(a), loc, T, corr)
+        return (float(peak), float(a), loc, T, corr)
+
+    best = None
+    for got in map_ordered(one, angles):
+        if got is not None and (best is None or got[0] > best[0]):
+            best = got
     return best
 
 
@@ -273,7 +284,7 @@ def _sweep_affine(T: np.ndarray, loc) -> np.ndarray:
 def register(query_grey: np.ndarray, query_mask: np.ndarray, map_grey: np.ndarray, gsd_m: float,
              config: RegistrationConfig = RegistrationConfig(), map_mask: np.ndarray | None = None,
              map_features: dict | None = None, coarse_only: bool = False,
-             query_features: QueryFeatures | None = None) -> Registration:
+             query_features: QueryFeatures | None = None, coarse: Registration | None = None) -> Registration:
     """Register the query (grey [h, w], valid mask) inside the map window (grey [H, W]).
 
     Both north-up at ``gsd_m``; the query may lie anywhere in the map (the sweep searches
@@ -282,7 +293,9 @@ def register(query_grey: np.ndarray, query_mask: np.ndarray, map_grey: np.ndarra
     whole map (:meth:`mgs2net.localize.GeoMap.orientation`); ``coarse_only``: stop after the
     coarse sweep (to rank candidates); ``query_features``: the query's :class:`QueryFeatures`
     when one frame is registered against several windows (the same results, computed
-    once). Raises :class:`RegistrationError` for unusable inputs.
+    once); ``coarse``: this query's ``coarse_only`` registration on this map window and
+    configuration, whose sweep is then not repeated (the same result). Raises
+    :class:`RegistrationError` for unusable inputs.
     """
     import cv2
 
@@ -304,17 +317,22 @@ def register(query_grey: np.ndarray, query_mask: np.ndarray, map_grey: np.ndarra
     coarse_angles = np.radians(config.coarse_step_deg) * np.arange(-n_coarse, n_coarse + 1)
 
     # --- coarse sweep ------------------------------------------------------------------
-    mc = map_features[fc] if map_features and fc in map_features else orientation_field(_shrink(m, fc), config.orientation_sigma_px)
-    coarse = _sweep(mc, lambda a: qf_.template(fc, a), coarse_angles)
-    if coarse is None:
-        raise RegistrationError("no rotation of the query fits inside the map window")
-    c_peak, c_angle, c_loc, c_T, c_corr = coarse
-    second = _second_peak(c_corr, c_loc, config.exclusion_m / (gsd_m * fc))
-    A = _scaled_affine(_sweep_affine(c_T, c_loc), fc)
+    if coarse is not None and coarse.coarse is not None:
+        c_peak, c_angle, c_loc, c_T, c_corr = coarse.coarse
+        second, A = coarse.second_peak, coarse.A
+    else:
+        mc = map_features[fc] if map_features and fc in map_features else orientation_field(_shrink(m, fc), config.orientation_sigma_px)
+        swept = _sweep(mc, lambda a: qf_.template(fc, a), coarse_angles)
+        if swept is None:
+            raise RegistrationError("no rotation of the query fits inside the map window")
+        c_peak, c_angle, c_loc, c_T, c_corr = swept
+        second = _second_peak(c_corr, c_loc, config.exclusion_m / (gsd_m * fc))
+        A = _scaled_affine(_sweep_affine(c_T, c_loc), fc)
     if coarse_only:
         return Registration(A=A, score=c_peak, sweep_peak=c_peak, second_peak=second, sharpness=c_peak - second,
                             rotation_rad=float(np.arctan2(A[1, 0], A[0, 0])), scale=1.0,
-                            cov_px=np.eye(2) * (fc**2 / 12.0 + (config.covariance_floor_m / gsd_m) ** 2), ecc_converged=False)
+                            cov_px=np.eye(2) * (fc**2 / 12.0 + (config.covariance_floor_m / gsd_m) ** 2), ecc_converged=False,
+                            coarse=(c_peak, c_angle, c_loc, c_T, c_corr))
 
     mm = None if map_mask is None else cv2.erode(np.asarray(map_mask, np.uint8), np.ones((5, 5), np.uint8)) > 0
     # --- fine sweep around the coarse peak ---------------------------------------------

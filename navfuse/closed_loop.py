@@ -657,6 +657,18 @@ class _AskSchedule:
                 best = (float(times[i]), kind)
         return best
 
+    def due(self, t_now: float) -> list[tuple[float, str]]:
+        """(time, kind) of the exposures at or before ``t_now``, in the order :meth:`pop` gives them
+        (the schedule does not move)."""
+        saved = dict(self._next)
+        out = []
+        try:
+            while (nxt := self.peek()) is not None and nxt[0] <= t_now + 1e-9:
+                out.append(self.pop())
+        finally:
+            self._next = saved
+        return out
+
     def next_time(self, kind: str) -> float | None:
         """Time of the next exposure of ``kind``, or None."""
         i, times = self._next[kind], self._times[kind]
@@ -948,7 +960,7 @@ class FixJobs:
     """
 
     def __init__(self, source, origin, run: "ClosedLoopRun", mode: str, config: "RunConfig | None" = None,
-                 threads: int = 1) -> None:
+                 threads: int = 1, lanes: int = 1) -> None:
         self.source, self.origin, self.run = source, origin, run
         self.latency_s = float(getattr(getattr(source, "config", None), "latency_s", 0.0) or 0.0)
         self.render = None
@@ -970,7 +982,7 @@ class FixJobs:
         if self.mode == "process":
             from navfuse.fixworker import FixProcess
 
-            self._process = FixProcess(config, run.out_dir, threads, self._terrain_plan(config, run.scenario))
+            self._process = FixProcess(config, run.out_dir, threads, self._terrain_plan(config, run.scenario), lanes)
             self.render = _TimedRender(None)  # counts only: the worker renders
         else:
             if callable(getattr(source, "render", None)):
@@ -1018,6 +1030,12 @@ class FixJobs:
         else:
             job.future = self._pool.submit(self._work, job, estimate)
         self.jobs.append(job)
+
+    def frame(self, t_exposure: float, truth_row) -> None:
+        """The exposure's truth, known before the estimator has taken the step up to it: a worker
+        process renders the frame meanwhile (its :meth:`submit` follows with the same truth)."""
+        if self._process is not None:
+            self._process.frame(t_exposure, truth_row)
 
     def warm(self, t_exposure: float, truth_row) -> bool:
         """While no exposure is out, let a worker process read the terrain of ``truth_row`` moved
@@ -1073,7 +1091,7 @@ class ClosedLoopRun:
     def __init__(self, config: RunConfig, out_dir: str | Path, *, open_loop: bool | None = None,
                  fix_source=None, progress: bool = False, cores: int | None = None, fix_thread: bool = True,
                  fix_worker: Literal["auto", "process", "thread", "inline"] = "auto",
-                 fix_worker_threads: int | None = None) -> None:
+                 fix_worker_threads: int | None = None, fix_worker_lanes: int | None = None) -> None:
         self.config = config
         #: where each exposure's fix is computed while the flight goes on (see :class:`FixJobs`):
         #: ``auto`` → a worker process for the study's own CVGL source on ≥ 2 cores, else a worker
@@ -1086,8 +1104,11 @@ class ClosedLoopRun:
         self.threads = configure_threads(cores)
         if self.fix_worker == "process":
             # this process does the loop's small algebra on one thread; the fix worker takes the rest
+            # the fix's large pieces (ray-cast lanes, sweep rotations, the frame's noise) run on every core:
+            # while a fix is computed the loop waits for it (sim.lanes)
             self.threads = {**configure_threads(1), "cores": self.threads["cores"],
-                            "fix_worker": int(fix_worker_threads or max(1, self.threads["cores"] - 1))}
+                            "fix_worker": int(fix_worker_threads or max(1, self.threads["cores"] - 1)),
+                            "fix_worker_lanes": self.threads["cores"] if fix_worker_lanes is None else int(fix_worker_lanes)}
         self.scenario = load_run_scenario(config)
         self.origin = self.scenario.origin.geo_origin()
         self._fix_source = fix_source
@@ -1169,7 +1190,8 @@ class ClosedLoopRun:
         if streamer is not None:  # the geoid window is read now, not in the first published estimate
             streamer.encoder.prepare(self.origin.lat_deg, self.origin.lon_deg)
 
-        jobs = FixJobs(source, self.origin, self, self.fix_worker, cfg, self.threads.get("fix_worker", 1))
+        jobs = FixJobs(source, self.origin, self, self.fix_worker, cfg, self.threads.get("fix_worker", 1),
+                       self.threads.get("fix_worker_lanes", 1))
         import scipy.stats  # noqa: F401  (the estimators' gates import it at their first fix: here, in set-up, not in the loop)
 
         first = sim.run_until(0.0)  # the initial state row
@@ -1235,6 +1257,12 @@ class ClosedLoopRun:
                 if len(chunk.imu) == 0:
                     break
                 t_now = float(chunk.imu["t"][-1])
+                exposure_rows = {}  # this step's exposures: their truth rows
+                for t_exp, kind in ask.due(t_now):
+                    k = min(int(np.searchsorted(chunk.truth["t"], t_exp - 1e-9)), len(chunk.truth) - 1)
+                    exposure_rows[t_exp] = chunk.truth[k : k + 1].copy()[0]
+                    if kind == "fix":  # the worker renders while the estimator takes this step
+                        jobs.frame(t_exp, exposure_rows[t_exp])
                 collect()  # before the estimator takes this step's inputs: a fix due in it is queued
                 w1, c2 = time.perf_counter(), time.thread_time()
                 events = self._chunk_events(chunk, pending, t_now)
@@ -1251,8 +1279,7 @@ class ClosedLoopRun:
                 # exposures due now: ask the sources with the state the estimator has at that time
                 while (nxt := ask.peek()) is not None and nxt[0] <= t_now + 1e-9:
                     t_exp, kind = ask.pop()
-                    k = min(int(np.searchsorted(chunk.truth["t"], t_exp - 1e-9)), len(chunk.truth) - 1)
-                    truth_row = chunk.truth[k : k + 1].copy()[0]
+                    truth_row = exposure_rows[t_exp]
                     w2, c4 = time.perf_counter(), time.thread_time()
                     if kind == "gnss":
                         outcome = gnss.observe(t_exp, truth_row, None, self.origin)

@@ -122,14 +122,11 @@ TERRAIN_LOOKAHEAD_S = 60.0
 
 
 def terrain_main(conn, config, folder: str, plan: list[tuple[float, int, int]], variant: str) -> None:
-    """The terrain worker (niced: it runs on the cycles the loop and the fix worker leave): generate
+    """The terrain worker (``SCHED_IDLE``: it runs on the cycles the loop and the fix worker leave): generate
     the procedural world's tiles of ``plan`` — (route time, tile row, tile column), in time order —
     into ``folder`` for the fix worker's :attr:`~sim.world.procedural.ProceduralCity.tile_store`,
     at most :data:`TERRAIN_LOOKAHEAD_S` ahead of the time the loop last reported."""
-    try:
-        os.nice(10)
-    except OSError:
-        pass
+    _run_when_idle()
     from navfuse.closed_loop import configure_threads, load_run_scenario, make_world
 
     configure_threads(1)
@@ -157,6 +154,22 @@ def terrain_main(conn, config, folder: str, plan: list[tuple[float, int, int]], 
             return
 
 
+def _run_when_idle() -> str:
+    """Schedule this process only on CPU time nobody else wants: Linux's ``SCHED_IDLE`` (a task of
+    any other class that wakes takes the CPU at once), else ``nice 19``. A niced task keeps a
+    core until the scheduler's wake-up granularity has passed, which on two cores delayed every
+    wake-up of the fix worker's lanes by milliseconds. Returns the policy set."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        return "idle"
+    except (AttributeError, OSError):
+        try:
+            os.nice(19)
+        except OSError:
+            return "normal"
+        return "nice 19"
+
+
 def terrain_plan(config, scenario, world, t_first: float, radius_m: float) -> list[tuple[float, int, int]]:
     """(route time, tile row, tile column) of the procedural world's tiles within ``radius_m`` of
     the route flown from ``t_first`` to the end, each at the first time the route comes near it."""
@@ -176,13 +189,16 @@ def terrain_plan(config, scenario, world, t_first: float, radius_m: float) -> li
     return sorted((t, ti, tj) for (ti, tj), t in seen.items())
 
 
-def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None = None) -> None:
+def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None = None, lanes: int = 1) -> None:
     """The worker: build the study's fix source, then answer ``("job", ...)`` and ``("warm", ...)``
-    messages until ``("stop",)`` or the connection closes."""
+    messages until ``("stop",)`` or the connection closes. ``threads``: the libraries' pools;
+    ``lanes``: the threads a fix's large pieces are dealt to (:mod:`sim.lanes`)."""
     try:
         from navfuse.closed_loop import build_fix_source, configure_threads, load_run_scenario, sample_frame
+        from sim.lanes import set_lanes
 
         configure_threads(threads)
+        set_lanes(lanes)
         scenario = load_run_scenario(config)
         source = build_fix_source(config, scenario)
         if tile_store is not None and hasattr(source.source, "tile_store"):
@@ -201,8 +217,15 @@ def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None
 
         source.render = timed_render
         _warm_renderer(source)
+        #: frames rendered on a ``("frame", ...)`` message before their job's estimate came, by exposure time
+        early: dict[float, Any] = {}
+        early_clock, early_wall = None, 0.0
+
+        def render_or_early(t_exposure, truth_sample):
+            got = early.pop(float(t_exposure), None)
+            return got if got is not None else timed_render(t_exposure, truth_sample)
         conn.send(("ready", {"map": getattr(getattr(source, "config", None), "map", None), "pid": os.getpid(),
-                             "threads": threads}))
+                             "threads": threads, "lanes": lanes}))
     except Exception:
         conn.send(("error", traceback.format_exc()))
         return
@@ -213,6 +236,14 @@ def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None
             return
         if msg[0] == "stop":
             return
+        if msg[0] == "frame":  # an exposure's truth, sent before the loop has its estimate: render now
+            f0 = time.perf_counter()
+            _, t_exposure, truth_row = msg
+            early_clock = _RenderClock(timed_render)
+            early.clear()  # a frame whose job never came (the flight ended between the two messages)
+            early[float(t_exposure)] = early_clock(t_exposure, truth_row)
+            early_wall = time.perf_counter() - f0
+            continue
         if msg[0] == "warm":
             if not conn.poll():  # a job waiting goes first
                 c0 = time.thread_time()
@@ -226,12 +257,17 @@ def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None
             continue
         w0 = time.perf_counter()
         _, t_exposure, truth_row, estimate, sample = msg
+        job_render = early_clock if float(t_exposure) in early else None
         cpu = WorkerCpu()
         c0 = time.thread_time()
-        r_cpu = _RenderClock(timed_render)
+        r_cpu = _RenderClock(render_or_early)
         source.render = r_cpu
         outcome = source.observe(t_exposure, truth_row, estimate, origin)
+        early.clear()  # not used: the estimate was unusable (the outcome says why)
         c1 = time.thread_time()
+        if job_render is not None:  # the frame was rendered before the estimate came
+            r_cpu.cpu_s, r_cpu.calls = r_cpu.cpu_s + job_render.cpu_s, max(r_cpu.calls, job_render.calls)
+            c0 -= job_render.cpu_s
         if sample:
             frame = last_frame[0] if last_frame[0] is not None and abs(last_frame[0][0] - t_exposure) < 1e-9 else None
             sample_frame(Path(out_dir), origin, source, t_exposure, truth_row, outcome, frame)
@@ -240,7 +276,7 @@ def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None
         cpu.localize = (c1 - c0) - r_cpu.cpu_s
         cpu.report_frames = c2 - c1
         cpu.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        cpu.busy_wall = time.perf_counter() - w0
+        cpu.busy_wall = time.perf_counter() - w0 + (early_wall if job_render is not None else 0.0)
         conn.send(("outcome", outcome, cpu))
 
 
@@ -295,7 +331,7 @@ def _warm(source, t_exposure: float, truth_row) -> None:
 class FixProcess:
     """The parent side: start the worker, send exposures, receive outcomes in order."""
 
-    def __init__(self, config, out_dir: Path, threads: int, terrain: tuple[list, str] | None = None) -> None:
+    def __init__(self, config, out_dir: Path, threads: int, terrain: tuple[list, str] | None = None, lanes: int = 1) -> None:
         import tempfile
 
         env = {k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
@@ -306,7 +342,7 @@ class FixProcess:
             self.tile_store = tempfile.mkdtemp(prefix="navfuse-terrain-")
             self._terrain = _spawn("terrain", (config, self.tile_store, terrain[0], terrain[1]),
                                    {**env, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"})
-        self._proc, self._conn = _spawn("fix", (config, str(out_dir), int(threads), self.tile_store), env)
+        self._proc, self._conn = _spawn("fix", (config, str(out_dir), int(threads), self.tile_store, int(lanes)), env)
         self.ready: dict | None = None
         self.t_ready: float | None = None  # time.perf_counter() when the worker said it was ready
         self.cpu = WorkerCpu()
@@ -329,6 +365,11 @@ class FixProcess:
                 self.ready, self.t_ready = msg[1], time.perf_counter()
                 continue
             return msg
+
+    def frame(self, t_exposure: float, truth_row) -> None:
+        """Send an exposure's truth ahead of its job (:meth:`submit`, with the same truth, next):
+        the worker renders the frame while the loop's estimator takes the step up to the exposure."""
+        self._conn.send(("frame", float(t_exposure), truth_row))
 
     def submit(self, t_exposure: float, truth_row, estimate, sample: bool) -> None:
         self._conn.send(("job", float(t_exposure), truth_row, estimate, bool(sample)))

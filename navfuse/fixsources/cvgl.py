@@ -134,22 +134,28 @@ class CvglFixSource:
     # -- the work -----------------------------------------------------------------------------
     def render(self, t_exposure: float, truth_sample):
         """(rgb, depth, truth camera pose) of the exposure (drone capture, effects on)."""
-        from sim.camera.effects import apply_exposure, omega_camera
+        from sim.camera.effects import apply_exposure, noise_draw, omega_camera
         from sim.camera.model import camera_pose, quat_to_rot
         from sim.camera.render import render_view
+        from sim.lanes import submit
 
         cam = self.config.camera
         pose = camera_pose(truth_sample["p_ned"], truth_sample["q_nb"], cam, t_exposure)
+        noise = None
+        ex = self.config.exposure
+        if ex is not None:
+            rng = np.random.default_rng([self.config.seed, int(round(t_exposure * 1000.0))])
+            if ex.read_noise_dn > 0 or ex.shot_noise_gain > 0:  # drawn on another lane while the frame renders
+                noise = submit(noise_draw, rng, (cam.height, cam.width, 3))
         frame = render_view(self.source, pose, "drone", gsd_m=self.config.render_gsd_m, max_range_m=self.config.max_range_m)
         self.last_nodata_fraction = float(getattr(frame, "nodata_fraction", 0.0))
         hit = np.isfinite(frame.depth_m)
         far = max(self.config.max_range_m, float(frame.depth_m[hit].max()) if hit.any() else 0.0)
         depth = np.where(hit, frame.depth_m, far).astype(np.float32)
         rgb = frame.rgb
-        if self.config.exposure is not None:
-            rng = np.random.default_rng([self.config.seed, int(round(t_exposure * 1000.0))])
+        if ex is not None:
             omega_c = omega_camera(truth_sample["omega_ib_b"], quat_to_rot(truth_sample["q_nb"]), pose.R_nc)
-            rgb = apply_exposure(rgb, pose.intrinsics, omega_c, self.config.exposure, rng)
+            rgb = apply_exposure(rgb, pose.intrinsics, omega_c, ex, rng, None if noise is None else noise.result())
         self.frames += 1
         return rgb, depth, pose
 

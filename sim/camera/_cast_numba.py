@@ -201,7 +201,7 @@ def _exit_dt(pn, pe, rx, ry, exit_eps, north_max, east_min, inv_gsd):
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH, error_model="numpy")
 def cast_kernel(c, rays, dsm, gsd, north_max, east_min, clearance, level_tops, coarse_factor, h_max, h_min,
-                facade_tol, n_bisect, t_hit, t_above, facade, n_lanes=1):
+                facade_tol, n_bisect, t_hit, t_above, facade, n_lanes=1, lane_begin=0, lane_end=-1):
     """Fill ``t_hit``, ``t_above`` (inf: no hit) and ``facade`` for every ray.
 
     Rays are dealt to ``n_lanes`` (= the numba thread count) in interleaved blocks of
@@ -213,6 +213,9 @@ def cast_kernel(c, rays, dsm, gsd, north_max, east_min, clearance, level_tops, c
     bisection likewise): the steps of different rays are independent, so the CPU overlaps
     them, where one ray's steps form a single chain of dependent floor/divide/load latencies.
     Every ray takes exactly the steps of :func:`_cast_ray`.
+
+    ``lane_begin``/``lane_end`` (-1: ``n_lanes``): the lanes this call casts, so that
+    :data:`cast_kernel_serial` (no GIL) can cast one lane per thread of :mod:`sim.lanes`.
     """
     n = rays.shape[0]
     h_px, w_px = dsm.shape
@@ -223,7 +226,9 @@ def cast_kernel(c, rays, dsm, gsd, north_max, east_min, clearance, level_tops, c
     inv_cell_c = 1.0 / (coarse_factor * gsd)
     c0, c1, c2 = c[0], c[1], c[2]
     n_blocks = (n + _BLOCK - 1) // _BLOCK
-    for lane in prange(n_lanes):
+    if lane_end < 0:
+        lane_end = n_lanes
+    for lane in prange(lane_begin, lane_end):
         # per-ray state of one block (reused across the lane's blocks)
         s_t = np.empty(_BLOCK)
         s_pn = np.empty(_BLOCK)
@@ -346,14 +351,15 @@ def _frac(x):
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH, error_model="numpy")
 def shade_kernel(c, rays, t_hit, facade, dsm, rgb, facade_rgb, has_facade, normals, gsd, north_max, east_min, sun_ned,
-                 sky, floor_h, bay_w, out_rgb, out_normal, unit):
+                 sky, floor_h, bay_w, out_rgb, out_normal, unit, i_begin=0, i_end=-1):
     """Colour and normal of every ray's hit — the same rules as ``render._shade`` (torch).
 
     ``rgb``/``facade_rgb`` are the uint8 rasters and ``unit`` the float32 table of
-    ``DN / 255`` (the values of the float rasters, at a quarter of their memory traffic)."""
-    n = rays.shape[0]
+    ``DN / 255`` (the values of the float rasters, at a quarter of their memory traffic).
+    ``i_begin``/``i_end`` (-1: all): the rays this call shades."""
+    n = rays.shape[0] if i_end < 0 else i_end
     h_px, w_px = dsm.shape
-    for i in prange(n):
+    for i in prange(i_begin, n):
         t = t_hit[i]
         out_normal[i, 0] = 0.0
         out_normal[i, 1] = 0.0
@@ -464,5 +470,5 @@ def any_channel_kernel(rgb):
 #: The two parallel kernels compiled without ``parallel``: the same loops on the calling thread.
 #: With one numba thread the parallel launch hands the loop to the work queue's thread and
 #: waits for it; in a fix worker process that hand-off cost ≈ 10 ms of wall time per frame.
-cast_kernel_serial = njit(cache=True, fastmath=FASTMATH, error_model="numpy")(cast_kernel.py_func)
-shade_kernel_serial = njit(cache=True, fastmath=FASTMATH, error_model="numpy")(shade_kernel.py_func)
+cast_kernel_serial = njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")(cast_kernel.py_func)
+shade_kernel_serial = njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")(shade_kernel.py_func)

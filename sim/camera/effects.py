@@ -80,11 +80,22 @@ def _vignette_gain(h: int, w: int, fx: float, fy: float, cx: float, cy: float, s
     return gain
 
 
-def add_noise(image: np.ndarray, rng: np.random.Generator, read_noise_dn: float, shot_noise_gain: float) -> np.ndarray:
-    """Add read + shot noise (σ² = read² + gain·signal, DN)."""
+def noise_draw(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """The standard-normal draw :func:`add_noise` makes for an image of ``shape`` (float32)."""
+    return rng.standard_normal(shape).astype(np.float32)
+
+
+def add_noise(image: np.ndarray, rng: np.random.Generator, read_noise_dn: float, shot_noise_gain: float,
+              normal: np.ndarray | None = None) -> np.ndarray:
+    """Add read + shot noise (σ² = read² + gain·signal, DN). ``normal``: :func:`noise_draw` of
+    ``rng`` made beforehand (e.g. while the frame rendered), or None to draw it now."""
     signal = image.astype(np.float32)
     sigma = np.sqrt(read_noise_dn**2 + shot_noise_gain * signal)
-    noisy = signal + sigma * rng.standard_normal(image.shape).astype(np.float32)
+    if normal is None:
+        normal = noise_draw(rng, image.shape)
+    elif normal.shape != image.shape:
+        raise ValueError(f"noise draw of shape {normal.shape} for an image of shape {image.shape}")
+    noisy = signal + sigma * normal
     return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
 
 
@@ -99,15 +110,16 @@ def jpeg(image: np.ndarray, quality: int) -> np.ndarray:
 
 
 def apply_exposure(image: np.ndarray, intrinsics: CameraIntrinsics, omega_c: np.ndarray, config: ExposureConfig,
-                   rng: np.random.Generator) -> np.ndarray:
-    """Blur → vignetting → noise → JPEG, as configured; returns a new uint8 RGB image."""
+                   rng: np.random.Generator, normal: np.ndarray | None = None) -> np.ndarray:
+    """Blur → vignetting → noise → JPEG, as configured; returns a new uint8 RGB image.
+    ``normal``: the noise's draw from ``rng`` made beforehand (:func:`noise_draw`), or None."""
     out = image
     if config.motion_blur and config.exposure_s > 0:
         out = motion_blur(out, motion_blur_vector_px(omega_c, config.exposure_s, intrinsics))
     if config.vignetting > 0:
         out = vignette(out, intrinsics, config.vignetting)
     if config.read_noise_dn > 0 or config.shot_noise_gain > 0:
-        out = add_noise(out, rng, config.read_noise_dn, config.shot_noise_gain)
+        out = add_noise(out, rng, config.read_noise_dn, config.shot_noise_gain, normal)
     if config.jpeg_quality is not None:
         out = jpeg(out, config.jpeg_quality)
     return out

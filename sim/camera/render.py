@@ -295,18 +295,22 @@ def _shade_numba(terrain: Terrain, c, rays, t_hit, facade, k, sky_rgb) -> Render
     from numba import get_num_threads
 
     from sim.camera._cast_numba import shade_kernel, shade_kernel_serial
+    from sim.lanes import lanes, map_ordered
 
     n = rays.shape[0]
     out_rgb = np.empty((n, 3), np.float32)
     out_normal = np.empty((n, 3), np.float32)
     t_np = np.asarray(t_hit, dtype=np.float64)
     facade = np.asarray(facade)
-    (shade_kernel if get_num_threads() > 1 else shade_kernel_serial)(
-        c, rays, t_np, facade, terrain.dsm_np,
-        terrain.rgb_u8, terrain.facade_u8, terrain.has_facade_np, terrain.normal_np, terrain.gsd, terrain.north_max,
-        terrain.east_min, terrain.sun_ned.numpy().astype(np.float64), np.asarray(sky_rgb, np.float64), FLOOR_HEIGHT_M,
-        BAY_WIDTH_M, out_rgb, out_normal, _DN_TO_UNIT,
-    )
+    args = (c, rays, t_np, facade, terrain.dsm_np,
+            terrain.rgb_u8, terrain.facade_u8, terrain.has_facade_np, terrain.normal_np, terrain.gsd, terrain.north_max,
+            terrain.east_min, terrain.sun_ned.numpy().astype(np.float64), np.asarray(sky_rgb, np.float64), FLOOR_HEIGHT_M,
+            BAY_WIDTH_M, out_rgb, out_normal, _DN_TO_UNIT)
+    if get_num_threads() > 1:
+        shade_kernel(*args)
+    else:  # serial, or one contiguous share of the rays per lane (sim.lanes): each ray is shaded alone
+        cuts = np.linspace(0, n, lanes() + 1).astype(int)
+        map_ordered(lambda k: shade_kernel_serial(*args, int(cuts[k]), int(cuts[k + 1])), range(len(cuts) - 1))
     h, w = k.height, k.width
     return RenderResult(
         rgb=(np.clip(out_rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).reshape(h, w, 3),
@@ -357,16 +361,20 @@ def _cast_numba_np(terrain: Terrain, c: np.ndarray, rays: np.ndarray, bisection_
     from numba import get_num_threads
 
     from sim.camera._cast_numba import cast_kernel, cast_kernel_serial
+    from sim.lanes import lanes, map_ordered
 
     n = rays.shape[0]
     t_hit = np.empty(n, np.float64)
     t_above = np.empty(n, np.float64)
     facade = np.empty(n, np.bool_)
-    (cast_kernel if get_num_threads() > 1 else cast_kernel_serial)(
-        c, np.ascontiguousarray(rays, dtype=np.float64), terrain.dsm_np, terrain.gsd, terrain.north_max,
-        terrain.east_min, terrain.clearance_np, terrain.level_tops_np, terrain.coarse_factor, terrain.h_max,
-        terrain.h_min, float(facade_tolerance_m), int(bisection_steps), t_hit, t_above, facade, get_num_threads(),
-    )
+    args = (c, np.ascontiguousarray(rays, dtype=np.float64), terrain.dsm_np, terrain.gsd, terrain.north_max,
+            terrain.east_min, terrain.clearance_np, terrain.level_tops_np, terrain.coarse_factor, terrain.h_max,
+            terrain.h_min, float(facade_tolerance_m), int(bisection_steps), t_hit, t_above, facade)
+    if get_num_threads() > 1:
+        cast_kernel(*args, get_num_threads())
+    else:  # serial, or one lane of interleaved blocks per thread of sim.lanes (every ray marched alone: the same hits)
+        n_lanes = lanes()
+        map_ordered(lambda k: cast_kernel_serial(*args, n_lanes, k, k + 1), range(n_lanes))
     return t_hit, facade, t_above
 
 
