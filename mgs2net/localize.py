@@ -548,7 +548,6 @@ class FrameLocalizer:
             early.stop()
             return LocalizeResult("bad_input", details={**details, "error": f"descriptor: {err}"})
         early_sweeps = early.stop()
-        ms["early_sweeps"] = len(early_sweeps)
         ms["descriptor"] = 1e3 * (time.perf_counter() - t1)
         ms["descriptor_cpu"] = 1e3 * (time.process_time() - cpu1)
         t2, cpu2 = time.perf_counter(), time.process_time()

@@ -38,12 +38,16 @@ def _fix_log(path):
     return lines
 
 
-def test_worker_process_gives_the_inline_run(own_map, f450_map_study, tmp_path):
+@pytest.mark.parametrize("lanes", [1, 2])
+def test_worker_process_gives_the_inline_run(own_map, f450_map_study, tmp_path, lanes):
+    """Also on two lanes (sim.lanes: ray cast, sweeps and noise on two threads), and with each
+    frame rendered before the loop's estimator step up to its exposure (the ``frame`` message)."""
     from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
 
     cfg = run_config_from_dict(f450_map_study(own_map, "tiny.pt"))
     inline = ClosedLoopRun(cfg, tmp_path / "inline", cores=1, fix_worker="inline").run()
-    worker = ClosedLoopRun(cfg, tmp_path / "process", cores=1, fix_worker="process").run()
+    worker = ClosedLoopRun(cfg, tmp_path / "process", cores=1, fix_worker="process", fix_worker_lanes=lanes).run()
+    assert worker.metrics["timing"]["threads"]["fix_worker_lanes"] == lanes
     assert inline.metrics["timing"]["fix_worker"] == "inline" and worker.metrics["timing"]["fix_worker"] == "process"
     assert worker.status == "complete" and worker.metrics["fixes"]["exposures"] == 5  # 1 Hz from 3 s to 7 s
     a, b = np.load(inline.out_dir / "estimates.npy"), np.load(worker.out_dir / "estimates.npy")

@@ -202,3 +202,98 @@ def test_rotation_sweep_is_capped_and_can_be_switched_off(source, city):
     finally:
         loc.config = old
     assert fixed.details["sweep_deg"] == pytest.approx(6.0)
+
+
+def _without_timings(details: dict) -> dict:
+    return {k: v for k, v in details.items() if k != "ms"}
+
+
+@pytest.mark.parametrize("yaw_sigma_deg, yaw_error_deg", [(0.5, 1.5), (0.2, 4.0)])
+def test_two_lanes_give_the_one_lane_fix_bit_for_bit_and_sweep_beside_the_descriptor(source, city, monkeypatch,
+                                                                                      yaw_sigma_deg, yaw_error_deg):
+    """The fix worker's lanes (sim.lanes): the candidates' coarse sweeps run on another thread
+    while the descriptor is computed, the sweep's rotations are dealt to both threads, and the
+    refined candidate continues from its coarse sweep; the fix is the one-lane fix to the bit."""
+    import threading
+
+    import mgs2net.localize as L
+    import sim.lanes as lanes
+
+    n, e = AREA_CENTRE_NE
+    truth = _truth(n + 20.0, e - 30.0, 180.0)
+    # the second case: the yaw error lies outside the σ-bounded sweep (± 2.1°), which a sweep of the
+    # registration's full ± 6° on either lane would find
+    est = _estimate(truth, city.origin, dyaw=np.radians(yaw_error_deg), cov=_cov_with_yaw_sigma(yaw_sigma_deg))
+    one = source.observe(5.0, truth, est, city.origin)
+    coarse_threads = []
+    real_register = L.register
+
+    def counting(*args, **kwargs):
+        if kwargs.get("coarse_only"):
+            coarse_threads.append(threading.current_thread().name)
+        return real_register(*args, **kwargs)
+
+    monkeypatch.setattr(L, "register", counting)
+    lanes.set_lanes(2)
+    try:
+        two = source.observe(5.0, truth, est, city.origin)
+    finally:
+        lanes.set_lanes(1)
+    assert two.reason == one.reason and _without_timings(two.details) == _without_timings(one.details)
+    assert any(name.startswith("navfuse-lane") for name in coarse_threads), coarse_threads
+    if yaw_error_deg > 3.0 * yaw_sigma_deg + 1.5:
+        return
+    assert one.reason == "" and two.reason == ""
+    assert two.fix.lat_deg == one.fix.lat_deg and two.fix.lon_deg == one.fix.lon_deg
+    assert two.fix.yaw_rad == one.fix.yaw_rad and two.fix.confidence == one.fix.confidence
+    assert np.array_equal(two.fix.ground_point.cov_ne_m2, one.fix.ground_point.cov_ne_m2)
+    assert _without_timings(two.details) == _without_timings(one.details)
+    # a prior search over this 3 × 3 gallery holds several tiles: some were swept beside the descriptor
+    assert any(name.startswith("navfuse-lane") for name in coarse_threads), coarse_threads
+
+
+def test_the_descriptor_runs_through_a_trace_that_gives_the_eager_descriptor(source):
+    import torch
+
+    loc = source.localizer
+    rng = np.random.default_rng(8)
+    views = [rng.integers(0, 255, (160, 160, 3), dtype=np.uint8) for _ in range(3)]
+    depth = np.full((160, 160), 180.0, np.float32)
+    loc._traced.clear()
+    descs = [loc.describe(v, depth) for v in views]  # the first call traces
+    assert any(t is not None for t in loc._traced.values()), "the tiny model could not be traced"
+    model = loc.model
+    with torch.inference_mode():
+        for v, d in zip(views, descs):
+            from mgs2net.data.common import resize_depth
+            from mgs2net.localize import image_tensor
+
+            size = model.config.img_size_test
+            dep = resize_depth(depth, size)[None] if getattr(model.config, "uses_depth", False) else None
+            eager = model(image_tensor(v, size)[None], dep).descriptor[0].numpy()
+            assert np.array_equal(d, eager)
+
+
+def test_a_trace_that_differs_from_the_eager_pass_is_not_used(source, monkeypatch):
+    import torch
+
+    import mgs2net.localize as L
+    from mgs2net.data.common import resize_depth
+
+    loc = source.localizer
+    size = loc.model.config.img_size_test
+    view = np.full((160, 160, 3), 90, np.uint8)
+    depth = np.full((160, 160), 150.0, np.float32)
+    image = L.image_tensor(view, size)[None]
+    dep = resize_depth(depth, size)[None] if getattr(loc.model.config, "uses_depth", False) else None
+    with torch.inference_mode():
+        eager = loc.model(image, dep).descriptor
+    # the check: a trace is kept only when it reproduces the eager descriptor exactly
+    assert L._trace_descriptor(loc.model, image, dep, eager + 1e-6) is None
+    assert L._trace_descriptor(loc.model, image, dep, eager) is not None
+    # refused (or not traceable): the eager pass runs on every frame
+    monkeypatch.setattr(L, "_trace_descriptor", lambda *a: None)
+    loc._traced.clear()
+    first, again = loc.describe(view, depth), loc.describe(view, depth)
+    assert list(loc._traced.values()) == [None]
+    assert np.array_equal(first, eager[0].numpy()) and np.array_equal(again, first)

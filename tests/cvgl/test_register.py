@@ -88,3 +88,26 @@ def test_unusable_inputs_raise_a_clear_error():
     bad[3, 3] = np.nan
     with pytest.raises(RegistrationError, match="non-finite"):
         register(bad, np.ones((64, 64), bool), rng.uniform(0, 1, (128, 128)).astype(np.float32), 1.0)
+
+
+def test_refining_from_a_coarse_registration_gives_the_full_registration(city, frame, monkeypatch):
+    """The localiser sweeps every candidate coarsely, then refines the best from that sweep
+    (``register(..., coarse=...)``): the same result as one full registration."""
+    import mgs2net.register as R
+    from mgs2net.register import register, to_grey
+    from sim.camera.ortho import PoseError
+
+    error = PoseError((6.0, 4.0, 0.0), (0.0, 0.0, YAW_ERR))
+    ortho, valid, q_win, _, sat, _ = _rectified(city, frame, error)
+    q, m = to_grey(ortho), to_grey(sat)
+    full = register(q, valid, m, q_win.gsd_m)
+    coarse = register(q, valid, m, q_win.gsd_m, coarse_only=True)
+    assert coarse.coarse is not None and not coarse.ecc_converged
+    sweeps = []
+    real_sweep = R._sweep
+    monkeypatch.setattr(R, "_sweep", lambda *a, **k: sweeps.append(len(a[2])) or real_sweep(*a, **k))
+    refined = register(q, valid, m, q_win.gsd_m, coarse=coarse)
+    assert len(sweeps) == 1  # the fine sweep only: the coarse one was not repeated
+    assert refined.ecc_converged and np.array_equal(refined.A, full.A)
+    assert (refined.score, refined.sweep_peak, refined.second_peak) == (full.score, full.sweep_peak, full.second_peak)
+    np.testing.assert_array_equal(refined.cov_px, full.cov_px)
