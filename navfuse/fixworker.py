@@ -190,8 +190,9 @@ def terrain_plan(config, scenario, world, t_first: float, radius_m: float) -> li
 
 
 def worker_main(conn, config, out_dir: str, threads: int, tile_store: str | None = None, lanes: int = 1) -> None:
-    """The worker: build the study's fix source, then answer ``("job", ...)`` and ``("warm", ...)``
-    messages until ``("stop",)`` or the connection closes. ``threads``: the libraries' pools;
+    """The worker: build the study's fix source, then answer ``("frame", ...)`` (render an exposure
+    ahead of its job), ``("job", ...)`` and ``("warm", ...)`` messages until ``("stop",)`` or the
+    connection closes. ``threads``: the libraries' pools;
     ``lanes``: the threads a fix's large pieces are dealt to (:mod:`sim.lanes`)."""
     try:
         from navfuse.closed_loop import build_fix_source, configure_threads, load_run_scenario, sample_frame
