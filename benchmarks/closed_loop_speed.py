@@ -45,7 +45,8 @@ def main(argv=None) -> int:
            "code": str(ROOT), "duration_s": args.duration, "seed": args.seed, "cores": args.cores, "fix_worker": t.get("fix_worker"),
            "realtime_factor": t["realtime_factor"], "loop_realtime_factor": t["loop_realtime_factor"], "wall_s": t["wall_s"],
            "fix_wait_s": t["fix_wait_s"], "fix_worker_setup_wait_s": t.get("fix_worker_setup_wait_s", 0.0),
-           "loop_cpu_s": t["loop_cpu_s"], "load_avg": t.get("load_avg"),
+           "loop_cpu_s": t["loop_cpu_s"], "load_avg": t.get("load_avg"), "threads": t.get("threads"),
+           "fix_worker_busy_wall_s": t.get("fix_worker_busy_wall_s"),
            "horizontal_rmse_m": m["fused"]["horizontal_rmse_m"], "fix_availability": m["fixes"]["fix_availability"]}
     return _emit(out, args.out)
 
