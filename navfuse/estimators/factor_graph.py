@@ -687,29 +687,20 @@ class FactorGraphEstimator(Estimator):
         """Shift the horizontal position at "now" by ``delta_ne`` (m), give it ``cov_ne``
         (m², no cross terms) and restart the smoother there; ``kind`` is the event logged
         (``fix_times``: the agreeing fixes it used, :class:`~navfuse.estimators.base.EstimatorEvent`).
-        After a divergence the other blocks restart from the wide-prior floors
-        (:data:`WIDE_PRIOR_SIGMA`), as the ESKF's recovery prior."""
+        Otherwise the covariance is the ESKF's after a reset (:func:`reset_covariance`); after a
+        divergence the other blocks restart from the wide-prior floors
+        (:func:`reset_covariance_after_divergence`), as the ESKF's recovery prior."""
         nav = self._committed_estimate()
         p = nav.p_ned.copy()
         p[:2] += delta_ne
-        cov = widen_covariance(np.full((15, 15), np.nan)) if self._diverged else nav.cov.copy()
-        cov[0:2, :] = 0.0
-        cov[:, 0:2] = 0.0
-        cov[0:2, 0:2] = cov_ne
-        # A position that needed a jump came with a velocity, attitude and accelerometer
-        # bias that drifted too: reopen them to at least the wide-prior floors, or the next
-        # fixes meet the same overconfident prediction again.
-        wide = widen_covariance(nav.cov)
-        cov[3:15, :] = 0.0
-        cov[:, 3:15] = 0.0
-        cov[3:15, 3:15] = wide[3:15, 3:15]
-        r = self.config.reset
-        floors = np.r_[r.reopen_tilt_sigma_rad, r.reopen_tilt_sigma_rad, r.reopen_yaw_sigma_rad] ** 2
-        cov[6:9, 6:9] = np.diag(np.maximum(np.diag(cov)[6:9], floors))  # the ESKF's reset floors too
         v = nav.v_ned.copy()
+        if self._diverged:
+            r = self.config.reset
+            cov = reset_covariance_after_divergence(nav.cov, cov_ne, cov_v_ne, r.reopen_tilt_sigma_rad, r.reopen_yaw_sigma_rad)
+        else:
+            cov = reset_covariance(nav.cov, cov_ne, cov_v_ne, self._reopen_floors())
         if cov_v_ne is not None:  # the rejected fixes drifted: the velocity was off too (see aiding.reset)
             v[:2] += delta_v_ne
-            cov[3:5, 3:5] = np.diag(np.maximum(np.diag(cov)[3:5], np.diag(cov_v_ne)))
         state = self._gtsam.NavState(self._gtsam.Rot3.Quaternion(*nav.q_nb), p, v)
         bias = self._gtsam.imuBias.ConstantBias(nav.b_a, nav.b_g)
         self.reset_counter += 1
@@ -895,6 +886,11 @@ class FactorGraphEstimator(Estimator):
         if self.config.reset.reopen_after_gap and reacquisition_due(gap, shift_ne, self.config.reset):
             self._reopen_attitude(t, f"{float(np.hypot(*np.asarray(shift_ne)[:2])):.0f} m {what} after {gap:.0f} s "
                                      "without fixes: attitude and accelerometer bias reopened")
+
+    def _reopen_floors(self) -> np.ndarray:
+        """1σ floors (attitude δθ_ned rad, accelerometer bias m/s²) a reset reopens to (``ResetConfig``, as the ESKF)."""
+        r, n = self.config.reset, self.config.imu
+        return np.r_[r.reopen_tilt_sigma_rad, r.reopen_tilt_sigma_rad, r.reopen_yaw_sigma_rad, [n.accel_bias_sigma0] * 3]
 
     def _reopen_attitude(self, t: float, detail: str) -> None:
         """Re-acquisition: the smoother restarted at "now" from its estimate, attitude and
@@ -1212,6 +1208,53 @@ def _interpolate(a: NavEstimate, b: NavEstimate, t: float, reset_counter: int) -
         t=t, origin=a.origin, p_ned=p, v_ned=(1.0 - s) * a.v_ned + s * b.v_ned, q_nb=np.array([q.w(), q.x(), q.y(), q.z()]),
         b_a=a.b_a, b_g=a.b_g, cov=(1.0 - s) * a.cov + s * b.cov, reset_counter=reset_counter, omega_b=b.omega_b,
     )
+
+
+def reset_covariance(cov_ned: np.ndarray, cov_ne: np.ndarray, cov_v_ne: np.ndarray | None, floors: np.ndarray) -> np.ndarray:
+    """The covariance after a reset to fixes (not after a divergence), as the ESKF's
+    (``EskfEstimator._shift_position``): the horizontal position's rows and columns replaced by
+    the fixes' ``cov_ne``; when the fixes drifted (``cov_v_ne``), the horizontal velocity's by a
+    diagonal of at least ``cov_v_ne``; attitude and accelerometer bias (``floors``: their 1σ,
+    ``ResetConfig`` and the IMU's turn-on σ) reopened to at least those, their cross terms dropped.
+    Everything else (the down position and velocity, the gyro bias, and what the state's
+    covariance says about them) is kept.
+
+    Before, the factor graph reopened every block to the divergence floors of
+    :data:`WIDE_PRIOR_SIGMA` (velocity 5 m/s, gyro bias 0.01 rad/s — 5.7× the consumer grade's
+    turn-on σ) and dropped all cross terms, so after a reset it re-learnt a gyro bias the state
+    already knew and wandered where the ESKF did not (re-acquisition benchmark, seed 8).
+    """
+    cov = np.array(cov_ned, dtype=float, copy=True)
+    cov[0:2, :] = 0.0
+    cov[:, 0:2] = 0.0
+    cov[0:2, 0:2] = cov_ne
+    if cov_v_ne is not None:
+        var_v = np.maximum(np.diag(cov)[3:5], np.diag(cov_v_ne))
+        cov[3:5, :] = 0.0
+        cov[:, 3:5] = 0.0
+        cov[3:5, 3:5] = np.diag(var_v)
+    idx = np.r_[6:12]
+    var = np.maximum(np.diag(cov)[idx], np.asarray(floors, dtype=float) ** 2)
+    cov[idx, :] = 0.0
+    cov[:, idx] = 0.0
+    cov[idx, idx] = var
+    return 0.5 * (cov + cov.T)
+
+
+def reset_covariance_after_divergence(cov_ned: np.ndarray, cov_ne: np.ndarray, cov_v_ne: np.ndarray | None,
+                                      tilt_sigma_rad: float, yaw_sigma_rad: float) -> np.ndarray:
+    """The covariance of a recovery after a divergence: the state is not trusted, so every block
+    but the horizontal position (``cov_ne``) restarts from at least the floors of
+    :data:`WIDE_PRIOR_SIGMA` and the reset's attitude σ, cross terms dropped (``cov_v_ne``: the
+    fixes' velocity covariance when they drifted)."""
+    cov = widen_covariance(np.full((15, 15), np.nan))
+    cov[0:2, 0:2] = cov_ne
+    cov[3:15, 3:15] = widen_covariance(cov_ned)[3:15, 3:15]
+    floors = np.r_[tilt_sigma_rad, tilt_sigma_rad, yaw_sigma_rad] ** 2
+    cov[6:9, 6:9] = np.diag(np.maximum(np.diag(cov)[6:9], floors))
+    if cov_v_ne is not None:
+        cov[3:5, 3:5] = np.diag(np.maximum(np.diag(cov)[3:5], np.diag(cov_v_ne)))
+    return cov
 
 
 def widen_covariance(cov_ned: np.ndarray) -> np.ndarray:
