@@ -141,3 +141,37 @@ def test_slow_30m_fix_bias_shows_in_the_innovations(flight_120s, make_estimator)
     assert abs(n0) < 0.3 and n1 > 0.6  # measured −0.18 and 0.90
     assert ratio1 > 2.0 * ratio0
     assert rejected0 <= 2 and rejected1 >= 5
+
+
+def test_reset_to_fixes_reopens_attitude_and_accelerometer_bias_not_every_block(flight_120s, make_estimator):
+    """A reset to fixes (80 m offset, as above) reopens what the ESKF's reset reopens — the
+    position to the fixes' fit, attitude to ``ResetConfig``'s 2° tilt / 5° yaw and the
+    accelerometer bias to the IMU's turn-on σ — and keeps the rest of the state's covariance:
+    an offset carries no velocity, so the horizontal velocity σ, the gyro-bias σ and the down
+    channel stay what they were just before the reset (to 1 %). Before, every block was reopened
+    to the divergence floors: velocity 5 m/s and gyro bias 0.01 rad/s (here 0.24 m/s and ≤ 1e-3)."""
+    import math
+
+    log = flight_120s
+    est = make_estimator(log)
+    row = log.truth[0]
+    cov = np.diag([1.0] * 3 + [0.01] * 3 + [1e-4] * 3 + [1e-4] * 3 + [1e-6] * 3)
+    est.initialize(float(row["t"]), row["p_ned"] + np.array([80.0, 0.0, 0.0]), row["v_ned"], row["q_nb"], cov)
+    fixes = [f for f in truth_fixes(log) if f.t < 6.0]
+    assert abs(fixes[4].t - 5.0) < 1e-9
+    replay(est, log, fixes[:4], until_s=5.0)
+    before = est.estimate()
+    status = est.feed_fix(fixes[4])
+    after = est.estimate()
+    assert status.reason == "reset_to_fixes" and after.t == before.t
+    sd_b, sd_a = np.sqrt(np.diag(before.cov)), np.sqrt(np.diag(after.cov))
+    kept = np.r_[2:6, 12:15]  # down position, velocity, gyro bias
+    assert np.allclose(sd_a[kept], sd_b[kept], rtol=0.01), (sd_b[kept], sd_a[kept])
+    assert sd_a[12:15].max() < 2e-3 and sd_a[3:5].max() < 1.0  # the divergence floors: 0.01 rad/s, 5 m/s
+    r, noise = est.config.reset, est.config.imu
+    assert np.allclose(sd_a[6:9], [r.reopen_tilt_sigma_rad, r.reopen_tilt_sigma_rad, r.reopen_yaw_sigma_rad], rtol=0.01)
+    assert math.degrees(sd_a[8]) > 4.9 and math.degrees(sd_a[6]) > 1.9
+    assert np.allclose(sd_a[9:12], noise.accel_bias_sigma0, rtol=0.01)
+    # the position takes the fixes' fit: within a few σ of a 1 m fix, not the 80 m prior
+    i = int(np.searchsorted(log.truth["t"], after.t))
+    assert np.hypot(*(after.p_ned[:2] - log.truth["p_ned"][i][:2])) < 3.0 and sd_a[0] < 3.0
