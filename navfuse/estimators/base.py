@@ -233,6 +233,17 @@ class EstimatorConfig(BaseModel):
     #: odometry, 26.4 → 15.7 m RMSE (ESKF 15.9 m), but seed 2 11.4 → 37.2 m (ESKF 25.3 m): off by default,
     #: not a cure.
     smoother_lag_without_odometry_s: float | None = Field(None, gt=0)
+    #: Factor graph (``gtsam`` only), while a baro is fused and no odometry has been for ``smoother_lag_s``:
+    #: re-anchor the smoother (``FactorGraphEstimator._reanchor``) once a key held by the fixed lag's
+    #: marginal is beyond ``REANCHOR_DELTA_WITH_HEIGHT`` (0.005 rad, 2 m, 1 m/s) of its linearisation point,
+    #: the restart's prior one joint Gaussian with the baro and heading biases (their cross terms kept).
+    #: Without it those keys drift 7–30 m from their linearisation points through a fix dropout, the IMU
+    #: factor beside them is linearised that far from consistency, and the smoother gains tilt information
+    #: the data do not hold (its tilt σ shrinks where the ESKF's grows). Measured on the fusion study without
+    #: odometry, seeds 1–5 (docs/reacquisition.md): consistent (NEES in band ≥ 0.928) and ESKF-like, 18.9 /
+    #: 26.8 / 27.0 / 24.3 / 16.1 m against 26.6 / 10.0 / 12.0 / 22.8 / 11.3 m without: mean 22.6 against
+    #: 16.5 m (ESKF 21.4 m), so off by default.
+    reanchor_with_height_source: bool = False
     #: ESKF: propagate the covariance once every N IMU samples with the summed Φ/Q (``eskf`` only).
     eskf_covariance_decimation: int = Field(10, ge=1, le=100)
     #: Model Earth rotation (gyro Earth-rate compensation and Coriolis); the IMU reports inertial rates.

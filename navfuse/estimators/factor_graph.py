@@ -209,6 +209,12 @@ SENSOR_BIAS_SYMBOL = {
 #: relinearisation thresholds of :data:`ISAM2_RELINEARIZE_THRESHOLDS` (attitude rad, position m,
 #: velocity m/s).
 REANCHOR_DELTA = {"theta_rad": 0.02, "p_m": 10.0, "v_mps": 10.0}
+#: With ``EstimatorConfig.reanchor_with_height_source``: while a baro is fused and no odometry, the
+#: held keys are re-anchored beyond these instead (the prior then keeps the sensor biases' cross terms;
+#: see :meth:`FactorGraphEstimator._reanchor_if_due`). Without odometry the held keys of the fusion
+#: study drift 7–30 m from their linearisation points in a dropout, below :data:`REANCHOR_DELTA`'s 10 m for
+#: much of it; these are half the attitude relinearisation threshold and a fifth of the 10 m.
+REANCHOR_DELTA_WITH_HEIGHT = {"theta_rad": 0.005, "p_m": 2.0, "v_mps": 1.0}
 #: No re-anchoring while the baro bias is correlated with the state beyond this (a height source
 #: is in use): the restart's prior would drop that correlation (see :meth:`FactorGraphEstimator._reanchor`).
 REANCHOR_BIAS_CORRELATION = 0.01
@@ -392,7 +398,8 @@ class FactorGraphEstimator(Estimator):
         self._tentative = None
         self._initialized = True
 
-    def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None, *, reanchor: bool = False) -> None:
+    def _restart(self, t: float, state, bias, cov_ned: np.ndarray, sensor_bias=None, *, reanchor: bool = False,
+                 joint_cov: np.ndarray | None = None) -> None:
         """Fresh smoother with a prior on a new keyframe at ``t`` (used by init, reset, recovery, re-anchoring).
 
         The prior is one joint Gaussian on ``(X, V, B)`` with the 15×15 ``cov_ned`` (cross terms
@@ -415,14 +422,24 @@ class FactorGraphEstimator(Estimator):
         self._segment = self._segment + 1 if hasattr(self, "_segment") else 0
         if sensor_bias is None:
             sensor_bias = {kind: (0.0, sigma0**2) for kind, (sigma0, _) in self._sensor_bias_model().items()}
+        extra_keys = []
         for kind, (mean, variance) in sensor_bias.items():
             key = SENSOR_BIAS_SYMBOL[kind](self._segment)
-            graph.add(gtsam.PriorFactorDouble(key, float(mean), gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(variance)))))
+            if joint_cov is None:
+                graph.add(gtsam.PriorFactorDouble(key, float(mean), gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(variance)))))
+            extra_keys.append(key)
             values.insert(key, float(mean))
             timestamps[key] = t
-        graph.add(ff.make_ned_prior([X(k), V(k), B(k)], R, np.asarray(state.position(), float),
-                                    np.asarray(state.velocity(), float), np.asarray(bias.vector(), float),
-                                    np.zeros(0), 0.5 * (cov_ned + cov_ned.T)))
+        if joint_cov is None:
+            graph.add(ff.make_ned_prior([X(k), V(k), B(k)], R, np.asarray(state.position(), float),
+                                        np.asarray(state.velocity(), float), np.asarray(bias.vector(), float),
+                                        np.zeros(0), 0.5 * (cov_ned + cov_ned.T)))
+        else:  # one joint prior on (X, V, B) and the sensor biases, in SENSOR_BIAS_SYMBOL's order
+            assert list(sensor_bias) == list(SENSOR_BIAS_SYMBOL)
+            means = np.array([float(sensor_bias[kind][0]) for kind in SENSOR_BIAS_SYMBOL])
+            graph.add(ff.make_ned_prior([X(k), V(k), B(k), *extra_keys], R, np.asarray(state.position(), float),
+                                        np.asarray(state.velocity(), float), np.asarray(bias.vector(), float),
+                                        means, 0.5 * (joint_cov + joint_cov.T)))
         self._smoother = self._new_smoother()
         try:
             self._smoother.update(graph, values, timestamps)
@@ -432,7 +449,7 @@ class FactorGraphEstimator(Estimator):
             if np.allclose(cov_ned, floors):
                 raise
             self._segment -= 1
-            self._restart(t, state, bias, floors, sensor_bias, reanchor=reanchor)
+            self._restart(t, state, bias, floors, sensor_bias, reanchor=reanchor)  # the floors: no joint prior
             return
         self._sensor_bias = dict(sensor_bias)
         self._key_segment = {k: self._segment}
@@ -447,6 +464,9 @@ class FactorGraphEstimator(Estimator):
         self._omega_b = np.zeros(3)
         self._state_k, self._bias_k, self._cov_k = state, bias, 0.5 * (cov_ned + cov_ned.T)
         self._baro_correlation = 0.0  # the restart's priors are uncorrelated
+        self._joint_k = joint_cov if joint_cov is not None else np.block(
+            [[self._cov_k, np.zeros((15, len(sensor_bias)))],
+             [np.zeros((len(sensor_bias), 15)), np.diag([float(v) for _, v in sensor_bias.values()])]])
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._gravity_correction_b = self._gravity_correction(state)
         self._previous_window = None
@@ -596,6 +616,7 @@ class FactorGraphEstimator(Estimator):
         # one joint marginal of (X, V, B) and the sensor biases (the baro bias's correlation decides a re-anchoring)
         joint = self._key_covariance(k, pose.rotation().matrix(), extra_keys=extra)
         self._cov_k = joint[0:15, 0:15]
+        self._joint_k = joint  # with the sensor biases (re-anchoring's joint prior)
         self._pim.resetIntegrationAndSetBias(self._bias_k)
         self._gravity_correction_b = self._gravity_correction(self._state_k)
         for i, (kind, key) in enumerate(zip(SENSOR_BIAS_SYMBOL, extra)):
@@ -981,13 +1002,22 @@ class FactorGraphEstimator(Estimator):
         """Re-anchor (:meth:`_reanchor`) when a key that the fixed lag's marginal holds at its
         linearisation point has an estimate beyond :data:`REANCHOR_DELTA` of it — unless a height
         source is in use (the baro bias correlated with the state beyond
-        :data:`REANCHOR_BIAS_CORRELATION`): the restart's prior drops that correlation."""
+        :data:`REANCHOR_BIAS_CORRELATION`). Then only with ``EstimatorConfig.reanchor_with_height_source``
+        and no odometry fused for ``smoother_lag_s``, beyond :data:`REANCHOR_DELTA_WITH_HEIGHT`, with the
+        sensor biases inside the restart's joint prior (a prior that drops the baro bias–height
+        correlation made seed 5 of the fusion study 3σ overconfident in height)."""
         from gtsam.symbol_shorthand import V, X
 
         isam = self._smoother.getISAM2()
         fixed = list(isam.getFixedVariables())
-        if not fixed or self._baro_correlation > REANCHOR_BIAS_CORRELATION:
+        if not fixed:
             return
+        with_height = self._baro_correlation > REANCHOR_BIAS_CORRELATION
+        limits = REANCHOR_DELTA
+        if with_height:
+            if not self.config.reanchor_with_height_source or self._t_imu - self._t_last_odometry <= self.config.smoother_lag_s:
+                return
+            limits = REANCHOR_DELTA_WITH_HEIGHT
         delta = isam.getDelta()
         for key in fixed:
             kind = chr(self._gtsam.Symbol(key).chr())
@@ -995,14 +1025,14 @@ class FactorGraphEstimator(Estimator):
                 continue
             d = np.asarray(delta.at(key), dtype=float)
             if kind == "x":
-                far = np.linalg.norm(d[:3]) > REANCHOR_DELTA["theta_rad"] or np.linalg.norm(d[3:]) > REANCHOR_DELTA["p_m"]
+                far = np.linalg.norm(d[:3]) > limits["theta_rad"] or np.linalg.norm(d[3:]) > limits["p_m"]
             else:
-                far = np.linalg.norm(d) > REANCHOR_DELTA["v_mps"]
+                far = np.linalg.norm(d) > limits["v_mps"]
             if far:
-                self._reanchor()
+                self._reanchor(joint=with_height)
                 return
 
-    def _reanchor(self) -> None:
+    def _reanchor(self, joint: bool = False) -> None:
         """A fresh smoother on the newest keyframe, its prior the joint marginal of that
         keyframe's (X, V, B) (cross terms kept) in the NED error of
         :func:`.factor_graph_factors.ned_prior_error`, the sensor biases on their own priors.
@@ -1029,11 +1059,14 @@ class FactorGraphEstimator(Estimator):
         height became 3σ overconfident (NEES in band 0.965 → 0.782: the baro bias–height
         correlation dropped); with the baro bias inside the joint prior seed 5 was consistent
         (0.965, 17.9 m) but seed 1 made 46.2 m (16.9 apart, 26.6 without re-anchoring), and with
-        both biases inside 44.0 / 31.8 / 12.1 / – / 28.0 m — not kept."""
+        both biases inside 44.0 / 31.8 / 12.1 / – / 28.0 m — not kept at these thresholds. ``joint``: the
+        prior is one Gaussian on (X, V, B) and the sensor biases with their cross terms
+        (``EstimatorConfig.reanchor_with_height_source``, at :data:`REANCHOR_DELTA_WITH_HEIGHT`)."""
         k = self._key_index
         self.reanchors += 1
         previous = (self._smoother, dict(self._key_times))
-        self._restart(self._key_times[k], self._state_k, self._bias_k, self._cov_k, dict(self._sensor_bias), reanchor=True)
+        self._restart(self._key_times[k], self._state_k, self._bias_k, self._cov_k, dict(self._sensor_bias), reanchor=True,
+                      joint_cov=self._joint_k if joint else None)
         self._previous_window = previous  # estimate_at() inside the lag still reads the old window
 
     def _track_rejections(self, status: AidStatus, m: Measurement) -> AidStatus:
