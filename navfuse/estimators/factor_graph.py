@@ -89,7 +89,14 @@ vertical — the smoother restarts on its newest keyframe from its estimate and 
 marginal (:meth:`FactorGraphEstimator._reanchor`; not while a baro is fused), because the IMU factor beside the held key is
 otherwise linearised where it is violated by hundreds of metres and couples attitude to
 position through that residual. Every restart's prior is one joint Gaussian on
-``(X, V, B)`` whose position error is in NED (:func:`.factor_graph_factors.ned_prior_error`). :meth:`FactorGraphEstimator.estimate` adds the
+``(X, V, B)`` whose position error is in NED (:func:`.factor_graph_factors.ned_prior_error`).
+The same mechanism, smaller, is what the smoother does without odometry while a baro is fused
+(traced on seed 1 of the fusion study: through the first dropout the held keys drift 7–31 m and
+up to 0.015 rad from their linearisation points, the tilt σ stays at 0.37–0.55° where the ESKF's
+grows to 0.76°, and the tilt estimate misses the correction the ESKF makes in the 26° turn at
+211–217 s); ``EstimatorConfig.reanchor_with_height_source`` (off by default, see its comment and
+``docs/reacquisition.md``) re-anchors then too, at :data:`REANCHOR_DELTA_WITH_HEIGHT`, with the
+sensor biases inside the joint prior. :meth:`FactorGraphEstimator.estimate` adds the
 pending preintegration's covariance and the ``δp += δv·Δt`` coupling since the keyframe.
 
 Failures
@@ -407,6 +414,8 @@ class FactorGraphEstimator(Estimator):
         NED, not in the body frame of a Pose3 prior (see :meth:`_reanchor`). ``sensor_bias``:
         {"baro"|"heading": (mean, variance)} to carry over, each its own prior (cross terms with
         the state dropped); None → zero mean with the configured turn-on σ. ``reanchor``: keep the fix-reset rule's state and the measurements queued for later keyframes.
+        ``joint_cov``: the (15 + sensor biases)² covariance of one joint prior on (X, V, B) and the
+        sensor biases (in ``SENSOR_BIAS_SYMBOL``'s order, cross terms kept) instead of separate priors.
         """
         gtsam = self._gtsam
         from gtsam.symbol_shorthand import B, V, X
