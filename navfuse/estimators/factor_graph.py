@@ -926,8 +926,7 @@ class FactorGraphEstimator(Estimator):
         """Re-acquisition: the smoother restarted at "now" from its estimate, attitude and
         accelerometer-bias covariance raised to the reset floors (cross terms dropped)."""
         nav = self._committed_estimate()
-        r, n = self.config.reset, self.config.imu
-        floors = np.r_[r.reopen_tilt_sigma_rad, r.reopen_tilt_sigma_rad, r.reopen_yaw_sigma_rad, [n.accel_bias_sigma0] * 3]
+        floors = self._reopen_floors()
         cov = nav.cov.copy()
         idx = np.r_[6:12]
         var = np.maximum(np.diag(cov)[idx], floors**2)
