@@ -1,21 +1,32 @@
-"""Real-time factor of one CVGL closed-loop flight given the whole machine (default scenario).
+"""Real-time factor of one CVGL closed-loop flight given the whole machine (default scenario),
+against a baseline flown alternately in the same run.
 
-    python benchmarks/closed_loop_speed.py --duration 600 --seed 1 --cores 2 [--out FILE]
+    python benchmarks/closed_loop_speed.py --duration 600 --seed 1 --cores 2 --rounds 2 [--out FILE]
+    python benchmarks/closed_loop_speed.py --duration 600 --baseline /path/to/older/checkout --rounds 2
 
 The flight runs as ``navfuse run`` runs it on ``--cores`` (the fix in its worker process on ≥ 2
-cores), GNSS lost at 60 s, the shipped model. Prints JSON: the real-time factor of the whole run
-and of its loop (set-up excluded), the loop's wait for fixes (and the part of it spent on the
-worker's set-up), the loop's thread CPU, horizontal RMSE and fix availability against the truth.
+cores), GNSS lost at 60 s, the shipped model. Each round flies the baseline, then this code, each
+in a fresh interpreter. The baseline is, by default, this code with the fix worker on one lane
+(``fix_worker_lanes=1``: the fix's pieces on one thread, as before ``sim.lanes``); with
+``--baseline CHECKOUT`` it is another checkout of navfuse (``PYTHONPATH=CHECKOUT``), for comparing
+two versions of the code. The machine's own speed drifts (≈ 20 % between windows on the 2-core VM
+the numbers in ``docs/results/closed_loop.md`` come from), so only flights of one run compare:
+the JSON gives each flight and the per-round ratio of real-time factors (this / baseline).
 
-Speed on a shared machine moves with the load and the machine itself: compare two versions of the
-code by running this script alternately for each (``PYTHONPATH=<checkout>``) in one quiet window,
-as ``docs/results/closed_loop.md`` does.
+Each flight reports the real-time factor of the whole run and of its loop (set-up excluded), the
+loop's wait for fixes (and the part of it spent on the worker's set-up), the loop's thread CPU,
+the thread budget, and horizontal RMSE and fix availability against the truth (the same to the
+bit for both flights when the change only moves work between threads).
+
+``--single`` flies one flight in this interpreter and prints its JSON (what each round runs).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -23,7 +34,43 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from closed_loop import _emit  # noqa: E402  (the benchmarks' JSON print and --out)
 
-ROOT = Path(os.environ.get("PYTHONPATH", "").split(os.pathsep)[0] or Path(__file__).resolve().parents[1])
+HERE = Path(__file__).resolve().parents[1]
+
+
+def fly(duration: float, seed: int, cores: int, lanes: int | None) -> dict:
+    """One flight in this interpreter (navfuse from ``sys.path``); its timing and accuracy."""
+    import inspect
+
+    from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
+
+    study = {"duration_s": duration, "seed": seed, "gnss_denied": [[60.0, None]], "fix_source": {"kind": "cvgl"},
+             "report": {"plots": False, "html": False}}
+    kwargs = {}
+    if lanes is not None:
+        if "fix_worker_lanes" not in inspect.signature(ClosedLoopRun).parameters:
+            raise SystemExit("this navfuse has no fix worker lanes (--lanes needs sim.lanes)")
+        kwargs["fix_worker_lanes"] = lanes
+    with tempfile.TemporaryDirectory() as tmp:
+        m = ClosedLoopRun(run_config_from_dict(study), Path(tmp) / "run", cores=cores, **kwargs).run().metrics
+    t = m["timing"]
+    import navfuse
+
+    return {"code": str(Path(navfuse.__file__).resolve().parents[1]), "fix_worker": t.get("fix_worker"),
+            "realtime_factor": t["realtime_factor"], "loop_realtime_factor": t["loop_realtime_factor"], "wall_s": t["wall_s"],
+            "fix_wait_s": t["fix_wait_s"], "fix_worker_setup_wait_s": t.get("fix_worker_setup_wait_s", 0.0),
+            "fix_worker_busy_wall_s": t.get("fix_worker_busy_wall_s"), "loop_cpu_s": t["loop_cpu_s"],
+            "threads": t.get("threads"), "load_avg": t.get("load_avg"),
+            "horizontal_rmse_m": m["fused"]["horizontal_rmse_m"], "fix_availability": m["fixes"]["fix_availability"]}
+
+
+def _flight_in_subprocess(code: Path, args, lanes: int | None) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--single", "--duration", str(args.duration),
+           "--seed", str(args.seed), "--cores", str(args.cores)]
+    if lanes is not None:
+        cmd += ["--lanes", str(lanes)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(code), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
+    return json.loads(out[out.index("{"):])
 
 
 def main(argv=None) -> int:
@@ -31,23 +78,37 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=600.0, help="flight length, s (GNSS lost at 60 s)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--cores", type=int, default=len(os.sched_getaffinity(0)))
+    ap.add_argument("--rounds", type=int, default=1, help="baseline/this pairs, flown alternately")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="a checkout of navfuse to compare with (default: this code with the fix worker on one lane)")
+    ap.add_argument("--lanes", type=int, default=None, help=argparse.SUPPRESS)  # --single: the fix worker's lanes
+    ap.add_argument("--single", action="store_true", help="fly one flight here and print its JSON")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(ROOT))
-    from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
-
-    study = {"duration_s": args.duration, "seed": args.seed, "gnss_denied": [[60.0, None]], "fix_source": {"kind": "cvgl"},
-             "report": {"plots": False, "html": False}}
-    with tempfile.TemporaryDirectory() as tmp:
-        m = ClosedLoopRun(run_config_from_dict(study), Path(tmp) / "run", cores=args.cores).run().metrics
-    t = m["timing"]
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
+    if args.baseline is not None and not (args.baseline / "navfuse" / "closed_loop.py").is_file():
+        ap.error(f"--baseline {args.baseline}: not a navfuse checkout (no navfuse/closed_loop.py)")
+    if args.single:
+        print(json.dumps(fly(args.duration, args.seed, args.cores, args.lanes)))
+        return 0
+    base_code, base_lanes = (args.baseline.resolve(), None) if args.baseline is not None else (HERE, 1)
+    rounds = []
+    for r in range(args.rounds):
+        print(f"round {r + 1}/{args.rounds}: baseline ({base_code}{', 1 lane' if base_lanes else ''})", file=sys.stderr)
+        base = _flight_in_subprocess(base_code, args, base_lanes)
+        print(f"round {r + 1}/{args.rounds}: this code ({HERE})", file=sys.stderr)
+        this = _flight_in_subprocess(HERE, args, None)
+        rounds.append({"baseline": base, "this": this, "realtime_factor_ratio": this["realtime_factor"] / base["realtime_factor"],
+                       "same_result": this["horizontal_rmse_m"] == base["horizontal_rmse_m"]})
+    ratios = [x["realtime_factor_ratio"] for x in rounds]
     out = {"benchmark": "closed_loop_speed", "command": "python benchmarks/closed_loop_speed.py " + " ".join(argv or sys.argv[1:]),
-           "code": str(ROOT), "duration_s": args.duration, "seed": args.seed, "cores": args.cores, "fix_worker": t.get("fix_worker"),
-           "realtime_factor": t["realtime_factor"], "loop_realtime_factor": t["loop_realtime_factor"], "wall_s": t["wall_s"],
-           "fix_wait_s": t["fix_wait_s"], "fix_worker_setup_wait_s": t.get("fix_worker_setup_wait_s", 0.0),
-           "loop_cpu_s": t["loop_cpu_s"], "load_avg": t.get("load_avg"), "threads": t.get("threads"),
-           "fix_worker_busy_wall_s": t.get("fix_worker_busy_wall_s"),
-           "horizontal_rmse_m": m["fused"]["horizontal_rmse_m"], "fix_availability": m["fixes"]["fix_availability"]}
+           "duration_s": args.duration, "seed": args.seed, "cores": args.cores,
+           "baseline": str(base_code) + (" with fix_worker_lanes=1" if base_lanes else ""),
+           "realtime_factor": [x["this"]["realtime_factor"] for x in rounds],
+           "baseline_realtime_factor": [x["baseline"]["realtime_factor"] for x in rounds],
+           "realtime_factor_ratio": ratios, "realtime_factor_ratio_mean": sum(ratios) / len(ratios),
+           "realtime_factor_ratio_worst": min(ratios), "rounds": rounds}
     return _emit(out, args.out)
 
 
