@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from navfuse.aiding.gate import BA_IDX, TH_IDX
 from navfuse.estimators.base import ResetConfig, chi2_threshold
 from navfuse.records import AidStatus
 
@@ -290,3 +291,35 @@ class FixResetRule:
             worst = int(np.argmax(line_resid))
             items = items[:worst] + items[worst + 1:]
         return None
+
+
+def reopened_covariance(P: np.ndarray, floors: np.ndarray) -> np.ndarray:
+    """``P`` (NavEstimate's error order; the ESKF's sensor-bias states may follow) with attitude and
+    accelerometer bias reopened to at least ``floors`` (their 1σ: δθ_ned rad, δb_a m/s²), their
+    cross terms dropped: what a reset and a re-acquisition do in both backends."""
+    P = np.array(P, dtype=float, copy=True)
+    idx = np.r_[TH_IDX:TH_IDX + 3, BA_IDX:BA_IDX + 3]
+    var = np.maximum(np.diag(P)[idx], np.asarray(floors) ** 2)
+    P[idx, :] = 0.0
+    P[:, idx] = 0.0
+    P[idx, idx] = var
+    return P
+
+
+def reset_covariance(P: np.ndarray, R_ne: np.ndarray, R_v_ne: np.ndarray | None = None,
+                     floors: np.ndarray | None = None) -> np.ndarray:
+    """``P`` after a reset to fixes (not after a divergence), in both backends: the horizontal
+    position's rows and columns replaced by the fixes' ``R_ne``; when the fixes drifted
+    (``R_v_ne``), the horizontal velocity's by a diagonal of at least ``R_v_ne``; with ``floors``,
+    attitude and accelerometer bias reopened (:func:`reopened_covariance`). Everything else (the
+    down position and velocity, the gyro bias, and what the state's covariance says about them) is kept."""
+    P = np.array(P, dtype=float, copy=True)
+    P[0:2, :] = 0.0
+    P[:, 0:2] = 0.0
+    P[0:2, 0:2] = R_ne
+    if R_v_ne is not None:
+        P_v = np.maximum(np.diag(P)[3:5], np.diag(R_v_ne))
+        P[3:5, :] = 0.0
+        P[:, 3:5] = 0.0
+        P[3:5, 3:5] = np.diag(P_v)
+    return P if floors is None else reopened_covariance(P, floors)

@@ -111,7 +111,7 @@ from navfuse.aiding import fix as fix_aid
 from navfuse.aiding import ground_point as gp_aid
 from navfuse.aiding import heading as heading_aid
 from navfuse.aiding import odometry as odo_aid
-from navfuse.aiding.reset import FixResetRule, consensus_hold_due, reacquisition_due
+from navfuse.aiding.reset import FixResetRule, consensus_hold_due, reacquisition_due, reopened_covariance, reset_covariance
 from navfuse.aiding.gate import BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.aiding.gate import N_ERR as N_NAV
 from navfuse.estimators.base import (Estimator, EstimatorConfig, EstimatorEvent, InputCounters, chi2_threshold,
@@ -807,11 +807,7 @@ class EskfEstimator(Estimator):
                                           "without fixes: attitude and accelerometer bias reopened"))
 
     def _reopen(self, floors: np.ndarray) -> None:
-        idx = np.r_[TH_IDX:TH_IDX + 3, BA_IDX:BA_IDX + 3]
-        var = np.maximum(np.diag(self._P)[idx], np.asarray(floors) ** 2)
-        self._P[idx, :] = 0.0
-        self._P[:, idx] = 0.0
-        self._P[idx, idx] = var
+        self._P = reopened_covariance(self._P, floors)
 
     def _ground_point_problem(self, t: float, payload: tuple) -> str | None:
         """The ground point's geometry against the current state (behind / above the camera …), or None."""
@@ -968,15 +964,7 @@ class EskfEstimator(Estimator):
         δθ_ned and δb_a) reopens attitude and accelerometer bias to at least those, cross terms dropped."""
         self._x[0] += float(shift_ne[0])
         self._x[1] += float(shift_ne[1])
-        self._P[0:2, :] = 0.0
-        self._P[:, 0:2] = 0.0
-        self._P[0:2, 0:2] = R_ne
         if R_v_ne is not None:
             self._x[3] += float(shift_v_ne[0])
             self._x[4] += float(shift_v_ne[1])
-            P_v = np.maximum(np.diag(self._P)[3:5], np.diag(R_v_ne))
-            self._P[3:5, :] = 0.0
-            self._P[:, 3:5] = 0.0
-            self._P[3:5, 3:5] = np.diag(P_v)
-        if floors is not None:
-            self._reopen(floors)
+        self._P = reset_covariance(self._P, R_ne, R_v_ne, floors)

@@ -165,7 +165,7 @@ from navfuse.aiding import fix as fix_aid
 from navfuse.aiding import ground_point as gp_aid
 from navfuse.aiding import heading as heading_aid
 from navfuse.aiding import odometry as odo_aid
-from navfuse.aiding.reset import FixResetRule, consensus_hold_due, reacquisition_due
+from navfuse.aiding.reset import FixResetRule, consensus_hold_due, reacquisition_due, reopened_covariance, reset_covariance
 from navfuse.aiding.gate import Measurement, gate_measurement, nominal_status, rejected_input
 from navfuse.estimators import factor_graph_factors as ff
 from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, chi2_threshold, fix_covariance_from_confidence
@@ -728,7 +728,11 @@ class FactorGraphEstimator(Estimator):
             r = self.config.reset
             cov = reset_covariance_after_divergence(nav.cov, cov_ne, cov_v_ne, r.reopen_tilt_sigma_rad, r.reopen_yaw_sigma_rad)
         else:
+            # as the ESKF's reset; before, every block was reopened to the divergence floors of
+            # WIDE_PRIOR_SIGMA (velocity 5 m/s, gyro bias 0.01 rad/s) with all cross terms dropped, so the
+            # smoother re-learnt a gyro bias the state already knew (re-acquisition benchmark, seed 8)
             cov = reset_covariance(nav.cov, cov_ne, cov_v_ne, self._reopen_floors())
+            cov = 0.5 * (cov + cov.T)
         if cov_v_ne is not None:  # the rejected fixes drifted: the velocity was off too (see aiding.reset)
             v[:2] += delta_v_ne
         state = self._gtsam.NavState(self._gtsam.Rot3.Quaternion(*nav.q_nb), p, v)
@@ -926,13 +930,7 @@ class FactorGraphEstimator(Estimator):
         """Re-acquisition: the smoother restarted at "now" from its estimate, attitude and
         accelerometer-bias covariance raised to the reset floors (cross terms dropped)."""
         nav = self._committed_estimate()
-        floors = self._reopen_floors()
-        cov = nav.cov.copy()
-        idx = np.r_[6:12]
-        var = np.maximum(np.diag(cov)[idx], floors**2)
-        cov[idx, :] = 0.0
-        cov[:, idx] = 0.0
-        cov[idx, idx] = var
+        cov = reopened_covariance(nav.cov, self._reopen_floors())
         state = self._gtsam.NavState(self._gtsam.Rot3.Quaternion(*nav.q_nb), nav.p_ned, nav.v_ned)
         bias = self._gtsam.imuBias.ConstantBias(nav.b_a, nav.b_g)
         self.events.append(EstimatorEvent(float(t), "reacquisition", detail))
@@ -1249,37 +1247,6 @@ def _interpolate(a: NavEstimate, b: NavEstimate, t: float, reset_counter: int) -
         t=t, origin=a.origin, p_ned=p, v_ned=(1.0 - s) * a.v_ned + s * b.v_ned, q_nb=np.array([q.w(), q.x(), q.y(), q.z()]),
         b_a=a.b_a, b_g=a.b_g, cov=(1.0 - s) * a.cov + s * b.cov, reset_counter=reset_counter, omega_b=b.omega_b,
     )
-
-
-def reset_covariance(cov_ned: np.ndarray, cov_ne: np.ndarray, cov_v_ne: np.ndarray | None, floors: np.ndarray) -> np.ndarray:
-    """The covariance after a reset to fixes (not after a divergence), as the ESKF's
-    (``EskfEstimator._shift_position``): the horizontal position's rows and columns replaced by
-    the fixes' ``cov_ne``; when the fixes drifted (``cov_v_ne``), the horizontal velocity's by a
-    diagonal of at least ``cov_v_ne``; attitude and accelerometer bias (``floors``: their 1σ,
-    ``ResetConfig`` and the IMU's turn-on σ) reopened to at least those, their cross terms dropped.
-    Everything else (the down position and velocity, the gyro bias, and what the state's
-    covariance says about them) is kept.
-
-    Before, the factor graph reopened every block to the divergence floors of
-    :data:`WIDE_PRIOR_SIGMA` (velocity 5 m/s, gyro bias 0.01 rad/s — 5.7× the consumer grade's
-    turn-on σ) and dropped all cross terms, so after a reset it re-learnt a gyro bias the state
-    already knew and wandered where the ESKF did not (re-acquisition benchmark, seed 8).
-    """
-    cov = np.array(cov_ned, dtype=float, copy=True)
-    cov[0:2, :] = 0.0
-    cov[:, 0:2] = 0.0
-    cov[0:2, 0:2] = cov_ne
-    if cov_v_ne is not None:
-        var_v = np.maximum(np.diag(cov)[3:5], np.diag(cov_v_ne))
-        cov[3:5, :] = 0.0
-        cov[:, 3:5] = 0.0
-        cov[3:5, 3:5] = np.diag(var_v)
-    idx = np.r_[6:12]
-    var = np.maximum(np.diag(cov)[idx], np.asarray(floors, dtype=float) ** 2)
-    cov[idx, :] = 0.0
-    cov[:, idx] = 0.0
-    cov[idx, idx] = var
-    return 0.5 * (cov + cov.T)
 
 
 def reset_covariance_after_divergence(cov_ned: np.ndarray, cov_ne: np.ndarray, cov_v_ne: np.ndarray | None,
