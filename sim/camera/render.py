@@ -157,7 +157,10 @@ class Terrain:
         hc, wc = -(-dsm.shape[0] // f), -(-dsm.shape[1] // f)
         padded = np.full((hc * f, wc * f), dsm.min(), dtype=np.float32)
         padded[: dsm.shape[0], : dsm.shape[1]] = dsm
-        coarse_max = padded.reshape(hc, f, wc, f).max(axis=(1, 3))
+        # the max of each f×f block (= padded.reshape(hc, f, wc, f).max(axis=(1, 3)), 20× slower: numpy
+        # reduces the short inner axes one output at a time), as elementwise maxima of strided rows, then columns
+        rows_max = functools.reduce(np.maximum, (padded[i::f] for i in range(f)))
+        coarse_max = functools.reduce(np.maximum, (rows_max[:, j::f] for j in range(f)))
         base = float(dsm.min())
         rel = [0.0, 0.5, 2.0, 5.0, 9.0, 14.0, 21.0, 32.0, 48.0, 72.0, 110.0, 170.0]
         levels = [base + x for x in rel if base + x <= self.h_max + 1.0] or [base]
@@ -576,7 +579,8 @@ def render_view(source, pose: CameraPose, variant: str = "drone", gsd_m: float =
         from sim.world.base import NODATA_RGB
 
         frame.rgb[off_map] = NODATA_RGB
-    rays = pixel_rays_ned(pose)
+    k = pose.intrinsics
+    rays = _camera_rays(k.width, k.height, k.fx, k.fy, k.cx, k.cy) @ pose.R_nc.T  # = pixel_rays_ned(pose), as render() has it
     with np.errstate(invalid="ignore"):
         reach = np.hypot(rays[..., 0], rays[..., 1]) * frame.depth_m
     beyond = np.isfinite(frame.depth_m) & (reach > max_range_m + VIEW_MARGIN_M)

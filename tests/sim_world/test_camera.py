@@ -85,6 +85,30 @@ def test_tower_hides_the_ground_behind_it(origin, make_tower_world):
     assert frame.facade[32, 32]
 
 
+def test_clearance_is_the_distance_to_the_nearest_coarse_cell_that_reaches_each_level(origin):
+    """Brute force over every pair of coarse cells of an odd-sized DSM (the last coarse row and column
+    are partial): a cell's clearance at a level is (the L2 distance, in cells, to the nearest coarse cell
+    whose highest DSM cell reaches the level, − √2) × the coarse cell's size, never below 0."""
+    rng = np.random.default_rng(11)
+    h, w, f, gsd = 37, 29, 4, 0.5
+    dsm = np.where(rng.random((h, w)) < 0.04, rng.uniform(5.0, 60.0, (h, w)), rng.uniform(0.0, 1.0, (h, w))).astype(np.float32)
+    win = GroundWindow(origin, 0.0, 0.0, gsd, w, h)
+    terrain = Terrain(ArraySource(win, np.zeros((h, w, 3), np.uint8), dsm).read(win), coarse_factor=f)
+    hc, wc = -(-h // f), -(-w // f)
+    assert terrain.coarse_shape == (hc, wc)
+    block_max = np.array([[dsm[i * f:(i + 1) * f, j * f:(j + 1) * f].max() for j in range(wc)] for i in range(hc)])
+    ii, jj = np.mgrid[0:hc, 0:wc]
+    clearance = terrain.clearance_np.reshape(hc, wc, -1)
+    for lv_index, level in enumerate(terrain.levels.tolist()):
+        reach = np.argwhere(block_max >= np.float32(level))
+        if len(reach) == 0:
+            assert np.all(clearance[..., lv_index] >= 1e5)
+            continue
+        d = np.sqrt((ii[..., None] - reach[:, 0]) ** 2 + (jj[..., None] - reach[:, 1]) ** 2).min(axis=-1)
+        expected = np.clip((d - np.sqrt(2.0)) * f * gsd, 0.0, None)
+        np.testing.assert_allclose(clearance[..., lv_index], expected, atol=1e-3)
+
+
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 def test_accelerated_march_matches_brute_force_march(origin, backend):
     """The clearance-accelerated caster finds the same first hit as dense fine stepping."""
