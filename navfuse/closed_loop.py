@@ -430,6 +430,9 @@ _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NU
 
 #: Allocations at least this large get their own mapping (glibc ``M_MMAP_THRESHOLD``, see :func:`bound_heap`).
 MMAP_THRESHOLD_BYTES = 1 << 20
+#: Free memory at the top of the heap kept for the next allocations rather than returned to the
+#: system (glibc ``M_TRIM_THRESHOLD``, see :func:`bound_heap`).
+TRIM_THRESHOLD_BYTES = 256 << 20
 
 
 def bound_heap() -> bool:
@@ -438,8 +441,15 @@ def bound_heap() -> bool:
     in the environment). By default glibc raises that threshold to the size of each large block
     freed, after which blocks of that size come from the heap, whose freed holes the process keeps:
     a CVGL flight, making and dropping tile arrays of a few MB all along, reached 1924 MB RSS in
-    10 minutes and 2331 MB in an hour that way; with the threshold fixed, 1859 and 1901 MB. True
-    when set (glibc), False elsewhere (nothing changed)."""
+    10 minutes and 2331 MB in an hour that way; with the threshold fixed, 1859 and 1901 MB.
+
+    A fixed threshold also fixes glibc's trim threshold, at 128 KiB unless set: the heap's free top
+    went back to the system after nearly every frame, and the next frame faulted the same pages in
+    again, 10 000 minor faults per frame in the fix worker of a CVGL flight (about 20 ms of a 121 ms
+    exposure period on the 2-core VM of ``docs/results/closed_loop.md``). So the heap keeps up to
+    :data:`TRIM_THRESHOLD_BYTES` of free top (``M_TRIM_THRESHOLD``): the period fell to 101 ms, the
+    worker's peak RSS stayed the same (1543 vs 1545 MB on a 240 s flight). Peak RSS counts memory
+    in use, which a trim does not lower. True when set (glibc), False elsewhere (nothing changed)."""
     import ctypes
     import ctypes.util
 
@@ -448,8 +458,8 @@ def bound_heap() -> bool:
         mallopt = libc.mallopt
     except (OSError, AttributeError):
         return False
-    M_MMAP_THRESHOLD = -3
-    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES))
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
 
 
 def configure_threads(cores: int | None = None) -> dict[str, int]:

@@ -47,16 +47,6 @@ import numpy as np
 PASSIVE_WAIT_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OPENCV_THREAD_POOL_ACTIVE_WAIT_PAUSE_LIMIT": "0",
                     "OPENCV_THREAD_POOL_ACTIVE_WAIT_WORKER": "0", "OPENCV_THREAD_POOL_ACTIVE_WAIT_MAIN": "0"}
 
-#: glibc malloc settings of the worker processes (``mallopt(3)``; a user's own values win). Each
-#: fix allocates and frees tens of MB: the terrain window's rasters, the descriptor's activations,
-#: the registration's sweeps. With glibc's defaults those blocks go back to the kernel when freed
-#: (blocks over the mmap threshold are unmapped, the heap's free top is trimmed) and the next
-#: frame takes them again with one page fault per 4 KiB page. Measured on a 240 s CVGL flight (the
-#: 2-core VM of ``docs/results/closed_loop.md``): 10 000 faults per frame with the defaults, about
-#: 20 ms of a 121 ms exposure period; with these, the period was 101 ms, the worker's peak RSS the
-#: same (1545 vs 1543 MB) and every output identical.
-WORKER_MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": str(256 << 20), "MALLOC_TRIM_THRESHOLD_": str(1 << 30)}
-
 
 @dataclass
 class WorkerCpu:
@@ -87,16 +77,6 @@ def serve(fd: int, entry: str = "fix") -> None:
     except EOFError:
         return
     (worker_main if entry == "fix" else terrain_main)(conn, *args)
-
-
-def worker_env(threads: int) -> dict[str, str]:
-    """The environment a worker process is started with on top of this one's: the libraries'
-    thread pools at ``threads``, their workers waiting passively, and :data:`WORKER_MALLOC_ENV`
-    (where this environment does not set those variables itself)."""
-    env = {k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
-    env.update(PASSIVE_WAIT_ENV)
-    env.update({k: v for k, v in WORKER_MALLOC_ENV.items() if k not in os.environ})
-    return env
 
 
 def _spawn(entry: str, args: tuple, env_extra: dict):
@@ -355,7 +335,8 @@ class FixProcess:
     def __init__(self, config, out_dir: Path, threads: int, terrain: tuple[list, str] | None = None, lanes: int = 1) -> None:
         import tempfile
 
-        env = worker_env(threads)
+        env = {k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
+        env.update(PASSIVE_WAIT_ENV)
         self._terrain = None
         self.tile_store: str | None = None
         if terrain is not None and terrain[0]:

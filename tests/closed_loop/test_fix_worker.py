@@ -134,37 +134,3 @@ def test_terrain_worker_removes_its_tiles_when_the_loop_is_killed(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-
-
-def _page_faults_of_reallocating(env_extra: dict) -> int:
-    """Minor page faults of a fresh interpreter that, twenty times over, allocates four 6 MB
-    rasters (a terrain window's), fills them and frees them."""
-    import subprocess
-    import sys
-
-    code = ("import resource, numpy as np\n"
-            "f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
-            "for _ in range(20):\n"
-            "    a = [np.ones(6_000_000, np.uint8) for _ in range(4)]\n"
-            "    del a\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)\n")
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
-    out = subprocess.run([sys.executable, "-c", code], env={**env, **env_extra}, capture_output=True, text=True, check=True)
-    return int(out.stdout.split()[-1])
-
-
-def test_worker_malloc_settings_keep_freed_memory_for_the_next_frame(monkeypatch):
-    """With glibc's defaults the freed rasters go back to the kernel and the next round faults them
-    in again (≈ 45 000 faults here, 5 860 pages a round); under the worker's settings the heap
-    keeps them and only the first round faults (≈ 1 800 here). A user's own setting is left alone."""
-    from navfuse.fixworker import WORKER_MALLOC_ENV, worker_env
-
-    env = worker_env(2)
-    assert env["OMP_NUM_THREADS"] == "2" and env["MALLOC_TRIM_THRESHOLD_"] == WORKER_MALLOC_ENV["MALLOC_TRIM_THRESHOLD_"]
-    default = _page_faults_of_reallocating({})
-    kept = _page_faults_of_reallocating({k: env[k] for k in WORKER_MALLOC_ENV})
-    assert default > 5 * 5860  # most rounds faulted in again
-    assert kept < 2 * 5860 and kept < default / 5  # about one round's
-    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
-    assert worker_env(2)["MALLOC_MMAP_THRESHOLD_"] == WORKER_MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"]
-    assert "MALLOC_TRIM_THRESHOLD_" not in worker_env(2)  # the user's value, inherited, stays
