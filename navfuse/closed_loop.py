@@ -726,6 +726,71 @@ def derived_seed(seed: int | None, salt: int, cfg: ParametricFixConfig) -> Param
     return cfg.model_copy(update={"seed": int(np.random.SeedSequence([seed, salt]).generate_state(1)[0])})
 
 
+def cvgl_cache_dir(cvgl_config) -> Path:
+    """Where a CVGL source keeps what it computes once per area: ``cache_dir``, default
+    ``~/.cache/navfuse/cvgl``."""
+    return Path(cvgl_config.cache_dir) if cvgl_config.cache_dir else Path.home() / ".cache" / "navfuse" / "cvgl"
+
+
+#: The procedural world's tiles a CVGL flight's terrain worker generated are kept for later runs over
+#: the same world (:func:`terrain_store`), at most this many MB in all (the oldest files go first);
+#: the environment's ``NAVFUSE_TERRAIN_CACHE_MB`` overrides it, 0 keeps nothing between runs.
+TERRAIN_CACHE_MB = 4096
+
+
+def terrain_store(config: RunConfig, scenario) -> Path | None:
+    """The folder of the procedural world's tiles that outlives the run (None: a temporary one):
+    ``terrain-<key>`` beside the CVGL caches (:func:`cvgl_cache_dir`). A tile is a function of its
+    indices, the world's settings and the code that makes it, so the key hashes the world's
+    fingerprint and the source of ``sim/world``: changed code, a new folder. Measured on a 240 s
+    CVGL flight (2-core VM, three alternating pairs): real-time factor 8.4–9.1 with the tiles
+    there, 6.4–8.4 generating them (the terrain worker's ≈ 15 s of CPU, 93 tiles, 443 MB)."""
+    import hashlib
+
+    if config.world.source != "procedural" or _terrain_cache_mb() <= 0:
+        return None
+    world = make_world(config, scenario)
+    h = hashlib.sha256(world.fingerprint().encode())
+    for path in sorted((Path(__file__).resolve().parents[1] / "sim" / "world").glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return cvgl_cache_dir(config.fix_source.cvgl) / f"terrain-{h.hexdigest()[:20]}"
+
+
+def _terrain_cache_mb() -> float:
+    raw = os.environ.get("NAVFUSE_TERRAIN_CACHE_MB")
+    try:
+        return TERRAIN_CACHE_MB if raw is None else float(raw)
+    except ValueError:
+        raise RunConfigError(f"NAVFUSE_TERRAIN_CACHE_MB={raw!r}: expected a number of MB (0: no cache)") from None
+
+
+def trim_terrain_cache(root: Path, limit_mb: float | None = None) -> int:
+    """Delete the oldest tile files of every ``terrain-*`` folder under ``root`` until they hold at
+    most ``limit_mb`` (default :data:`TERRAIN_CACHE_MB` or the environment's); returns how many went."""
+    limit = (_terrain_cache_mb() if limit_mb is None else limit_mb) * 1e6
+    files = []
+    for folder in Path(root).glob("terrain-*"):
+        for f in folder.glob("tile_*.npz"):
+            try:
+                st = f.stat()
+            except OSError:
+                continue
+            files.append((st.st_mtime, st.st_size, f))
+    total = sum(size for _, size, _ in files)
+    removed = 0
+    for _, size, f in sorted(files, key=lambda x: (x[0], str(x[2]))):
+        if total <= limit:
+            break
+        try:
+            f.unlink()
+        except OSError:
+            continue
+        total -= size
+        removed += 1
+    return removed
+
+
 def build_fix_source(config: RunConfig, scenario, world=None):
     """The study's post-denial :class:`~navfuse.fixsources.InteractiveFixSource`."""
     from navfuse.fixsources.parametric import ParametricFixSource
@@ -827,7 +892,7 @@ def build_cvgl_source(config: RunConfig, scenario, world):
                              east_min_m=float(pts[:, 1].min() - m), east_max_m=float(pts[:, 1].max() + m),
                              tile_size_m=tile_size_m,
                              corridor_ne_m=[(round(float(n), 1), round(float(e), 1)) for n, e in pts], corridor_radius_m=m)
-        cache = Path(c.cache_dir) if c.cache_dir else Path.home() / ".cache" / "navfuse" / "cvgl"
+        cache = cvgl_cache_dir(c)
         from mgs2net.index import model_fingerprint
         from sim.world.gallery import gallery_key, write_gallery
 
@@ -992,7 +1057,8 @@ class FixJobs:
         if self.mode == "process":
             from navfuse.fixworker import FixProcess
 
-            self._process = FixProcess(config, run.out_dir, threads, self._terrain_plan(config, run.scenario), lanes)
+            self._process = FixProcess(config, run.out_dir, threads, self._terrain_plan(config, run.scenario), lanes,
+                                       terrain_store(config, run.scenario))
             self.render = _TimedRender(None)  # counts only: the worker renders
         else:
             if callable(getattr(source, "render", None)):

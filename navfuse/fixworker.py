@@ -121,11 +121,12 @@ def _stop(proc, conn, wait: bool) -> None:
 TERRAIN_LOOKAHEAD_S = 60.0
 
 
-def terrain_main(conn, config, folder: str, plan: list[tuple[float, int, int]], variant: str) -> None:
+def terrain_main(conn, config, folder: str, plan: list[tuple[float, int, int]], variant: str, keep: bool = False) -> None:
     """The terrain worker (``SCHED_IDLE``: it runs on the cycles the loop and the fix worker leave): generate
     the procedural world's tiles of ``plan`` — (route time, tile row, tile column), in time order —
     into ``folder`` for the fix worker's :attr:`~sim.world.procedural.ProceduralCity.tile_store`,
-    at most :data:`TERRAIN_LOOKAHEAD_S` ahead of the time the loop last reported."""
+    at most :data:`TERRAIN_LOOKAHEAD_S` ahead of the time the loop last reported. Tiles the folder
+    holds already (an earlier run's, ``keep``: a folder that outlives the run) are not made again."""
     _run_when_idle()
     from navfuse.closed_loop import configure_threads, load_run_scenario, make_world
 
@@ -141,13 +142,16 @@ def terrain_main(conn, config, folder: str, plan: list[tuple[float, int, int]], 
                     return
                 t_now = float(msg[1])
         except (EOFError, OSError):
-            # the loop went away without stopping us (killed): nobody else will remove the tiles
-            import shutil
+            # the loop went away without stopping us (killed): nobody else will remove a run's own tiles
+            if not keep:
+                import shutil
 
-            shutil.rmtree(folder, ignore_errors=True)
+                shutil.rmtree(folder, ignore_errors=True)
             return
         _, ti, tj = plan[i]
         i += 1
+        if world._tile_path(Path(folder), ti, tj, variant).is_file():
+            continue
         try:
             world.store_tile(ti, tj, variant, folder)
         except OSError:  # the folder went away: the run ended
@@ -332,16 +336,27 @@ def _warm(source, t_exposure: float, truth_row) -> None:
 class FixProcess:
     """The parent side: start the worker, send exposures, receive outcomes in order."""
 
-    def __init__(self, config, out_dir: Path, threads: int, terrain: tuple[list, str] | None = None, lanes: int = 1) -> None:
+    def __init__(self, config, out_dir: Path, threads: int, terrain: tuple[list, str] | None = None, lanes: int = 1,
+                 store: Path | None = None) -> None:
+        """``terrain``: the terrain worker's plan and capture; ``store``: the folder its tiles go to and
+        stay in after the run (:func:`navfuse.closed_loop.terrain_store`), None for a temporary one."""
         import tempfile
 
         env = {k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
         env.update(PASSIVE_WAIT_ENV)
         self._terrain = None
         self.tile_store: str | None = None
+        self._keep_store = False
         if terrain is not None and terrain[0]:
-            self.tile_store = tempfile.mkdtemp(prefix="navfuse-terrain-")
-            self._terrain = _spawn("terrain", (config, self.tile_store, terrain[0], terrain[1]),
+            if store is not None:
+                try:
+                    Path(store).mkdir(parents=True, exist_ok=True)
+                    self.tile_store, self._keep_store = str(store), True
+                except OSError:  # an unwritable cache: a run's own folder, as without one
+                    pass
+            if self.tile_store is None:
+                self.tile_store = tempfile.mkdtemp(prefix="navfuse-terrain-")
+            self._terrain = _spawn("terrain", (config, self.tile_store, terrain[0], terrain[1], self._keep_store),
                                    {**env, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"})
         self._proc, self._conn = _spawn("fix", (config, str(out_dir), int(threads), self.tile_store, int(lanes)), env)
         self.ready: dict | None = None
@@ -407,9 +422,14 @@ class FixProcess:
             _stop(*self._terrain, wait=False)
             self._terrain = None
         if self.tile_store is not None:
-            import shutil
+            if self._keep_store:
+                from navfuse.closed_loop import trim_terrain_cache
 
-            shutil.rmtree(self.tile_store, ignore_errors=True)
+                trim_terrain_cache(Path(self.tile_store).parent)
+            else:
+                import shutil
+
+                shutil.rmtree(self.tile_store, ignore_errors=True)
             self.tile_store = None
 
 

@@ -549,7 +549,7 @@ class ProceduralCity(TileSource):
         layers = self.tile_layers(ti, tj)
         rgb, facade = self.tile_colours(ti, tj, variant)
         path = self._tile_path(folder, ti, tj, variant)
-        part = path.with_name("." + path.name + ".part")
+        part = path.with_name(f".{path.name}.{os.getpid()}.part")  # processes writing the same tile: one part each
         with open(part, "wb") as fh:
             np.savez(fh, material=layers.material, height_m=layers.height_m, building_id=layers.building_id,
                      object_id=layers.object_id, rgb=rgb, facade=facade)

@@ -134,3 +134,67 @@ def test_terrain_worker_removes_its_tiles_when_the_loop_is_killed(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_terrain_store_is_one_folder_per_world_and_none_when_switched_off(tmp_path, monkeypatch):
+    from navfuse.closed_loop import load_run_scenario, run_config_from_dict, terrain_store
+
+    def store(world_seed: int, **extra):
+        cfg = run_config_from_dict({"duration_s": 120.0, "world": {"source": "procedural", "seed": world_seed, **extra},
+                                    "fix_source": {"kind": "cvgl", "cvgl": {"cache_dir": str(tmp_path)}}})
+        return terrain_store(cfg, load_run_scenario(cfg))
+
+    a, b = store(0), store(1)
+    assert a is not None and a.parent == tmp_path and a.name.startswith("terrain-")
+    assert store(0) == a and b != a  # the same world, the same folder; another seed, another
+    monkeypatch.setenv("NAVFUSE_TERRAIN_CACHE_MB", "0")
+    assert store(0) is None
+
+
+def test_trim_terrain_cache_removes_the_oldest_tiles_until_under_the_limit(tmp_path):
+    from navfuse.closed_loop import trim_terrain_cache
+
+    sizes = {"terrain-a/tile_0_0_drone.npz": (300_000, 100), "terrain-a/tile_0_1_drone.npz": (300_000, 300),
+             "terrain-b/tile_5_5_drone.npz": (300_000, 200), "terrain-b/tile_5_6_drone.npz": (300_000, 400)}
+    for name, (size, mtime) in sizes.items():
+        f = tmp_path / name
+        f.parent.mkdir(exist_ok=True)
+        f.write_bytes(b"\0" * size)
+        os.utime(f, (mtime, mtime))
+    (tmp_path / "gallery-x.npz").write_bytes(b"\0" * 900_000)  # not a tile: never removed
+    assert trim_terrain_cache(tmp_path, limit_mb=0.65) == 2  # 1.2 MB of tiles → 0.6 MB: the two oldest go
+    left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*.npz"))
+    assert left == ["gallery-x.npz", "terrain-a/tile_0_1_drone.npz", "terrain-b/tile_5_6_drone.npz"]
+
+
+def test_terrain_worker_keeps_a_lasting_folder_and_does_not_make_its_tiles_again(tmp_path):
+    """A tile an earlier run stored is left as it is (not generated again); the missing one is made;
+    and the loop going away leaves a lasting folder (``keep``) in place."""
+    import time
+
+    from navfuse.closed_loop import run_config_from_dict
+    from navfuse.fixworker import _spawn
+
+    folder = tmp_path / "terrain-x"
+    folder.mkdir()
+    earlier = folder / "tile_0_0_drone.npz"
+    earlier.write_bytes(b"an earlier run's tile")
+    plan = [(0.0, 0, 0), (0.0, 0, 1)]
+    proc, conn = _spawn("terrain", (run_config_from_dict({"duration_s": 120.0}), str(folder), plan, "drone", True),
+                        {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"})
+    try:
+        made = folder / "tile_0_1_drone.npz"
+        for _ in range(600):
+            if made.is_file():
+                break
+            time.sleep(0.1)
+        assert made.is_file()
+        with np.load(made) as z:
+            assert z["rgb"].shape == (512, 512, 3)
+        assert earlier.read_bytes() == b"an earlier run's tile"
+        conn.close()  # the loop went away
+        proc.wait(timeout=60)
+        assert proc.returncode == 0 and earlier.is_file() and made.is_file()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
