@@ -878,11 +878,13 @@ def build_cvgl_source(config: RunConfig, scenario, world):
 
     c = config.fix_source.cvgl
     fields = _cvgl_fields(config, scenario)
+    loaded = None
     if c.gallery is None:
         from mgs2net.localize import build_area_gallery
         from sim.world.gallery import GalleryConfig
 
-        model, _, data = load_model_spec(c.model)
+        loaded = load_model_spec(c.model)
+        model, _, data = loaded
         check_model_data_settings(data, c.model)  # before the gallery is built, not after
         tile_size_m = c.gallery_tile_size_m or float(getattr(data, "tile_size_m", None) or 200.0)
         t_first = min((a for a, _ in config.gnss_denied), default=0.0)
@@ -900,12 +902,15 @@ def build_cvgl_source(config: RunConfig, scenario, world):
         if not (cache / f"map-{key}.npz").is_file():
             write_gallery(world, area, cache / f"tiles-{key}")
             registration_map(world, area, cache / f"tiles-{key}").save(cache / f"map-{key}.npz")
-        build_area_gallery(model, world, area, cache)
-        fields["gallery"] = str(cache / f"gallery-{key}-{model_fingerprint(model)}.npz")
+        gallery = cache / f"gallery-{key}-{model_fingerprint(model)}.npz"
+        if not (gallery.is_file() and gallery.with_suffix(".json").is_file()):
+            build_area_gallery(model, world, area, cache)  # the area's descriptors, once per model
+        fields["gallery"] = str(gallery)
         fields["map"] = str(cache / f"map-{key}.npz")
     cfg = CvglSourceConfig.model_validate(fields)
-    # loaded again from its spec so that the shipped calibration and training settings come with it
-    return CvglFixSource.from_config(cfg, world, None)
+    # the model as loaded above (with its shipped calibration and training settings), the gallery
+    # and map from their caches, each read once (≈ 1.4 s of a fix worker's start-up when read twice)
+    return CvglFixSource.from_config(cfg, world, loaded=loaded)
 
 
 def _cvgl_fields(config: RunConfig, scenario) -> dict[str, Any]:

@@ -91,13 +91,17 @@ class CvglFixSource:
         self.last_nodata_fraction = 0.0
 
     @classmethod
-    def from_config(cls, config: CvglSourceConfig, source, model=None) -> "CvglFixSource":
-        """Load the model (unless given), gallery, map and calibration named in ``config``."""
+    def from_config(cls, config: CvglSourceConfig, source, model=None, loaded=None) -> "CvglFixSource":
+        """Load the model (unless given: ``model`` alone, or ``loaded``, what :func:`load_model_spec`
+        returned for ``config.model``), gallery, map and calibration named in ``config``."""
         from mgs2net.index import Gallery, model_fingerprint
 
         shipped_calibration, data = None, None
+        if loaded is not None:
+            model, shipped_calibration, data = loaded
         if model is None:
             model, shipped_calibration, data = load_model_spec(config.model)
+        if loaded is not None or data is not None:
             check_model_data_settings(data, config.model)
         if config.gallery is None or config.map is None:
             raise ValueError("CvglSourceConfig.gallery and .map must name the gallery and map caches "
