@@ -18,6 +18,12 @@ loop's wait for fixes (and the part of it spent on the worker's set-up), the loo
 the thread budget, and horizontal RMSE and fix availability against the truth (the same to the
 bit for both flights when the change only moves work between threads).
 
+Terrain: a flight over the procedural city keeps the tiles its terrain worker generated
+(``navfuse.closed_loop.terrain_store``), and a later flight over the same world reads them. Each
+flight's JSON says how many of its world's tiles were stored before it flew
+(``terrain_tiles_stored_before``; None for a navfuse without the cache); ``--cold`` makes this
+code's flights generate theirs as a first flight does.
+
 ``--single`` flies one flight in this interpreter and prints its JSON (what each round runs).
 """
 
@@ -50,8 +56,10 @@ def fly(duration: float, seed: int, cores: int, lanes: int | None) -> dict:
         if "fix_worker_lanes" not in inspect.signature(ClosedLoopRun).parameters:
             raise SystemExit("this navfuse has no fix worker lanes (--lanes needs sim.lanes)")
         kwargs["fix_worker_lanes"] = lanes
+    cfg = run_config_from_dict(study)
+    stored = _stored_tiles(cfg)
     with tempfile.TemporaryDirectory() as tmp:
-        m = ClosedLoopRun(run_config_from_dict(study), Path(tmp) / "run", cores=cores, **kwargs).run().metrics
+        m = ClosedLoopRun(cfg, Path(tmp) / "run", cores=cores, **kwargs).run().metrics
     t = m["timing"]
     import navfuse
 
@@ -60,15 +68,29 @@ def fly(duration: float, seed: int, cores: int, lanes: int | None) -> dict:
             "fix_wait_s": t["fix_wait_s"], "fix_worker_setup_wait_s": t.get("fix_worker_setup_wait_s", 0.0),
             "fix_worker_busy_wall_s": t.get("fix_worker_busy_wall_s"), "loop_cpu_s": t["loop_cpu_s"],
             "threads": t.get("threads"), "load_avg": t.get("load_avg"),
-            "horizontal_rmse_m": m["fused"]["horizontal_rmse_m"], "fix_availability": m["fixes"]["fix_availability"]}
+            "horizontal_rmse_m": m["fused"]["horizontal_rmse_m"], "fix_availability": m["fixes"]["fix_availability"],
+            "terrain_tiles_stored_before": stored}
 
 
-def _flight_in_subprocess(code: Path, args, lanes: int | None) -> dict:
+def _stored_tiles(cfg) -> int | None:
+    """Tiles of the flight's world already in the terrain cache before it flew (None: this navfuse
+    keeps none between runs, or the cache is off): a later flight reads them instead of generating them."""
+    try:
+        from navfuse.closed_loop import load_run_scenario, terrain_store
+    except ImportError:
+        return None
+    store = terrain_store(cfg, load_run_scenario(cfg))
+    return None if store is None else (len(list(store.glob("tile_*.npz"))) if store.is_dir() else 0)
+
+
+def _flight_in_subprocess(code: Path, args, lanes: int | None, cold: bool = False) -> dict:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--single", "--duration", str(args.duration),
            "--seed", str(args.seed), "--cores", str(args.cores)]
     if lanes is not None:
         cmd += ["--lanes", str(lanes)]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(code), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    if cold:
+        env["NAVFUSE_TERRAIN_CACHE_MB"] = "0"  # the terrain generated during the flight, none kept
     out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
     return json.loads(out[out.index("{"):])
 
@@ -81,6 +103,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=1, help="baseline/this pairs, flown alternately")
     ap.add_argument("--baseline", type=Path, default=None,
                     help="a checkout of navfuse to compare with (default: this code with the fix worker on one lane)")
+    ap.add_argument("--cold", action="store_true",
+                    help="this code's flights generate their terrain as they fly (NAVFUSE_TERRAIN_CACHE_MB=0), "
+                         "as a first flight over a world does; by default they read the tiles an earlier flight stored")
     ap.add_argument("--lanes", type=int, default=None, help=argparse.SUPPRESS)  # --single: the fix worker's lanes
     ap.add_argument("--single", action="store_true", help="fly one flight here and print its JSON")
     ap.add_argument("--out", type=Path, default=None)
@@ -98,13 +123,14 @@ def main(argv=None) -> int:
         print(f"round {r + 1}/{args.rounds}: baseline ({base_code}{', 1 lane' if base_lanes else ''})", file=sys.stderr)
         base = _flight_in_subprocess(base_code, args, base_lanes)
         print(f"round {r + 1}/{args.rounds}: this code ({HERE})", file=sys.stderr)
-        this = _flight_in_subprocess(HERE, args, None)
+        this = _flight_in_subprocess(HERE, args, None, args.cold)
         rounds.append({"baseline": base, "this": this, "realtime_factor_ratio": this["realtime_factor"] / base["realtime_factor"],
                        "same_result": this["horizontal_rmse_m"] == base["horizontal_rmse_m"]})
     ratios = [x["realtime_factor_ratio"] for x in rounds]
     out = {"benchmark": "closed_loop_speed", "command": "python benchmarks/closed_loop_speed.py " + " ".join(argv or sys.argv[1:]),
            "duration_s": args.duration, "seed": args.seed, "cores": args.cores,
            "baseline": str(base_code) + (" with fix_worker_lanes=1" if base_lanes else ""),
+           "terrain": "generated in flight (--cold)" if args.cold else "read from the terrain cache where stored",
            "realtime_factor": [x["this"]["realtime_factor"] for x in rounds],
            "baseline_realtime_factor": [x["baseline"]["realtime_factor"] for x in rounds],
            "realtime_factor_ratio": ratios, "realtime_factor_ratio_mean": sum(ratios) / len(ratios),
