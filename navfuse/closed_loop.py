@@ -751,7 +751,9 @@ def terrain_store(config: RunConfig, scenario) -> Path | None:
         return None
     world = make_world(config, scenario)
     h = hashlib.sha256(world.fingerprint().encode())
-    for path in sorted((Path(__file__).resolve().parents[1] / "sim" / "world").glob("*.py")):
+    import sim.world
+
+    for path in sorted(Path(sim.world.__file__).resolve().parent.glob("*.py")):
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return cvgl_cache_dir(config.fix_source.cvgl) / f"terrain-{h.hexdigest()[:20]}"
