@@ -272,10 +272,22 @@ class EstimatorConfig(BaseModel):
 @lru_cache(maxsize=256)
 def chi2_threshold(dof: int, probability: float) -> float:
     """χ²_dof quantile at ``probability``: the gate on the normalised innovation squared (cached:
-    scipy's ``ppf`` costs ≈ 0.1 ms, and every fix asks it again)."""
-    from scipy.stats import chi2  # imported here: scipy.stats costs ≈ 0.8 s at start-up
+    every fix asks it again).
 
-    return float(chi2.ppf(probability, dof))
+    ``2·gammaincinv(dof/2, p)`` — what ``scipy.stats.chi2.ppf(p, dof)`` computes (its ``_ppf``,
+    then ``· scale 1 + loc 0``, both exact; ``p = 0`` → 0, ``p = 1`` → ∞, outside [0, 1] or
+    ``dof ≤ 0`` → NaN as there), equal to the bit (tests/estimators/test_aiding.py). Through
+    ``scipy.special`` (≈ 0.3 s to import) instead of ``scipy.stats`` (≈ 0.9 s at start-up)."""
+    from scipy.special import gammaincinv  # imported here: only the processes that gate pay for it
+
+    df, p = float(dof), float(probability)
+    if not (df > 0.0 and 0.0 <= p <= 1.0):
+        return math.nan
+    if p == 0.0:
+        return 0.0
+    if p == 1.0:
+        return math.inf
+    return float(2.0 * gammaincinv(df / 2.0, p))
 
 
 def fix_covariance_from_confidence(cov_ne: np.ndarray, confidence: float, low_confidence_inflation: float) -> np.ndarray:

@@ -101,6 +101,27 @@ def test_gate_ratio_is_one_at_the_chi2_quantile():
     assert np.allclose(S, np.eye(2) * s)
 
 
+def test_chi2_threshold_equals_scipy_stats_to_the_bit_and_the_published_quantiles():
+    from scipy.stats import chi2
+
+    from navfuse.estimators.base import chi2_threshold
+
+    probabilities = [1e-9, 1e-4, 0.01, 0.05, 0.1, 0.25, 0.5, 0.682689492137086, 0.75, 0.9, 0.95, 0.975, 0.99, 0.995,
+                     0.999, 0.9999, 1 - 1e-9, 0.0, 1.0]
+    for dof in range(1, 7):
+        for p in probabilities:
+            got, want = chi2_threshold(dof, p), float(chi2.ppf(p, dof))
+            assert got == want and type(got) is float, (dof, p, got, want)
+    # published χ² table (Abramowitz & Stegun 26.8): the 95 % / 99 % / 99.9 % quantiles, 4 decimals
+    table = {(1, 0.95): 3.8415, (2, 0.99): 9.2103, (3, 0.99): 11.3449, (4, 0.95): 9.4877, (6, 0.999): 22.4577}
+    for (dof, p), q in table.items():
+        assert abs(chi2_threshold(dof, p) - q) < 5e-5
+    for p in (0.5, 0.9, 0.99, 0.999):  # 2 dof: the exponential distribution, quantile −2·ln(1 − p)
+        assert abs(chi2_threshold(2, p) + 2.0 * math.log1p(-p)) < 1e-12 * chi2_threshold(2, p)
+    for dof, p in ((0, 0.5), (2, 1.5), (2, -0.1)):  # outside the domain: NaN, as scipy.stats gives
+        assert math.isnan(chi2_threshold(dof, p)) and math.isnan(float(chi2.ppf(p, dof)))
+
+
 def test_fix_covariance_is_divided_by_confidence_and_capped_at_the_inflation():
     from navfuse.estimators.base import fix_covariance_from_confidence
 
