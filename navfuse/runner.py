@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, ImuNoise
 from navfuse.fixsources import FixSource
 from navfuse.fixsources.parametric import ParametricFixConfig, ParametricFixSource
-from navfuse.records import AidStatus, Fix, FlightLog, ImuSample
+from navfuse.records import AidStatus, Fix, FlightLog
 
 
 def acceptance_fixes() -> ParametricFixConfig:
@@ -286,7 +286,8 @@ def run_study(
 
     events = _aid_events(flight, config, fixes, gnss, t0)
     imu_t = flight.imu["t"]
-    f_list, w_list, t_list = flight.imu["f_b"].tolist(), flight.imu["omega_b"].tolist(), imu_t.tolist()
+    t_list = imu_t.tolist()
+    imu_rows = np.column_stack([imu_t, flight.imu["f_b"], flight.imu["omega_b"]]).tolist()  # t, f (3), ω (3): floats
     n_rec = int((t_end - t0) * config.estimate_rate_hz) + 2
     rec_fused, rec_dr = _Recorder(n_rec), _Recorder(n_rec)
     rec_dt = 1.0 / config.estimate_rate_hz
@@ -304,9 +305,9 @@ def run_study(
     while i < n_imu or ev_i < len(events):
         t_next_ev = events[ev_i][0] if ev_i < len(events) else math.inf
         while i < n_imu and t_list[i] <= t_next_ev:
-            sample = ImuSample(t_list[i], f_list[i], w_list[i])
-            fused.feed_imu(sample)
-            imu_only.feed_imu(sample)
+            row = imu_rows[i]
+            fused.feed_imu_floats(*row)
+            imu_only.feed_imu_floats(*row)
             if t_list[i] >= next_rec - 1e-9 and rec_fused.n < n_rec:
                 rec_fused.add(fused)
                 rec_dr.add(imu_only)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -39,6 +40,40 @@ class Measurement:
         return self.z - self.h if self.innovation is None else self.innovation
 
 
+def _solve_error_state():
+    """The floating-point error state ``numpy.linalg.solve`` runs its LAPACK gufunc under (a
+    singular matrix raises ``LinAlgError``), or None where this numpy keeps it elsewhere."""
+    try:
+        from numpy._core.umath import _extobj_contextvar
+        from numpy.linalg import _umath_linalg
+        from numpy.linalg._linalg import _raise_linalgerror_singular
+    except ImportError:
+        return None
+    with np.errstate(call=_raise_linalgerror_singular, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        extobj = _extobj_contextvar.get()
+    return _extobj_contextvar, extobj, _umath_linalg.solve1, _umath_linalg.solve
+
+
+_SOLVE = _solve_error_state()
+
+
+def solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``numpy.linalg.solve(a, b)`` for a float64 ``a`` (k×k) and ``b`` ((k,) or (k, n)): the same
+    LAPACK gufunc (``_umath_linalg.solve1`` / ``solve``, signature ``dd->d``) under the same error
+    state — the same doubles, ``LinAlgError("Singular matrix")`` on a singular ``a`` — without the
+    wrapper's per-call type handling (≈ 4 µs of 6 on a 1×1; the filters solve ~100 times per
+    simulated second). Anything else goes through ``numpy.linalg.solve``."""
+    if (_SOLVE is None or type(a) is not np.ndarray or type(b) is not np.ndarray or a.dtype.char != "d"
+            or b.dtype.char != "d" or a.ndim != 2 or a.shape[0] != a.shape[1] or not 1 <= b.ndim <= 2):
+        return np.linalg.solve(a, b)
+    var, extobj, solve1, solve2 = _SOLVE
+    token = var.set(extobj)
+    try:
+        return (solve1 if b.ndim == 1 else solve2)(a, b, signature="dd->d")
+    finally:
+        var.reset(token)
+
+
 @lru_cache(maxsize=64)
 def _threshold(dof: int, probability: float) -> float:
     from navfuse.estimators.base import chi2_threshold
@@ -53,16 +88,16 @@ def gate_measurement(m: Measurement, P: np.ndarray, probability: float) -> tuple
     (> 1 → reject), ``S = H P Hᵀ + R`` (used for the update) and ``S_gate`` with
     ``R_gate``. A singular ``S_gate`` gives ``test_ratio = inf``.
     """
-    HP = m.H @ P
-    HPHt = HP @ m.H.T
+    H = m.H
+    HPHt = (H @ P) @ H.T
     S = HPHt + m.R
     S_gate = S if m.R_gate is None else HPHt + m.R_gate
     y = m.y
     try:
-        nis = float(y @ np.linalg.solve(S_gate, y))
+        nis = float(y @ solve(S_gate, y))
     except np.linalg.LinAlgError:
         return float("inf"), S, S_gate
-    if not np.isfinite(nis):
+    if not math.isfinite(nis):
         return float("inf"), S, S_gate
     return nis / _threshold(len(y), probability), S, S_gate
 

@@ -490,6 +490,11 @@ class Estimator(ABC):
     def feed_imu(self, sample: ImuSample) -> None:
         """Propagate with one IMU sample (bad samples are counted in :attr:`counters` and skipped)."""
 
+    def feed_imu_floats(self, t: float, f0: float, f1: float, f2: float, w0: float, w1: float, w2: float) -> None:
+        """:meth:`feed_imu` of ``ImuSample(t, (f0, f1, f2), (w0, w1, w2))`` — specific force m/s²
+        and rate rad/s (FRD) as Python floats; backends override it to skip the sample object."""
+        self.feed_imu(ImuSample(t, (f0, f1, f2), (w0, w1, w2)))
+
     @abstractmethod
     def feed_fix(self, fix: Fix) -> AidStatus:
         """Fuse an absolute horizontal fix at its time of validity ``fix.t``."""

@@ -112,7 +112,8 @@ from navfuse.aiding import ground_point as gp_aid
 from navfuse.aiding import heading as heading_aid
 from navfuse.aiding import odometry as odo_aid
 from navfuse.aiding.reset import FixResetRule, consensus_hold_due, reacquisition_due, reopened_covariance, reset_covariance
-from navfuse.aiding.gate import BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status, rejected_input
+from navfuse.aiding.gate import (BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status,
+                                 rejected_input, solve)
 from navfuse.aiding.gate import N_ERR as N_NAV
 from navfuse.estimators.base import (Estimator, EstimatorConfig, EstimatorEvent, InputCounters, chi2_threshold,
                                     fix_covariance_from_confidence)
@@ -132,6 +133,31 @@ GYRO_SCALE_SIGMA_FLOOR = 1e-6
 FIX_KINDS = fix_aid.FIX_SOURCES
 #: Largest IMU gap propagated as one step, s; longer gaps are counted (``imu_gap``).
 MAX_IMU_DT = 0.1
+
+
+def _flat(rows, cols) -> list[int]:
+    """Row-major flat indices of ``rows × cols`` in an N_ERR × N_ERR matrix."""
+    return [r * N_ERR + c for r in rows for c in cols]
+
+
+def _flat_t(rows, cols) -> list[int]:
+    """Flat indices of the transposed block, in the order of :func:`_flat` (``[c, r]`` for each ``[r, c]``)."""
+    return [c * N_ERR + r for r in rows for c in cols]
+
+
+_R3 = range(3)
+_V3, _TH3, _BA3, _BG3, _SG3 = (range(i, i + 3) for i in (V_IDX, TH_IDX, BA_IDX, BG_IDX, SG_IDX))
+#: F's entries that vary per covariance step (see ``_dynamics_and_rotation``).
+_F_VARYING = np.array(_flat(_V3, _TH3) + _flat(_V3, _BA3) + _flat(_TH3, _BG3) + _flat(_TH3, _SG3))
+#: Q's non-zero entries (see ``_transition``).
+_Q_ENTRIES = np.array(
+    _flat(_V3, _BA3) + _flat_t(_V3, _BA3) + _flat(_TH3, _BG3) + _flat_t(_TH3, _BG3)
+    + [(P_IDX + i) * (N_ERR + 1) for i in _R3]
+    + [(P_IDX + i) * N_ERR + V_IDX + i for i in _R3] + [(V_IDX + i) * N_ERR + P_IDX + i for i in _R3]
+    + [(V_IDX + i) * (N_ERR + 1) for i in _R3] + [(TH_IDX + i) * (N_ERR + 1) for i in _R3]
+    + [(BA_IDX + i) * (N_ERR + 1) for i in _R3] + [(BG_IDX + i) * (N_ERR + 1) for i in _R3]
+    + [BARO_IDX * (N_ERR + 1), HEAD_IDX * (N_ERR + 1)]
+)
 
 
 def normal_gravity(lat_rad: float, h_m: float) -> float:
@@ -248,8 +274,10 @@ class EskfEstimator(Estimator):
         n = cfg.imu
         self._q_acc, self._q_gyro = n.accel_noise**2, n.gyro_noise**2
         self._q_ba, self._q_bg = n.accel_bias_rw**2, n.gyro_bias_rw**2
+        self._q_baro, self._q_head = cfg.baro_bias_rw_m**2, cfg.heading_bias_rw_rad**2
         self._F_const = self._constant_dynamics()
         self._I = np.eye(N_ERR)
+        self._ones = np.ones(N_ERR * N_ERR)
         # nominal state, plain floats: p(3) v(3) q(4) b_a(3) b_g(3) b_baro b_ψ
         self._x: list[float] = [0.0] * 21
         self._x[6] = 1.0
@@ -262,8 +290,7 @@ class EskfEstimator(Estimator):
         # pending covariance interval
         self._n_pending = 0
         self._T_pending = 0.0
-        self._dv_pending = [0.0, 0.0, 0.0]
-        self._wdt_pending = [0.0, 0.0, 0.0]
+        self._pending_sums = [0.0] * 6
         self._epochs: deque[_Epoch] = deque()
         self._replaying = False
         self._reset_rule = FixResetRule(self.config.reset)
@@ -317,7 +344,26 @@ class EskfEstimator(Estimator):
             return
         if dt > MAX_IMU_DT:
             self.counters["imu_gap"] += 1
-        self._imu_step(t, (f0, f1, f2), (w0, w1, w2))
+        self._imu_step(t, f0, f1, f2, w0, w1, w2)
+
+    def feed_imu_floats(self, t: float, f0: float, f1: float, f2: float, w0: float, w1: float, w2: float) -> None:
+        """:meth:`feed_imu` of ``ImuSample(t, (f0, f1, f2), (w0, w1, w2))`` from Python floats (no
+        sample object; the runners' hot loop)."""
+        if self._tentative is not None:
+            self._tentative.feed_imu_floats(t, f0, f1, f2, w0, w1, w2)
+        if not self._initialized:
+            self._buffer_imu_before_init(ImuSample(t, (f0, f1, f2), (w0, w1, w2)))
+            return
+        if not (math.isfinite(t) and math.isfinite(f0 + f1 + f2 + w0 + w1 + w2)):
+            self.counters["imu_nonfinite"] += 1
+            return
+        dt = t - self._t
+        if dt <= 0.0:
+            self.counters["imu_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
+            return
+        if dt > MAX_IMU_DT:
+            self.counters["imu_gap"] += 1
+        self._imu_step(t, f0, f1, f2, w0, w1, w2)
 
     def feed_fix(self, fix: Fix) -> AidStatus:
         reason = fix_aid.check_fix(fix, self.origin, self.config.max_fix_distance_m)
@@ -445,27 +491,35 @@ class EskfEstimator(Estimator):
 
     # ------------------------------------------------------------------ propagation
 
-    def _imu_step(self, t: float, f_m: tuple, w_m: tuple) -> None:
-        """Strapdown one sample (plain floats; equations in the module doc) and buffer it."""
+    def _imu_step(self, t: float, f0: float, f1: float, f2: float, w0: float, w1: float, w2: float) -> None:
+        """Strapdown one sample (plain floats; equations in the module doc) and buffer it.
+
+        The hot loop (200 Hz per estimator): rotation matrix, quaternion product and exponential
+        written out in place, in the operation order of :func:`_rot_floats`, :func:`_quat_mul`
+        and :func:`_quat_exp` (the same doubles; a function call costs more than its arithmetic)."""
         x = self._x
         dt = t - self._t
         qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot_floats(qw, qx, qy, qz)
-        fx, fy, fz = f_m[0] - x[10], f_m[1] - x[11], f_m[2] - x[12]
+        # _rot_floats(qw, qx, qy, qz)
+        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
+        r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
+        r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+        fx, fy, fz = f0 - x[10], f1 - x[11], f2 - x[12]
         # gyro: bias, then scale factor (ω_m = (1 + s)·ω + b → ω ≈ (1 − s)(ω_m − b))
-        gx, gy, gz = (w_m[0] - x[13]) * (1.0 - x[18]), (w_m[1] - x[14]) * (1.0 - x[19]), (w_m[2] - x[15]) * (1.0 - x[20])
-        self._wdt_pending[0] += gx * dt
-        self._wdt_pending[1] += gy * dt
-        self._wdt_pending[2] += gz * dt
+        gx, gy, gz = (w0 - x[13]) * (1.0 - x[18]), (w1 - x[14]) * (1.0 - x[19]), (w2 - x[15]) * (1.0 - x[20])
+        acc = self._pending_sums  # ω dt (3), then nav-frame Δv (3) of the pending interval
+        acc[0] += gx * dt
+        acc[1] += gy * dt
+        acc[2] += gz * dt
         # rotate f by the mid-interval attitude: f + ½(ω dt) × f
         hx, hy, hz = 0.5 * dt * gx, 0.5 * dt * gy, 0.5 * dt * gz
         fx, fy, fz = fx + hy * fz - hz * fy, fy + hz * fx - hx * fz, fz + hx * fy - hy * fx
         an = r00 * fx + r01 * fy + r02 * fz
         ae = r10 * fx + r11 * fy + r12 * fz
         ad = r20 * fx + r21 * fy + r22 * fz
-        self._dv_pending[0] += an * dt
-        self._dv_pending[1] += ae * dt
-        self._dv_pending[2] += ad * dt
+        acc[3] += an * dt
+        acc[4] += ae * dt
+        acc[5] += ad * dt
         # gravity toward the Earth's centre (tangent-frame curvature), Coriolis
         wn, we, wd = self._omega_ie_n
         vn, ve, vd = x[3], x[4], x[5]
@@ -484,14 +538,27 @@ class EskfEstimator(Estimator):
         oy = gy - (r01 * wn + r11 * we + r21 * wd)
         oz = gz - (r02 * wn + r12 * we + r22 * wd)
         self._omega_b = (ox, oy, oz)
-        qw, qx, qy, qz = _quat_mul((qw, qx, qy, qz), _quat_exp(ox * dt, oy * dt, oz * dt))
+        # q ⊗ _quat_exp(ω dt)
+        rx, ry, rz = ox * dt, oy * dt, oz * dt
+        a = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if a < 1e-12:
+            bw, bx, by, bz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+        else:
+            sa = math.sin(0.5 * a) / a
+            bw, bx, by, bz = math.cos(0.5 * a), rx * sa, ry * sa, rz * sa
+        qw, qx, qy, qz = (
+            qw * bw - qx * bx - qy * by - qz * bz,
+            qw * bx + qx * bw + qy * bz - qz * by,
+            qw * by - qx * bz + qy * bw + qz * bx,
+            qw * bz + qx * by - qy * bx + qz * bw,
+        )
         inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         x[6], x[7], x[8], x[9] = qw * inv, qx * inv, qy * inv, qz * inv
         self._t = t
         self._T_pending += dt
         self._n_pending += 1
         epoch = self._epochs[-1]
-        epoch.events.append(("imu", t, f_m, w_m))
+        epoch.events.append(("imu", t, f0, f1, f2, w0, w1, w2))
         epoch.n_imu += 1
         if epoch.n_imu >= self._decimation:
             self._flush_covariance()
@@ -509,46 +576,57 @@ class EskfEstimator(Estimator):
 
     def _dynamics(self) -> np.ndarray:
         """Continuous error dynamics F over the pending interval (mean nav-frame specific force)."""
+        return self._dynamics_and_rotation()[0]
+
+    def _dynamics_and_rotation(self) -> tuple[np.ndarray, list[float]]:
+        """(F, −R row-major as floats). F's varying entries in one indexed assignment: ``−[f̄]×``
+        (signed zeros on its diagonal, as negating the skew matrix gives), ``−R`` twice and
+        ``−R·diag(ω̄)`` — each entry the same one IEEE operation as the block expressions
+        ``−_skew(f̄)``, ``−R``, ``−R * ω̄`` (negation is exact)."""
         T = self._T_pending
-        R = self._rot()
+        acc = self._pending_sums
+        x = self._x
+        nr = [-c for c in _rot_floats(x[6], x[7], x[8], x[9])]
+        w0, w1, w2 = acc[0] / T, acc[1] / T, acc[2] / T
+        a0, a1, a2 = acc[3] / T, acc[4] / T, acc[5] / T
         F = self._F_const.copy()
-        F[V_IDX:V_IDX + 3, TH_IDX:TH_IDX + 3] = -_skew([d / T for d in self._dv_pending])
-        F[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3] = -R
-        F[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3] = -R
-        F[TH_IDX:TH_IDX + 3, SG_IDX:SG_IDX + 3] = -R * np.array([d / T for d in self._wdt_pending])  # −R·diag(ω̄)
-        return F
+        F.reshape(-1)[_F_VARYING] = [
+            -0.0, a2, -a1, -a2, -0.0, a0, a1, -a0, -0.0, *nr, *nr,
+            nr[0] * w0, nr[1] * w1, nr[2] * w2, nr[3] * w0, nr[4] * w1, nr[5] * w2, nr[6] * w0, nr[7] * w1, nr[8] * w2,
+        ]
+        return F, nr
 
     def _transition(self) -> tuple[np.ndarray, np.ndarray]:
         """(Φ, Q) of the pending interval (see module doc)."""
         T = self._T_pending
-        F = self._dynamics()
-        FT = F * T
-        Phi = self._I + FT + 0.5 * (FT @ FT)
-        Q = np.zeros((N_ERR, N_ERR))
+        F, nr = self._dynamics_and_rotation()
+        F *= T  # F T
+        Phi = F @ F
+        Phi *= 0.5
+        F += self._I
+        Phi += F  # (I + F T) + ½ (F T)², the sums in that order
         # bias random walks leak into velocity/attitude within the step: Q_v,ba = −R σ_ba² T²/2, Q_θ,bg alike
-        R = -F[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3]
-        Q[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3] = -R * (self._q_ba * T**2 / 2.0)
-        Q[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3] = -R * (self._q_bg * T**2 / 2.0)
-        Q[BA_IDX:BA_IDX + 3, V_IDX:V_IDX + 3] = Q[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3].T
-        Q[BG_IDX:BG_IDX + 3, TH_IDX:TH_IDX + 3] = Q[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3].T
+        c_ba = self._q_ba * T**2 / 2.0
+        c_bg = self._q_bg * T**2 / 2.0
+        v_ba = [c * c_ba for c in nr]
+        th_bg = [c * c_bg for c in nr]
         qa = self._q_acc
-        for i in range(3):
-            Q[P_IDX + i, P_IDX + i] = qa * T**3 / 3.0
-            Q[P_IDX + i, V_IDX + i] = Q[V_IDX + i, P_IDX + i] = qa * T**2 / 2.0
-            Q[V_IDX + i, V_IDX + i] = qa * T
-            Q[TH_IDX + i, TH_IDX + i] = self._q_gyro * T
-            Q[BA_IDX + i, BA_IDX + i] = self._q_ba * T
-            Q[BG_IDX + i, BG_IDX + i] = self._q_bg * T
-        Q[BARO_IDX, BARO_IDX] = self.config.baro_bias_rw_m**2 * T
-        Q[HEAD_IDX, HEAD_IDX] = self.config.heading_bias_rw_rad**2 * T
-        return Phi, Q
+        pp, pv, vv = qa * T**3 / 3.0, qa * T**2 / 2.0, qa * T
+        tt, ba, bg = self._q_gyro * T, self._q_ba * T, self._q_bg * T
+        Q = np.zeros(N_ERR * N_ERR)
+        Q[_Q_ENTRIES] = [*v_ba, *v_ba, *th_bg, *th_bg, pp, pp, pp, pv, pv, pv, pv, pv, pv, vv, vv, vv, tt, tt, tt,
+                         ba, ba, ba, bg, bg, bg, self._q_baro * T, self._q_head * T]
+        return Phi, Q.reshape(N_ERR, N_ERR)
 
     def _propagated_P(self) -> np.ndarray:
         if self._T_pending <= 0.0:
             return self._P.copy()
         Phi, Q = self._transition()
-        P = Phi @ self._P @ Phi.T + Q
-        return 0.5 * (P + P.T)
+        P = Phi @ self._P @ Phi.T
+        P += Q
+        P2 = P + P.T
+        P2 *= 0.5
+        return P2
 
     def _flush_covariance(self) -> None:
         if self._T_pending > 0.0:
@@ -559,8 +637,7 @@ class EskfEstimator(Estimator):
     def _clear_pending(self) -> None:
         self._n_pending = 0
         self._T_pending = 0.0
-        self._dv_pending = [0.0, 0.0, 0.0]
-        self._wdt_pending = [0.0, 0.0, 0.0]
+        self._pending_sums = [0.0] * 6
 
     def _rot(self) -> np.ndarray:
         return quat_to_rot(self._x[6:10])
@@ -608,7 +685,7 @@ class EskfEstimator(Estimator):
     def _replay_event(self, ev: tuple) -> None:
         kind = ev[0]
         if kind == "imu":
-            self._imu_step(ev[1], ev[2], ev[3])
+            self._imu_step(*ev[1:])
         elif kind == "reset":
             self._flush_covariance()
             self._shift_position(*ev[2])
@@ -824,57 +901,85 @@ class EskfEstimator(Estimator):
     def _update(self, m: Measurement, S: np.ndarray | None = None) -> bool:
         """Joseph-form update and injection; False (and divergence) when it is not finite."""
         P = self._P
+        H = m.H
         if S is None:
-            S = m.H @ P @ m.H.T + m.R
-        PHt = P @ m.H.T
+            S = H @ P @ H.T + m.R
+        PHt = P @ H.T
         try:
-            K = np.linalg.solve(S, PHt.T).T
+            K = solve(S, PHt.T).T
         except np.linalg.LinAlgError:
             self._declare_divergence(m.t, f"singular innovation covariance in {m.source} update")
             return False
         dx = K @ m.y
-        if not np.all(np.isfinite(dx)):
+        d = dx.tolist()
+        # a finite sum means every term is finite; a non-finite one (or an overflow) asks numpy
+        if not (math.isfinite(sum(d)) or np.all(np.isfinite(dx))):
             self._declare_divergence(m.t, f"non-finite correction in {m.source} update")
             return False
-        IKH = self._I - K @ m.H
-        P = IKH @ P @ IKH.T + K @ m.R @ K.T
-        self._P = 0.5 * (P + P.T)
-        self._inject(dx)
+        IKH = self._I - K @ H
+        P = IKH @ P @ IKH.T
+        P += K @ m.R @ K.T
+        P2 = P + P.T
+        P2 *= 0.5
+        self._P = P2
+        self._inject(d)
         return self._check_health(m.source + " update")
 
-    def _inject(self, dx: np.ndarray) -> None:
+    def _inject(self, dx) -> None:
+        """Add the error state ``dx`` (20 floats, or an array) to the nominal state; ``P ← G P Gᵀ``."""
+        d = dx.tolist() if isinstance(dx, np.ndarray) else dx
         x = self._x
         for i in range(6):
-            x[i] += float(dx[i])
-        dq = _quat_exp(float(dx[6]), float(dx[7]), float(dx[8]))
-        q = _quat_mul(dq, (x[6], x[7], x[8], x[9]))  # global (NED-frame) error: q ← δq ⊗ q
-        n = math.sqrt(sum(c * c for c in q))
-        x[6:10] = [c / n for c in q]
+            x[i] += d[i]
+        d6, d7, d8 = d[6], d[7], d[8]
+        # q ← δq ⊗ q (global, NED-frame error), δq = _quat_exp(δθ), written out as in _quat_exp / _quat_mul
+        a = math.sqrt(d6 * d6 + d7 * d7 + d8 * d8)
+        if a < 1e-12:
+            aw, ax, ay, az = 1.0, 0.5 * d6, 0.5 * d7, 0.5 * d8
+        else:
+            sa = math.sin(0.5 * a) / a
+            aw, ax, ay, az = math.cos(0.5 * a), d6 * sa, d7 * sa, d8 * sa
+        bw, bx, by, bz = x[6], x[7], x[8], x[9]
+        q0 = aw * bw - ax * bx - ay * by - az * bz
+        q1 = aw * bx + ax * bw + ay * bz - az * by
+        q2 = aw * by - ax * bz + ay * bw + az * bx
+        q3 = aw * bz + ax * by - ay * bx + az * bw
+        n = math.sqrt(sum((q0 * q0, q1 * q1, q2 * q2, q3 * q3)))
+        x[6], x[7], x[8], x[9] = q0 / n, q1 / n, q2 / n, q3 / n
         for i in range(9, N_ERR):
-            x[i + 1] += float(dx[i])
+            x[i + 1] += d[i]
+        # G = I with G_θθ = I − ½[δθ]× (each entry 0 − ½·s, as the block subtraction gives)
         G = self._I.copy()
-        G[TH_IDX:TH_IDX + 3, TH_IDX:TH_IDX + 3] -= 0.5 * _skew(dx[6:9])
+        G[6, 7] = 0.0 - 0.5 * -d8
+        G[6, 8] = 0.0 - 0.5 * d7
+        G[7, 6] = 0.0 - 0.5 * d8
+        G[7, 8] = 0.0 - 0.5 * -d6
+        G[8, 6] = 0.0 - 0.5 * -d7
+        G[8, 7] = 0.0 - 0.5 * d6
         P = G @ self._P @ G.T
-        self._P = 0.5 * (P + P.T)
+        P2 = P + P.T
+        P2 *= 0.5
+        self._P = P2
 
     # ------------------------------------------------------------------ health, resets
 
     def _check_health(self, where: str) -> bool:
         # the states' sum is finite exactly when every state is (they are far below the ~1e308 where
-        # a finite sum could overflow); the method forms skip numpy's dispatch (called ~130 times per s)
-        if not np.isfinite(self._P).all() or not math.isfinite(sum(self._x)):
+        # a finite sum could overflow); likewise P's sum (a dot product with ones): finite → all
+        # entries finite; non-finite → numpy's exact test decides (an overflow of finite entries)
+        P = self._P
+        if not (math.isfinite(P.ravel().dot(self._ones)) or np.isfinite(P).all()) or not math.isfinite(sum(self._x)):
             return self._declare_divergence(self._t, f"non-finite state or covariance after {where}")
-        d = self._P.diagonal()
-        if float(d.min()) <= 0.0:
+        d = P.diagonal().tolist()
+        if min(d) <= 0.0:
             return self._declare_divergence(self._t, f"non-positive covariance diagonal after {where}")
-        d0, d1, d2 = float(d[0]), float(d[1]), float(d[2])
-        sigma_h = math.sqrt(d0 + d1)
+        sigma_h = math.sqrt(d[0] + d[1])
         if not self._replaying:
-            self._check_vertical(self._t, d2)
+            self._check_vertical(self._t, d[2])
         if sigma_h > self.config.max_position_sigma_m:
             return self._declare_divergence(self._t, f"horizontal σ {sigma_h:.0f} m beyond bound after {where}")
         if not self._diverged and not self._replaying:
-            self._last_healthy = (list(self._x), self._P.copy())
+            self._last_healthy = (list(self._x), P.copy())
         return True
 
     def _declare_divergence(self, t: float, detail: str) -> bool:
