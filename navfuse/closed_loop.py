@@ -1510,7 +1510,8 @@ class ClosedLoopRun:
         from navfuse.runner import feed_log_row
 
         imu = chunk.imu
-        t_list, f_list, w_list = imu["t"].tolist(), imu["f_b"].tolist(), imu["omega_b"].tolist()
+        t_list = imu["t"].tolist()
+        imu_rows = np.column_stack([imu["t"], imu["f_b"], imu["omega_b"]]).tolist()  # t, f (3), ω (3): floats
         truth = chunk.truth
         rows = []
         ev_i, n = 0, len(t_list)
@@ -1518,13 +1519,18 @@ class ClosedLoopRun:
         while i < n or ev_i < len(events):
             t_ev = events[ev_i][0] if ev_i < len(events) else math.inf
             while i < n and t_list[i] <= t_ev:
-                sample = ImuSample(t_list[i], f_list[i], w_list[i])
-                fused.feed_imu(sample)
-                imu_only.feed_imu(sample)
-                if t_list[i] >= next_rec - 1e-9:
-                    rows.append(self._estimate_row(t_list[i], truth[min(i, len(truth) - 1)], fused, imu_only))
+                # the samples up to the next aiding input, in blocks that end at each recorded one
+                j, rec_t = i, next_rec - 1e-9
+                while j < n and t_list[j] <= t_ev:
+                    j += 1
+                    if t_list[j - 1] >= rec_t:
+                        break
+                fused.feed_imu_rows(imu_rows, i, j)
+                imu_only.feed_imu_rows(imu_rows, i, j)
+                i = j
+                if t_list[i - 1] >= rec_t:
+                    rows.append(self._estimate_row(t_list[i - 1], truth[min(i - 1, len(truth) - 1)], fused, imu_only))
                     next_rec += rec_dt
-                i += 1
             if ev_i >= len(events):
                 break
             _, _, kind, payload = events[ev_i]

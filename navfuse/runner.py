@@ -305,14 +305,19 @@ def run_study(
     while i < n_imu or ev_i < len(events):
         t_next_ev = events[ev_i][0] if ev_i < len(events) else math.inf
         while i < n_imu and t_list[i] <= t_next_ev:
-            row = imu_rows[i]
-            fused.feed_imu_floats(*row)
-            imu_only.feed_imu_floats(*row)
-            if t_list[i] >= next_rec - 1e-9 and rec_fused.n < n_rec:
+            # the samples up to the next aiding event, in blocks that end at each recorded one
+            j, rec_t, recording = i, next_rec - 1e-9, rec_fused.n < n_rec
+            while j < n_imu and t_list[j] <= t_next_ev:
+                j += 1
+                if recording and t_list[j - 1] >= rec_t:
+                    break
+            fused.feed_imu_rows(imu_rows, i, j)
+            imu_only.feed_imu_rows(imu_rows, i, j)
+            if recording and t_list[j - 1] >= rec_t:
                 rec_fused.add(fused)
                 rec_dr.add(imu_only)
                 next_rec += rec_dt
-            i += 1
+            i = j
         if ev_i < len(events):
             _, _, kind, payload = events[ev_i]
             _feed(fused, kind, payload)

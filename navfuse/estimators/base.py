@@ -490,10 +490,14 @@ class Estimator(ABC):
     def feed_imu(self, sample: ImuSample) -> None:
         """Propagate with one IMU sample (bad samples are counted in :attr:`counters` and skipped)."""
 
-    def feed_imu_floats(self, t: float, f0: float, f1: float, f2: float, w0: float, w1: float, w2: float) -> None:
-        """:meth:`feed_imu` of ``ImuSample(t, (f0, f1, f2), (w0, w1, w2))`` — specific force m/s²
-        and rate rad/s (FRD) as Python floats; backends override it to skip the sample object."""
-        self.feed_imu(ImuSample(t, (f0, f1, f2), (w0, w1, w2)))
+    def feed_imu_rows(self, rows, start: int = 0, stop: int | None = None) -> None:
+        """:meth:`feed_imu` of ``ImuSample(t, (f0, f1, f2), (w0, w1, w2))`` for each ``rows[k] = (t, f0,
+        f1, f2, w0, w1, w2)`` — s, specific force m/s², rate rad/s (FRD), Python floats — with
+        ``start ≤ k < stop`` (``stop`` None: to the end), in order. Backends override it to skip the
+        sample objects (the runners' hot loop)."""
+        for k in range(start, len(rows) if stop is None else stop):
+            r = rows[k]
+            self.feed_imu(ImuSample(r[0], tuple(r[1:4]), tuple(r[4:7])))
 
     @abstractmethod
     def feed_fix(self, fix: Fix) -> AidStatus:

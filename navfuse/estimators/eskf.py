@@ -344,26 +344,36 @@ class EskfEstimator(Estimator):
             return
         if dt > MAX_IMU_DT:
             self.counters["imu_gap"] += 1
-        self._imu_step(t, f0, f1, f2, w0, w1, w2)
+        self._strapdown([("imu", t, f0, f1, f2, w0, w1, w2)], 0, 1)
 
-    def feed_imu_floats(self, t: float, f0: float, f1: float, f2: float, w0: float, w1: float, w2: float) -> None:
-        """:meth:`feed_imu` of ``ImuSample(t, (f0, f1, f2), (w0, w1, w2))`` from Python floats (no
-        sample object; the runners' hot loop)."""
+    def feed_imu_rows(self, rows, start: int = 0, stop: int | None = None) -> None:
+        """:meth:`feed_imu` of each ``rows[k] = (t, f0, f1, f2, w0, w1, w2)`` (Python floats), ``start ≤ k < stop``,
+        in one call: the same checks and counters per sample, the strapdown in one loop."""
+        stop = len(rows) if stop is None else stop
         if self._tentative is not None:
-            self._tentative.feed_imu_floats(t, f0, f1, f2, w0, w1, w2)
+            self._tentative.feed_imu_rows(rows, start, stop)
         if not self._initialized:
-            self._buffer_imu_before_init(ImuSample(t, (f0, f1, f2), (w0, w1, w2)))
+            for k in range(start, stop):
+                r = rows[k]
+                self._buffer_imu_before_init(ImuSample(r[0], tuple(r[1:4]), tuple(r[4:7])))
             return
-        if not (math.isfinite(t) and math.isfinite(f0 + f1 + f2 + w0 + w1 + w2)):
-            self.counters["imu_nonfinite"] += 1
-            return
-        dt = t - self._t
-        if dt <= 0.0:
-            self.counters["imu_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
-            return
-        if dt > MAX_IMU_DT:
-            self.counters["imu_gap"] += 1
-        self._imu_step(t, f0, f1, f2, w0, w1, w2)
+        checked = []
+        isfinite = math.isfinite
+        t_prev = self._t
+        for k in range(start, stop):
+            t, f0, f1, f2, w0, w1, w2 = rows[k]
+            if not (isfinite(t) and isfinite(f0 + f1 + f2 + w0 + w1 + w2)):
+                self.counters["imu_nonfinite"] += 1
+                continue
+            dt = t - t_prev
+            if dt <= 0.0:
+                self.counters["imu_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
+                continue
+            if dt > MAX_IMU_DT:
+                self.counters["imu_gap"] += 1
+            checked.append(("imu", t, f0, f1, f2, w0, w1, w2))
+            t_prev = t
+        self._strapdown(checked, 0, len(checked))
 
     def feed_fix(self, fix: Fix) -> AidStatus:
         reason = fix_aid.check_fix(fix, self.origin, self.config.max_fix_distance_m)
@@ -476,10 +486,9 @@ class EskfEstimator(Estimator):
         scratch._tentative = None
         scratch._last_healthy = (list(start.x), start.P.copy())
         scratch._replaying = True
-        for ev in (ev for ep in list(self._epochs)[idx:] for ev in ep.events):
-            if ev[1] > t:
+        for ep in list(self._epochs)[idx:]:
+            if scratch._replay_until(ep.events, 0, t) < len(ep.events):
                 break
-            scratch._replay_event(ev)
         est = scratch._committed_estimate()
         dt = t - est.t  # < one IMU interval
         return dataclasses.replace(est, t=t, p_ned=est.p_ned + est.v_ned * dt, reset_counter=self.reset_counter)
@@ -491,80 +500,101 @@ class EskfEstimator(Estimator):
 
     # ------------------------------------------------------------------ propagation
 
-    def _imu_step(self, t: float, f0: float, f1: float, f2: float, w0: float, w1: float, w2: float) -> None:
-        """Strapdown one sample (plain floats; equations in the module doc) and buffer it.
+    def _strapdown(self, samples: list, i: int, j: int) -> None:
+        """Strapdown ``samples[i:j]``, checked IMU events ``("imu", t, f0, f1, f2, w0, w1, w2)`` (equations
+        in the module doc), buffering each in the current epoch; the covariance step every
+        ``eskf_covariance_decimation`` samples.
 
-        The hot loop (200 Hz per estimator): rotation matrix, quaternion product and exponential
-        written out in place, in the operation order of :func:`_rot_floats`, :func:`_quat_mul`
-        and :func:`_quat_exp` (the same doubles; a function call costs more than its arithmetic)."""
-        x = self._x
-        dt = t - self._t
-        qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-        # _rot_floats(qw, qx, qy, qz)
-        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-        r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-        r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
-        fx, fy, fz = f0 - x[10], f1 - x[11], f2 - x[12]
-        # gyro: bias, then scale factor (ω_m = (1 + s)·ω + b → ω ≈ (1 − s)(ω_m − b))
-        gx, gy, gz = (w0 - x[13]) * (1.0 - x[18]), (w1 - x[14]) * (1.0 - x[19]), (w2 - x[15]) * (1.0 - x[20])
-        acc = self._pending_sums  # ω dt (3), then nav-frame Δv (3) of the pending interval
-        acc[0] += gx * dt
-        acc[1] += gy * dt
-        acc[2] += gz * dt
-        # rotate f by the mid-interval attitude: f + ½(ω dt) × f
-        hx, hy, hz = 0.5 * dt * gx, 0.5 * dt * gy, 0.5 * dt * gz
-        fx, fy, fz = fx + hy * fz - hz * fy, fy + hz * fx - hx * fz, fz + hx * fy - hy * fx
-        an = r00 * fx + r01 * fy + r02 * fz
-        ae = r10 * fx + r11 * fy + r12 * fz
-        ad = r20 * fx + r21 * fy + r22 * fz
-        acc[3] += an * dt
-        acc[4] += ae * dt
-        acc[5] += ad * dt
-        # gravity toward the Earth's centre (tangent-frame curvature), Coriolis
+        The hot loop (200 Hz per estimator, plain floats): between covariance steps the state lives
+        in local variables, and the rotation matrix, quaternion product and exponential are written
+        out in the operation order of :func:`_rot_floats`, :func:`_quat_mul` and :func:`_quat_exp`
+        — the same doubles as one call per sample, without the calls."""
+        decimation = self._decimation
         wn, we, wd = self._omega_ie_n
-        vn, ve, vd = x[3], x[4], x[5]
-        g = self._g_origin + 3.086e-6 * x[2]
-        an += -g * x[0] / R_EARTH - 2.0 * (we * vd - wd * ve)
-        ae += -g * x[1] / R_EARTH - 2.0 * (wd * vn - wn * vd)
-        ad += g - 2.0 * (wn * ve - we * vn)
-        x[0] += (vn + 0.5 * an * dt) * dt
-        x[1] += (ve + 0.5 * ae * dt) * dt
-        x[2] += (vd + 0.5 * ad * dt) * dt
-        x[3] += an * dt
-        x[4] += ae * dt
-        x[5] += ad * dt
-        # body rate relative to the (Earth-fixed) tangent frame
-        ox = gx - (r00 * wn + r10 * we + r20 * wd)
-        oy = gy - (r01 * wn + r11 * we + r21 * wd)
-        oz = gz - (r02 * wn + r12 * we + r22 * wd)
-        self._omega_b = (ox, oy, oz)
-        # q ⊗ _quat_exp(ω dt)
-        rx, ry, rz = ox * dt, oy * dt, oz * dt
-        a = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if a < 1e-12:
-            bw, bx, by, bz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-        else:
-            sa = math.sin(0.5 * a) / a
-            bw, bx, by, bz = math.cos(0.5 * a), rx * sa, ry * sa, rz * sa
-        qw, qx, qy, qz = (
-            qw * bw - qx * bx - qy * by - qz * bz,
-            qw * bx + qx * bw + qy * bz - qz * by,
-            qw * by - qx * bz + qy * bw + qz * bx,
-            qw * bz + qx * by - qy * bx + qz * bw,
-        )
-        inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        x[6], x[7], x[8], x[9] = qw * inv, qx * inv, qy * inv, qz * inv
-        self._t = t
-        self._T_pending += dt
-        self._n_pending += 1
-        epoch = self._epochs[-1]
-        epoch.events.append(("imu", t, f0, f1, f2, w0, w1, w2))
-        epoch.n_imu += 1
-        if epoch.n_imu >= self._decimation:
-            self._flush_covariance()
-            self._new_epoch()
-        elif self._n_pending >= self._decimation:
-            self._flush_covariance()
+        g_origin = self._g_origin
+        sqrt, sin, cos = math.sqrt, math.sin, math.cos
+        while i < j:
+            x = self._x
+            px, py, pz, vn, ve, vd, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x[0:16]
+            sx, sy, sz = 1.0 - x[18], 1.0 - x[19], 1.0 - x[20]
+            acc = self._pending_sums  # ω dt (3), then nav-frame Δv (3) of the pending interval
+            s0, s1, s2, s3, s4, s5 = acc
+            t_prev, T, n_pending = self._t, self._T_pending, self._n_pending
+            epoch = self._epochs[-1]
+            append, n_imu = epoch.events.append, epoch.n_imu
+            due = False
+            while i < j:
+                ev = samples[i]
+                i += 1
+                _, t, f0, f1, f2, w0, w1, w2 = ev
+                dt = t - t_prev
+                # _rot_floats(qw, qx, qy, qz)
+                r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
+                r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
+                r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+                fx, fy, fz = f0 - bax, f1 - bay, f2 - baz
+                # gyro: bias, then scale factor (ω_m = (1 + s)·ω + b → ω ≈ (1 − s)(ω_m − b))
+                gx, gy, gz = (w0 - bgx) * sx, (w1 - bgy) * sy, (w2 - bgz) * sz
+                s0 += gx * dt
+                s1 += gy * dt
+                s2 += gz * dt
+                # rotate f by the mid-interval attitude: f + ½(ω dt) × f
+                hx, hy, hz = 0.5 * dt * gx, 0.5 * dt * gy, 0.5 * dt * gz
+                fx, fy, fz = fx + hy * fz - hz * fy, fy + hz * fx - hx * fz, fz + hx * fy - hy * fx
+                an = r00 * fx + r01 * fy + r02 * fz
+                ae = r10 * fx + r11 * fy + r12 * fz
+                ad = r20 * fx + r21 * fy + r22 * fz
+                s3 += an * dt
+                s4 += ae * dt
+                s5 += ad * dt
+                # gravity toward the Earth's centre (tangent-frame curvature), Coriolis
+                g = g_origin + 3.086e-6 * pz
+                an += -g * px / R_EARTH - 2.0 * (we * vd - wd * ve)
+                ae += -g * py / R_EARTH - 2.0 * (wd * vn - wn * vd)
+                ad += g - 2.0 * (wn * ve - we * vn)
+                px += (vn + 0.5 * an * dt) * dt
+                py += (ve + 0.5 * ae * dt) * dt
+                pz += (vd + 0.5 * ad * dt) * dt
+                vn += an * dt
+                ve += ae * dt
+                vd += ad * dt
+                # body rate relative to the (Earth-fixed) tangent frame
+                ox = gx - (r00 * wn + r10 * we + r20 * wd)
+                oy = gy - (r01 * wn + r11 * we + r21 * wd)
+                oz = gz - (r02 * wn + r12 * we + r22 * wd)
+                # q ⊗ _quat_exp(ω dt)
+                rx, ry, rz = ox * dt, oy * dt, oz * dt
+                a = sqrt(rx * rx + ry * ry + rz * rz)
+                if a < 1e-12:
+                    bw, bx, by, bz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+                else:
+                    sa = sin(0.5 * a) / a
+                    bw, bx, by, bz = cos(0.5 * a), rx * sa, ry * sa, rz * sa
+                qw, qx, qy, qz = (
+                    qw * bw - qx * bx - qy * by - qz * bz,
+                    qw * bx + qx * bw + qy * bz - qz * by,
+                    qw * by - qx * bz + qy * bw + qz * bx,
+                    qw * bz + qx * by - qy * bx + qz * bw,
+                )
+                inv = 1.0 / sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
+                t_prev = t
+                T += dt
+                n_pending += 1
+                append(ev)
+                n_imu += 1
+                if n_imu >= decimation or n_pending >= decimation:
+                    due = True
+                    break
+            x[0:10] = px, py, pz, vn, ve, vd, qw, qx, qy, qz
+            acc[:] = s0, s1, s2, s3, s4, s5
+            self._omega_b = (ox, oy, oz)
+            self._t, self._T_pending, self._n_pending = t_prev, T, n_pending
+            epoch.n_imu = n_imu
+            if due:
+                self._flush_covariance()
+                if n_imu >= decimation:
+                    self._new_epoch()
 
     def _constant_dynamics(self) -> np.ndarray:
         F = np.zeros((N_ERR, N_ERR))
@@ -662,18 +692,33 @@ class EskfEstimator(Estimator):
         self._clear_pending()
         self._epochs.append(_Epoch(start.t, list(start.x), start.P.copy(), start.diverged))
         events = [ev for ep in tail for ev in ep.events]
-        status = None
         self._replaying = True
         try:
-            for ev in events:
-                if status is None and ev[1] > t_event:
-                    status = self._live(event)
-                self._replay_event(ev)
-            if status is None:
-                status = self._live(event)
+            i = self._replay_until(events, 0, t_event)  # up to the first event after t_event
+            status = self._live(event)
+            self._replay_until(events, i, math.inf)
         finally:
             self._replaying = False
         return status
+
+    def _replay_until(self, events: list, i: int, t_stop: float) -> int:
+        """Replay ``events[i:]`` up to the first one later than ``t_stop`` (not replayed); its index
+        (``len(events)`` when none). Runs of IMU samples go through the strapdown in one call."""
+        n = len(events)
+        while i < n:
+            ev = events[i]
+            if ev[1] > t_stop:
+                return i
+            if ev[0] == "imu":
+                j = i + 1
+                while j < n and events[j][0] == "imu" and events[j][1] <= t_stop:
+                    j += 1
+                self._strapdown(events, i, j)
+                i = j
+            else:
+                self._replay_event(ev)
+                i += 1
+        return n
 
     def _live(self, event: tuple) -> AidStatus:
         self._replaying = False
@@ -685,7 +730,7 @@ class EskfEstimator(Estimator):
     def _replay_event(self, ev: tuple) -> None:
         kind = ev[0]
         if kind == "imu":
-            self._imu_step(*ev[1:])
+            self._strapdown([ev], 0, 1)
         elif kind == "reset":
             self._flush_covariance()
             self._shift_position(*ev[2])
