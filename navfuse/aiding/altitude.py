@@ -48,14 +48,14 @@ class LocalVertical:
         return cls(float(origin.h_m), gaussian_radius_m(origin.lat_deg))
 
     def height(self, p_ned) -> float:
-        """Geodetic height (m) of the NED point ``p_ned``."""
-        p = np.asarray(p_ned, dtype=float)
-        return float(self.h0_m - p[2] + (p[0] * p[0] + p[1] * p[1]) / (2.0 * self.radius_m))
+        """Geodetic height (m) of the NED point ``p_ned`` (3 numbers; arithmetic in doubles)."""
+        pn, pe, pd = map(float, p_ned)
+        return self.h0_m - pd + (pn * pn + pe * pe) / (2.0 * self.radius_m)
 
     def gradient(self, p_ned) -> np.ndarray:
         """∂height/∂p_ned (1/1)."""
-        p = np.asarray(p_ned, dtype=float)
-        return np.array([p[0] / self.radius_m, p[1] / self.radius_m, -1.0])
+        pn, pe, _ = map(float, p_ned)
+        return np.array([pn / self.radius_m, pe / self.radius_m, -1.0])
 
     def shifted(self, dh_m: float) -> "LocalVertical":
         """The same model with ``h0`` raised by ``dh_m`` (a sensor's additive bias)."""

@@ -28,12 +28,15 @@ def check_baro(t: float, alt_m: float, sigma_m: float) -> str | None:
 
 
 def baro_measurement(t: float, alt_m: float, sigma_m: float, vertical: LocalVertical, p_ned: np.ndarray, v_ned: np.ndarray,
-                     dt: float) -> Measurement:
-    """``vertical``: the origin's height model with ``h0`` including the baro bias estimate."""
-    p = np.asarray(p_ned, dtype=float) + np.asarray(v_ned, dtype=float) * dt
-    grad = vertical.gradient(p)
-    H = np.zeros((1, N_ERR))
-    H[0, P_IDX:P_IDX + 3] = grad
-    H[0, V_IDX:V_IDX + 3] = grad * dt
+                     dt: float, n_err: int = N_ERR) -> Measurement:
+    """``vertical``: the origin's height model with ``h0`` including the baro bias estimate;
+    ``n_err``: columns of ``H`` (a filter with appended states; theirs are zero)."""
+    dt = float(dt)
+    (pn, pe, pd), (vn, ve, vd) = map(float, p_ned), map(float, v_ned)
+    p = (pn + vn * dt, pe + ve * dt, pd + vd * dt)  # p + v·dt
+    gn, ge, gd = vertical.gradient(p).tolist()
+    H = np.zeros((1, n_err))
+    H[0, P_IDX:P_IDX + 3] = gn, ge, gd
+    H[0, V_IDX:V_IDX + 3] = gn * dt, ge * dt, gd * dt
     h = np.array([vertical.height(p)])
     return Measurement(SOURCE, t, np.array([alt_m]), np.array([[sigma_m**2]]), h, H)

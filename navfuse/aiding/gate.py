@@ -108,9 +108,9 @@ def nominal_status(m: Measurement, S: np.ndarray, test_ratio: float, fused: bool
         t=m.t,
         source=m.source,
         observation=np.array(m.z, dtype=float),
-        observation_variance=np.diag(m.R).copy(),
+        observation_variance=np.asarray(m.R).diagonal().copy(),  # np.diag of the 2-D matrix, without its wrapper
         innovation=np.array(m.y, dtype=float),
-        innovation_variance=np.diag(S).copy(),
+        innovation_variance=np.asarray(S).diagonal().copy(),
         test_ratio=float(test_ratio),
         fused=fused,
         reason=reason,

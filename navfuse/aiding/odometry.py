@@ -27,9 +27,11 @@ def check_odometry(t: float, v_b: np.ndarray, sigma_mps: np.ndarray) -> str | No
     return None
 
 
-def odometry_measurement(t: float, v_b: np.ndarray, sigma_mps: np.ndarray, R_nb: np.ndarray, v_ned: np.ndarray) -> Measurement:
+def odometry_measurement(t: float, v_b: np.ndarray, sigma_mps: np.ndarray, R_nb: np.ndarray, v_ned: np.ndarray,
+                         n_err: int = N_ERR) -> Measurement:
+    """``n_err``: columns of ``H`` (a filter with appended states; theirs are zero)."""
     Rt = R_nb.T
-    H = np.zeros((3, N_ERR))
+    H = np.zeros((3, n_err))
     H[:, V_IDX:V_IDX + 3] = Rt
     H[:, TH_IDX:TH_IDX + 3] = Rt @ skew(v_ned)
     h = Rt @ v_ned

@@ -236,9 +236,15 @@ def _skew(w) -> np.ndarray:
 
 
 def _pad(m: Measurement, bias_idx: int | None = None, bias: float = 0.0, wrap: bool = False) -> Measurement:
-    """Widen a 15-state measurement to the 17 states; ``bias_idx`` adds an additive sensor bias."""
-    H = np.zeros((m.H.shape[0], N_ERR))
-    H[:, :N_NAV] = m.H
+    """Widen a 15-state measurement to the N_ERR states; ``bias_idx`` adds an additive sensor bias.
+    A measurement built with all N_ERR columns (the aiding models' ``n_err``) is this filter's own:
+    returned as is without a bias, its ``H`` given the bias column in place with one."""
+    H = m.H
+    if H.shape[1] != N_ERR:
+        H = np.zeros((H.shape[0], N_ERR))
+        H[:, :N_NAV] = m.H
+    elif bias_idx is None:
+        return m
     h, y = m.h, m.innovation
     if bias_idx is not None:
         H[:, bias_idx] = 1.0
@@ -770,26 +776,28 @@ class EskfEstimator(Estimator):
 
     def _measurement(self, kind: str, t: float, payload: tuple) -> Measurement:
         x = self._x
-        p, v = np.array(x[0:3]), np.array(x[3:6])
         dt = t - self._t
+        if kind == "baro":
+            m = baro_aid.baro_measurement(t, payload[0], payload[1], self.vertical, x[0:3], x[3:6], dt, N_ERR)
+            return _pad(m, BARO_IDX, x[16])
+        if kind == "heading":
+            m = heading_aid.heading_measurement(t, payload[0], payload[1], self._rot(), N_ERR)
+            return _pad(m, HEAD_IDX, x[17], wrap=True)
+        p, v = np.array(x[0:3]), np.array(x[3:6])
+        if kind == "odometry":
+            return odo_aid.odometry_measurement(t, payload[0], payload[1], self._rot(), v, N_ERR)
         if kind == "fix":
             z_ne, cov_ne, confidence, alt = payload
             R_fused = fix_covariance_from_confidence(cov_ne, confidence, self.config.fix_low_confidence_inflation)
             return _pad(fix_aid.fix_measurement(t, z_ne, R_fused, cov_ne, p, v, dt, alt))
-        if kind == "baro":
-            m = baro_aid.baro_measurement(t, payload[0], payload[1], self.vertical, p, v, dt)
-            return _pad(m, BARO_IDX, x[16])
-        if kind == "heading":
-            m = heading_aid.heading_measurement(t, payload[0], payload[1], self._rot())
-            return _pad(m, HEAD_IDX, x[17], wrap=True)
         if kind == "ground_point":
             geometry, confidence = payload
             R_fused = fix_covariance_from_confidence(geometry.cov_ne, confidence, self.config.fix_low_confidence_inflation)
             return _pad(gp_aid.ground_point_measurement(t, geometry, R_fused, p, v, self._rot(), dt))
         if kind == heading_aid.FIX_HEADING_SOURCE:
             k = fix_covariance_from_confidence(np.eye(1), payload[2], self.config.fix_low_confidence_inflation)[0, 0]
-            return _pad(heading_aid.fix_heading_measurement(t, payload[0], payload[1], k, self._rot()))
-        return _pad(odo_aid.odometry_measurement(t, payload[0], payload[1], self._rot(), v))
+            return heading_aid.fix_heading_measurement(t, payload[0], payload[1], k, self._rot(), N_ERR)
+        raise ValueError(f"unknown aiding kind {kind!r}")
 
     def _apply_aid(self, event: tuple) -> AidStatus | None:
         """Gate and fuse one aiding event; a replayed event (decision set) keeps its decision."""
