@@ -63,7 +63,9 @@ class NisMonitor:
 
 @lru_cache(maxsize=64)
 def _chi2_median(dof: int) -> float:
-    """χ²_dof median (cached: scipy's costs ≈ 0.1 ms, asked once per fix)."""
-    from scipy.stats import chi2  # imported here: scipy.stats costs ≈ 0.8 s at start-up
+    """χ²_dof median (cached, asked once per fix): ``scipy.stats.chi2.median(dof)``, which is its
+    ``ppf(0.5, dof)`` — :func:`~navfuse.estimators.base.chi2_threshold` at 0.5, equal to the bit
+    without importing scipy.stats (≈ 0.8 s at start-up)."""
+    from navfuse.estimators.base import chi2_threshold
 
-    return float(chi2.median(dof))
+    return chi2_threshold(dof, 0.5)

@@ -186,9 +186,9 @@ def quat_to_rot(q) -> np.ndarray:
 
 def _rot_floats(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
     return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
     )
 
 
@@ -535,9 +535,10 @@ class EskfEstimator(Estimator):
                 _, t, f0, f1, f2, w0, w1, w2 = ev
                 dt = t - t_prev
                 # _rot_floats(qw, qx, qy, qz)
-                r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-                r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-                r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+                # (float literals: int 2 · x is 2.0 · x, exactly, but skips the interpreter's float fast path)
+                r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
+                r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
+                r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
                 fx, fy, fz = f0 - bax, f1 - bay, f2 - baz
                 # gyro: bias, then scale factor (ω_m = (1 + s)·ω + b → ω ≈ (1 − s)(ω_m − b))
                 gx, gy, gz = (w0 - bgx) * sx, (w1 - bgy) * sy, (w2 - bgz) * sz

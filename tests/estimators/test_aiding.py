@@ -118,6 +118,10 @@ def test_chi2_threshold_equals_scipy_stats_to_the_bit_and_the_published_quantile
         assert abs(chi2_threshold(dof, p) - q) < 5e-5
     for p in (0.5, 0.9, 0.99, 0.999):  # 2 dof: the exponential distribution, quantile −2·ln(1 − p)
         assert abs(chi2_threshold(2, p) + 2.0 * math.log1p(-p)) < 1e-12 * chi2_threshold(2, p)
+    from navfuse.aiding.consistency import _chi2_median
+
+    for dof in range(1, 7):  # the NIS monitor's χ² median
+        assert _chi2_median(dof) == float(chi2.median(dof))
     for dof, p in ((0, 0.5), (2, 1.5), (2, -0.1)):  # outside the domain: NaN, as scipy.stats gives
         assert math.isnan(chi2_threshold(dof, p)) and math.isnan(float(chi2.ppf(p, dof)))
 
