@@ -131,6 +131,8 @@ N_ERR = N_NAV + 5
 GYRO_SCALE_SIGMA_FLOOR = 1e-6
 #: Aiding kinds that are absolute fixes (fix gate, reset-to-fixes rule, divergence recovery).
 FIX_KINDS = fix_aid.FIX_SOURCES
+#: Aiding kinds gated at ``config.fix_gate`` (the others at ``aid_gate``).
+_FIX_GATE_KINDS = FIX_KINDS + (heading_aid.FIX_HEADING_SOURCE,)
 #: Largest IMU gap propagated as one step, s; longer gaps are counted (``imu_gap``).
 MAX_IMU_DT = 0.1
 
@@ -250,7 +252,8 @@ def _pad(m: Measurement, bias_idx: int | None = None, bias: float = 0.0, wrap: b
         H[:, bias_idx] = 1.0
         h = h + bias
         y = None if y is None else (np.array([heading_aid.wrap_angle(float(y[0]) - bias)]) if wrap else y - bias)
-    return Measurement(m.source, m.t, m.z, m.R, h, H, innovation=y, R_gate=m.R_gate)
+    # z − h once here rather than at each use of ``y`` (gate, update, status: the same array each time)
+    return Measurement(m.source, m.t, m.z, m.R, h, H, innovation=m.z - h if y is None else y, R_gate=m.R_gate)
 
 
 @dataclass
@@ -820,7 +823,7 @@ class EskfEstimator(Estimator):
                 self._update(m)
             self._epochs[-1].events.append(event)
             return None
-        probability = (self.config.fix_gate if kind in FIX_KINDS + (heading_aid.FIX_HEADING_SOURCE,) else self.config.aid_gate).probability
+        probability = (self.config.fix_gate if kind in _FIX_GATE_KINDS else self.config.aid_gate).probability
         if kind in FIX_KINDS and not self._replaying:
             m_pos = self._position_equivalent(m, t) if kind == "ground_point" else m
             R_gate = m_pos.R if m_pos.R_gate is None else m_pos.R_gate
