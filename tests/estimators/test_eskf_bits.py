@@ -30,8 +30,11 @@ def _bits(a) -> bytes:
 
 @pytest.fixture(scope="module")
 def noisy_log():
+    # a tight turn at a 50 Hz IMU: the terms are large enough that a reordered sum changes the state
+    # (at 200 Hz on the default 800 m circle most reorderings round to the same doubles)
     rng = np.random.default_rng(7)
-    return coordinated_turn_log(duration_s=6.0, rng=rng, imu_noise=(0.02, 0.002), accel_bias=(0.05, -0.03, 0.02))
+    return coordinated_turn_log(duration_s=12.0, imu_rate_hz=50.0, radius_m=150.0, rng=rng, imu_noise=(0.02, 0.002),
+                                accel_bias=(0.05, -0.03, 0.02))
 
 
 def _filter(log, **cfg) -> EskfEstimator:
@@ -137,10 +140,32 @@ def _reference_update(x: list, P: np.ndarray, m) -> tuple[list, np.ndarray]:
     return x, 0.5 * (P + P.T)
 
 
+def _run_aided(est: EskfEstimator, log, n: int) -> None:
+    """IMU rows up to ``n`` with the log's baro, heading and odometry fed at their times."""
+    rows, k = _rows(log), 0
+    streams = [(float(r["t"]), "baro", r) for r in log.baro] + [(float(r["t"]), "heading", r) for r in log.heading]
+    streams += [(float(r["t"]), "odometry", r) for r in log.odometry]
+    for t, kind, r in sorted(streams, key=lambda e: e[0]):
+        j = k
+        while j < n and rows[j][0] <= t:
+            j += 1
+        est.feed_imu_rows(rows, k, j)
+        k = j
+        if k >= n:
+            break
+        if kind == "baro":
+            est.feed_baro(t, float(r["alt_m"]) + 0.7, 0.5)
+        elif kind == "heading":
+            est.feed_heading(t, float(r["yaw_rad"]) + 0.01, 0.02)
+        else:
+            est.feed_odometry(t, r["v_b"] + 0.05, np.full(3, 0.3))
+    est.feed_imu_rows(rows, k, n)
+
+
 def test_strapdown_in_blocks_equals_the_per_sample_formulation_to_the_bit(noisy_log):
     est = _filter(noisy_log)
     x0, t0 = list(est._x), est._t
-    rows = _rows(noisy_log)[:437]
+    rows = _rows(noisy_log)
     k, sizes = 0, [1, 7, 3, 30, 2, 11, 64]
     while k < len(rows):  # irregular blocks, across covariance steps and epochs
         n = sizes[k % len(sizes)]
@@ -167,8 +192,8 @@ def test_covariance_step_equals_the_block_formulation_to_the_bit(noisy_log):
 @pytest.mark.parametrize("kind", ["baro", "heading", "odometry"])
 def test_update_and_injection_equal_the_block_formulation_to_the_bit(noisy_log, kind):
     est = _filter(noisy_log)
-    est.feed_imu_rows(_rows(noisy_log), 0, 200)  # the epoch just flushed: no pending interval
-    r = noisy_log.truth[200]
+    _run_aided(est, noisy_log, 400)  # a dense covariance; the epoch just flushed: no pending interval
+    r = noisy_log.truth[400]
     payload = {"baro": (float(r["alt_m"]) + 1.5, 0.5), "heading": (0.3, 0.02),
                "odometry": (np.array([39.0, 0.4, -0.2]), np.array([0.5, 0.5, 0.5]))}[kind]
     m = est._measurement(kind, est._t, payload)
