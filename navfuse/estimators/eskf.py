@@ -32,7 +32,12 @@ terms (isotropic white noise, so ``R n`` keeps its density: ``Q_vv = σ_a² T``,
 both against filterpy's Van Loan discretisation of the same F. Before any update
 the pending interval is propagated first, so updates always see ``P`` at the current
 sample. This keeps the per-sample cost to the nominal strapdown, written in plain floats
-(the hot loop; numpy on 3-vectors costs more in call overhead than in arithmetic).
+(the hot loop; numpy on 3-vectors costs more in call overhead than in arithmetic);
+:meth:`EskfEstimator.feed_imu_rows` takes a block of samples in one call (the runners feed the
+samples between two aiding inputs that way), the same doubles as :meth:`~EskfEstimator.feed_imu`
+one at a time. The covariance step, the update and the injection call numpy with as few
+temporaries as their operation order allows; ``tests/estimators/test_eskf_bits.py`` holds them
+to their plain block formulations, to the bit.
 
 Update (Joseph form, symmetric ``P``)::
 
