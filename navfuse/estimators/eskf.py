@@ -37,7 +37,10 @@ sample. This keeps the per-sample cost to the nominal strapdown, written in plai
 samples between two aiding inputs that way), the same doubles as :meth:`~EskfEstimator.feed_imu`
 one at a time. The covariance step, the update and the injection call numpy with as few
 temporaries as their operation order allows; ``tests/estimators/test_eskf_bits.py`` holds them
-to their plain block formulations, to the bit.
+to their plain block formulations, to the bit. On the default 600 s flight (seed 1, open loop
+through ``run_study``: this filter fused plus an IMU-only one, 2-core VM, CPU time, 6 alternating
+runs against the plain forms) that is 13.5–18.0 ms per simulated second against 19.3–26.5 ms,
+−30 % (ratio 0.68–0.72 in the quiet runs), with the same outputs to the bit.
 
 Update (Joseph form, symmetric ``P``)::
 
