@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from navfuse.estimators.base import Estimator, EstimatorConfig, EstimatorEvent, ImuNoise
 from navfuse.fixsources import FixSource
 from navfuse.fixsources.parametric import ParametricFixConfig, ParametricFixSource
-from navfuse.records import AidStatus, Fix, FlightLog, ImuSample
+from navfuse.records import AidStatus, Fix, FlightLog
 
 
 def acceptance_fixes() -> ParametricFixConfig:
@@ -286,7 +286,8 @@ def run_study(
 
     events = _aid_events(flight, config, fixes, gnss, t0)
     imu_t = flight.imu["t"]
-    f_list, w_list, t_list = flight.imu["f_b"].tolist(), flight.imu["omega_b"].tolist(), imu_t.tolist()
+    t_list = imu_t.tolist()
+    imu_rows = np.column_stack([imu_t, flight.imu["f_b"], flight.imu["omega_b"]]).tolist()  # t, f (3), ω (3): floats
     n_rec = int((t_end - t0) * config.estimate_rate_hz) + 2
     rec_fused, rec_dr = _Recorder(n_rec), _Recorder(n_rec)
     rec_dt = 1.0 / config.estimate_rate_hz
@@ -304,14 +305,19 @@ def run_study(
     while i < n_imu or ev_i < len(events):
         t_next_ev = events[ev_i][0] if ev_i < len(events) else math.inf
         while i < n_imu and t_list[i] <= t_next_ev:
-            sample = ImuSample(t_list[i], f_list[i], w_list[i])
-            fused.feed_imu(sample)
-            imu_only.feed_imu(sample)
-            if t_list[i] >= next_rec - 1e-9 and rec_fused.n < n_rec:
+            # the samples up to the next aiding event, in blocks that end at each recorded one
+            j, rec_t, recording = i, next_rec - 1e-9, rec_fused.n < n_rec
+            while j < n_imu and t_list[j] <= t_next_ev:
+                j += 1
+                if recording and t_list[j - 1] >= rec_t:
+                    break
+            fused.feed_imu_rows(imu_rows, i, j)
+            imu_only.feed_imu_rows(imu_rows, i, j)
+            if recording and t_list[j - 1] >= rec_t:
                 rec_fused.add(fused)
                 rec_dr.add(imu_only)
                 next_rec += rec_dt
-            i += 1
+            i = j
         if ev_i < len(events):
             _, _, kind, payload = events[ev_i]
             _feed(fused, kind, payload)

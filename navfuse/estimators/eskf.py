@@ -32,7 +32,15 @@ terms (isotropic white noise, so ``R n`` keeps its density: ``Q_vv = σ_a² T``,
 both against filterpy's Van Loan discretisation of the same F. Before any update
 the pending interval is propagated first, so updates always see ``P`` at the current
 sample. This keeps the per-sample cost to the nominal strapdown, written in plain floats
-(the hot loop; numpy on 3-vectors costs more in call overhead than in arithmetic).
+(the hot loop; numpy on 3-vectors costs more in call overhead than in arithmetic);
+:meth:`EskfEstimator.feed_imu_rows` takes a block of samples in one call (the runners feed the
+samples between two aiding inputs that way), the same doubles as :meth:`~EskfEstimator.feed_imu`
+one at a time. The covariance step, the update and the injection call numpy with as few
+temporaries as their operation order allows; ``tests/estimators/test_eskf_bits.py`` holds them
+to their plain block formulations, to the bit. On the default 600 s flight (seed 1, open loop
+through ``run_study``: this filter fused plus an IMU-only one, 2-core VM, CPU time, 6 alternating
+runs against the plain forms) that is 13.5–18.0 ms per simulated second against 19.3–26.5 ms,
+−30 % (ratio 0.68–0.72 in the quiet runs), with the same outputs to the bit.
 
 Update (Joseph form, symmetric ``P``)::
 
@@ -112,7 +120,8 @@ from navfuse.aiding import ground_point as gp_aid
 from navfuse.aiding import heading as heading_aid
 from navfuse.aiding import odometry as odo_aid
 from navfuse.aiding.reset import FixResetRule, consensus_hold_due, reacquisition_due, reopened_covariance, reset_covariance
-from navfuse.aiding.gate import BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status, rejected_input
+from navfuse.aiding.gate import (BA_IDX, BG_IDX, P_IDX, TH_IDX, V_IDX, Measurement, gate_measurement, nominal_status,
+                                 rejected_input, solve)
 from navfuse.aiding.gate import N_ERR as N_NAV
 from navfuse.estimators.base import (Estimator, EstimatorConfig, EstimatorEvent, InputCounters, chi2_threshold,
                                     fix_covariance_from_confidence)
@@ -130,8 +139,35 @@ N_ERR = N_NAV + 5
 GYRO_SCALE_SIGMA_FLOOR = 1e-6
 #: Aiding kinds that are absolute fixes (fix gate, reset-to-fixes rule, divergence recovery).
 FIX_KINDS = fix_aid.FIX_SOURCES
+#: Aiding kinds gated at ``config.fix_gate`` (the others at ``aid_gate``).
+_FIX_GATE_KINDS = FIX_KINDS + (heading_aid.FIX_HEADING_SOURCE,)
 #: Largest IMU gap propagated as one step, s; longer gaps are counted (``imu_gap``).
 MAX_IMU_DT = 0.1
+
+
+def _flat(rows, cols) -> list[int]:
+    """Row-major flat indices of ``rows × cols`` in an N_ERR × N_ERR matrix."""
+    return [r * N_ERR + c for r in rows for c in cols]
+
+
+def _flat_t(rows, cols) -> list[int]:
+    """Flat indices of the transposed block, in the order of :func:`_flat` (``[c, r]`` for each ``[r, c]``)."""
+    return [c * N_ERR + r for r in rows for c in cols]
+
+
+_R3 = range(3)
+_V3, _TH3, _BA3, _BG3, _SG3 = (range(i, i + 3) for i in (V_IDX, TH_IDX, BA_IDX, BG_IDX, SG_IDX))
+#: F's entries that vary per covariance step (see ``_dynamics_and_rotation``).
+_F_VARYING = np.array(_flat(_V3, _TH3) + _flat(_V3, _BA3) + _flat(_TH3, _BG3) + _flat(_TH3, _SG3))
+#: Q's non-zero entries (see ``_transition``).
+_Q_ENTRIES = np.array(
+    _flat(_V3, _BA3) + _flat_t(_V3, _BA3) + _flat(_TH3, _BG3) + _flat_t(_TH3, _BG3)
+    + [(P_IDX + i) * (N_ERR + 1) for i in _R3]
+    + [(P_IDX + i) * N_ERR + V_IDX + i for i in _R3] + [(V_IDX + i) * N_ERR + P_IDX + i for i in _R3]
+    + [(V_IDX + i) * (N_ERR + 1) for i in _R3] + [(TH_IDX + i) * (N_ERR + 1) for i in _R3]
+    + [(BA_IDX + i) * (N_ERR + 1) for i in _R3] + [(BG_IDX + i) * (N_ERR + 1) for i in _R3]
+    + [BARO_IDX * (N_ERR + 1), HEAD_IDX * (N_ERR + 1)]
+)
 
 
 def normal_gravity(lat_rad: float, h_m: float) -> float:
@@ -160,9 +196,9 @@ def quat_to_rot(q) -> np.ndarray:
 
 def _rot_floats(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
     return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
     )
 
 
@@ -210,15 +246,22 @@ def _skew(w) -> np.ndarray:
 
 
 def _pad(m: Measurement, bias_idx: int | None = None, bias: float = 0.0, wrap: bool = False) -> Measurement:
-    """Widen a 15-state measurement to the 17 states; ``bias_idx`` adds an additive sensor bias."""
-    H = np.zeros((m.H.shape[0], N_ERR))
-    H[:, :N_NAV] = m.H
+    """Widen a 15-state measurement to the N_ERR states; ``bias_idx`` adds an additive sensor bias.
+    A measurement built with all N_ERR columns (the aiding models' ``n_err``) is this filter's own:
+    returned as is without a bias, its ``H`` given the bias column in place with one."""
+    H = m.H
+    if H.shape[1] != N_ERR:
+        H = np.zeros((H.shape[0], N_ERR))
+        H[:, :N_NAV] = m.H
+    elif bias_idx is None:
+        return m
     h, y = m.h, m.innovation
     if bias_idx is not None:
         H[:, bias_idx] = 1.0
         h = h + bias
         y = None if y is None else (np.array([heading_aid.wrap_angle(float(y[0]) - bias)]) if wrap else y - bias)
-    return Measurement(m.source, m.t, m.z, m.R, h, H, innovation=y, R_gate=m.R_gate)
+    # z − h once here rather than at each use of ``y`` (gate, update, status: the same array each time)
+    return Measurement(m.source, m.t, m.z, m.R, h, H, innovation=m.z - h if y is None else y, R_gate=m.R_gate)
 
 
 @dataclass
@@ -248,8 +291,10 @@ class EskfEstimator(Estimator):
         n = cfg.imu
         self._q_acc, self._q_gyro = n.accel_noise**2, n.gyro_noise**2
         self._q_ba, self._q_bg = n.accel_bias_rw**2, n.gyro_bias_rw**2
+        self._q_baro, self._q_head = cfg.baro_bias_rw_m**2, cfg.heading_bias_rw_rad**2
         self._F_const = self._constant_dynamics()
         self._I = np.eye(N_ERR)
+        self._ones = np.ones(N_ERR * N_ERR)
         # nominal state, plain floats: p(3) v(3) q(4) b_a(3) b_g(3) b_baro b_ψ
         self._x: list[float] = [0.0] * 21
         self._x[6] = 1.0
@@ -262,8 +307,7 @@ class EskfEstimator(Estimator):
         # pending covariance interval
         self._n_pending = 0
         self._T_pending = 0.0
-        self._dv_pending = [0.0, 0.0, 0.0]
-        self._wdt_pending = [0.0, 0.0, 0.0]
+        self._pending_sums = [0.0] * 6
         self._epochs: deque[_Epoch] = deque()
         self._replaying = False
         self._reset_rule = FixResetRule(self.config.reset)
@@ -317,7 +361,36 @@ class EskfEstimator(Estimator):
             return
         if dt > MAX_IMU_DT:
             self.counters["imu_gap"] += 1
-        self._imu_step(t, (f0, f1, f2), (w0, w1, w2))
+        self._strapdown([("imu", t, f0, f1, f2, w0, w1, w2)], 0, 1)
+
+    def feed_imu_rows(self, rows, start: int = 0, stop: int | None = None) -> None:
+        """:meth:`feed_imu` of each ``rows[k] = (t, f0, f1, f2, w0, w1, w2)`` (Python floats), ``start ≤ k < stop``,
+        in one call: the same checks and counters per sample, the strapdown in one loop."""
+        stop = len(rows) if stop is None else stop
+        if self._tentative is not None:
+            self._tentative.feed_imu_rows(rows, start, stop)
+        if not self._initialized:
+            for k in range(start, stop):
+                r = rows[k]
+                self._buffer_imu_before_init(ImuSample(r[0], tuple(r[1:4]), tuple(r[4:7])))
+            return
+        checked = []
+        isfinite = math.isfinite
+        t_prev = self._t
+        for k in range(start, stop):
+            t, f0, f1, f2, w0, w1, w2 = rows[k]
+            if not (isfinite(t) and isfinite(f0 + f1 + f2 + w0 + w1 + w2)):
+                self.counters["imu_nonfinite"] += 1
+                continue
+            dt = t - t_prev
+            if dt <= 0.0:
+                self.counters["imu_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
+                continue
+            if dt > MAX_IMU_DT:
+                self.counters["imu_gap"] += 1
+            checked.append(("imu", t, f0, f1, f2, w0, w1, w2))
+            t_prev = t
+        self._strapdown(checked, 0, len(checked))
 
     def feed_fix(self, fix: Fix) -> AidStatus:
         reason = fix_aid.check_fix(fix, self.origin, self.config.max_fix_distance_m)
@@ -430,10 +503,9 @@ class EskfEstimator(Estimator):
         scratch._tentative = None
         scratch._last_healthy = (list(start.x), start.P.copy())
         scratch._replaying = True
-        for ev in (ev for ep in list(self._epochs)[idx:] for ev in ep.events):
-            if ev[1] > t:
+        for ep in list(self._epochs)[idx:]:
+            if scratch._replay_until(ep.events, 0, t) < len(ep.events):
                 break
-            scratch._replay_event(ev)
         est = scratch._committed_estimate()
         dt = t - est.t  # < one IMU interval
         return dataclasses.replace(est, t=t, p_ned=est.p_ned + est.v_ned * dt, reset_counter=self.reset_counter)
@@ -445,59 +517,102 @@ class EskfEstimator(Estimator):
 
     # ------------------------------------------------------------------ propagation
 
-    def _imu_step(self, t: float, f_m: tuple, w_m: tuple) -> None:
-        """Strapdown one sample (plain floats; equations in the module doc) and buffer it."""
-        x = self._x
-        dt = t - self._t
-        qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot_floats(qw, qx, qy, qz)
-        fx, fy, fz = f_m[0] - x[10], f_m[1] - x[11], f_m[2] - x[12]
-        # gyro: bias, then scale factor (ω_m = (1 + s)·ω + b → ω ≈ (1 − s)(ω_m − b))
-        gx, gy, gz = (w_m[0] - x[13]) * (1.0 - x[18]), (w_m[1] - x[14]) * (1.0 - x[19]), (w_m[2] - x[15]) * (1.0 - x[20])
-        self._wdt_pending[0] += gx * dt
-        self._wdt_pending[1] += gy * dt
-        self._wdt_pending[2] += gz * dt
-        # rotate f by the mid-interval attitude: f + ½(ω dt) × f
-        hx, hy, hz = 0.5 * dt * gx, 0.5 * dt * gy, 0.5 * dt * gz
-        fx, fy, fz = fx + hy * fz - hz * fy, fy + hz * fx - hx * fz, fz + hx * fy - hy * fx
-        an = r00 * fx + r01 * fy + r02 * fz
-        ae = r10 * fx + r11 * fy + r12 * fz
-        ad = r20 * fx + r21 * fy + r22 * fz
-        self._dv_pending[0] += an * dt
-        self._dv_pending[1] += ae * dt
-        self._dv_pending[2] += ad * dt
-        # gravity toward the Earth's centre (tangent-frame curvature), Coriolis
+    def _strapdown(self, samples: list, i: int, j: int) -> None:
+        """Strapdown ``samples[i:j]``, checked IMU events ``("imu", t, f0, f1, f2, w0, w1, w2)`` (equations
+        in the module doc), buffering each in the current epoch; the covariance step every
+        ``eskf_covariance_decimation`` samples.
+
+        The hot loop (200 Hz per estimator, plain floats): between covariance steps the state lives
+        in local variables, and the rotation matrix, quaternion product and exponential are written
+        out in the operation order of :func:`_rot_floats`, :func:`_quat_mul` and :func:`_quat_exp`
+        — the same doubles as one call per sample, without the calls."""
+        decimation = self._decimation
         wn, we, wd = self._omega_ie_n
-        vn, ve, vd = x[3], x[4], x[5]
-        g = self._g_origin + 3.086e-6 * x[2]
-        an += -g * x[0] / R_EARTH - 2.0 * (we * vd - wd * ve)
-        ae += -g * x[1] / R_EARTH - 2.0 * (wd * vn - wn * vd)
-        ad += g - 2.0 * (wn * ve - we * vn)
-        x[0] += (vn + 0.5 * an * dt) * dt
-        x[1] += (ve + 0.5 * ae * dt) * dt
-        x[2] += (vd + 0.5 * ad * dt) * dt
-        x[3] += an * dt
-        x[4] += ae * dt
-        x[5] += ad * dt
-        # body rate relative to the (Earth-fixed) tangent frame
-        ox = gx - (r00 * wn + r10 * we + r20 * wd)
-        oy = gy - (r01 * wn + r11 * we + r21 * wd)
-        oz = gz - (r02 * wn + r12 * we + r22 * wd)
-        self._omega_b = (ox, oy, oz)
-        qw, qx, qy, qz = _quat_mul((qw, qx, qy, qz), _quat_exp(ox * dt, oy * dt, oz * dt))
-        inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        x[6], x[7], x[8], x[9] = qw * inv, qx * inv, qy * inv, qz * inv
-        self._t = t
-        self._T_pending += dt
-        self._n_pending += 1
-        epoch = self._epochs[-1]
-        epoch.events.append(("imu", t, f_m, w_m))
-        epoch.n_imu += 1
-        if epoch.n_imu >= self._decimation:
-            self._flush_covariance()
-            self._new_epoch()
-        elif self._n_pending >= self._decimation:
-            self._flush_covariance()
+        g_origin = self._g_origin
+        sqrt, sin, cos = math.sqrt, math.sin, math.cos
+        while i < j:
+            x = self._x
+            px, py, pz, vn, ve, vd, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x[0:16]
+            sx, sy, sz = 1.0 - x[18], 1.0 - x[19], 1.0 - x[20]
+            acc = self._pending_sums  # ω dt (3), then nav-frame Δv (3) of the pending interval
+            s0, s1, s2, s3, s4, s5 = acc
+            t_prev, T, n_pending = self._t, self._T_pending, self._n_pending
+            epoch = self._epochs[-1]
+            append, n_imu = epoch.events.append, epoch.n_imu
+            due = False
+            while i < j:
+                ev = samples[i]
+                i += 1
+                _, t, f0, f1, f2, w0, w1, w2 = ev
+                dt = t - t_prev
+                # _rot_floats(qw, qx, qy, qz)
+                # (float literals: int 2 · x is 2.0 · x, exactly, but skips the interpreter's float fast path)
+                r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
+                r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
+                r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+                fx, fy, fz = f0 - bax, f1 - bay, f2 - baz
+                # gyro: bias, then scale factor (ω_m = (1 + s)·ω + b → ω ≈ (1 − s)(ω_m − b))
+                gx, gy, gz = (w0 - bgx) * sx, (w1 - bgy) * sy, (w2 - bgz) * sz
+                s0 += gx * dt
+                s1 += gy * dt
+                s2 += gz * dt
+                # rotate f by the mid-interval attitude: f + ½(ω dt) × f
+                hx, hy, hz = 0.5 * dt * gx, 0.5 * dt * gy, 0.5 * dt * gz
+                fx, fy, fz = fx + hy * fz - hz * fy, fy + hz * fx - hx * fz, fz + hx * fy - hy * fx
+                an = r00 * fx + r01 * fy + r02 * fz
+                ae = r10 * fx + r11 * fy + r12 * fz
+                ad = r20 * fx + r21 * fy + r22 * fz
+                s3 += an * dt
+                s4 += ae * dt
+                s5 += ad * dt
+                # gravity toward the Earth's centre (tangent-frame curvature), Coriolis
+                g = g_origin + 3.086e-6 * pz
+                an += -g * px / R_EARTH - 2.0 * (we * vd - wd * ve)
+                ae += -g * py / R_EARTH - 2.0 * (wd * vn - wn * vd)
+                ad += g - 2.0 * (wn * ve - we * vn)
+                px += (vn + 0.5 * an * dt) * dt
+                py += (ve + 0.5 * ae * dt) * dt
+                pz += (vd + 0.5 * ad * dt) * dt
+                vn += an * dt
+                ve += ae * dt
+                vd += ad * dt
+                # body rate relative to the (Earth-fixed) tangent frame
+                ox = gx - (r00 * wn + r10 * we + r20 * wd)
+                oy = gy - (r01 * wn + r11 * we + r21 * wd)
+                oz = gz - (r02 * wn + r12 * we + r22 * wd)
+                # q ⊗ _quat_exp(ω dt)
+                rx, ry, rz = ox * dt, oy * dt, oz * dt
+                a = sqrt(rx * rx + ry * ry + rz * rz)
+                if a < 1e-12:
+                    bw, bx, by, bz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+                else:
+                    sa = sin(0.5 * a) / a
+                    bw, bx, by, bz = cos(0.5 * a), rx * sa, ry * sa, rz * sa
+                qw, qx, qy, qz = (
+                    qw * bw - qx * bx - qy * by - qz * bz,
+                    qw * bx + qx * bw + qy * bz - qz * by,
+                    qw * by - qx * bz + qy * bw + qz * bx,
+                    qw * bz + qx * by - qy * bx + qz * bw,
+                )
+                inv = 1.0 / sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
+                t_prev = t
+                T += dt
+                n_pending += 1
+                append(ev)
+                n_imu += 1
+                if n_imu >= decimation or n_pending >= decimation:
+                    due = True
+                    break
+            x[0:10] = px, py, pz, vn, ve, vd, qw, qx, qy, qz
+            acc[:] = s0, s1, s2, s3, s4, s5
+            self._omega_b = (ox, oy, oz)
+            self._t, self._T_pending, self._n_pending = t_prev, T, n_pending
+            epoch.n_imu = n_imu
+            if due:
+                self._flush_covariance()
+                if n_imu >= decimation:
+                    self._new_epoch()
 
     def _constant_dynamics(self) -> np.ndarray:
         F = np.zeros((N_ERR, N_ERR))
@@ -509,46 +624,57 @@ class EskfEstimator(Estimator):
 
     def _dynamics(self) -> np.ndarray:
         """Continuous error dynamics F over the pending interval (mean nav-frame specific force)."""
+        return self._dynamics_and_rotation()[0]
+
+    def _dynamics_and_rotation(self) -> tuple[np.ndarray, list[float]]:
+        """(F, −R row-major as floats). F's varying entries in one indexed assignment: ``−[f̄]×``
+        (signed zeros on its diagonal, as negating the skew matrix gives), ``−R`` twice and
+        ``−R·diag(ω̄)`` — each entry the same one IEEE operation as the block expressions
+        ``−_skew(f̄)``, ``−R``, ``−R * ω̄`` (negation is exact)."""
         T = self._T_pending
-        R = self._rot()
+        acc = self._pending_sums
+        x = self._x
+        nr = [-c for c in _rot_floats(x[6], x[7], x[8], x[9])]
+        w0, w1, w2 = acc[0] / T, acc[1] / T, acc[2] / T
+        a0, a1, a2 = acc[3] / T, acc[4] / T, acc[5] / T
         F = self._F_const.copy()
-        F[V_IDX:V_IDX + 3, TH_IDX:TH_IDX + 3] = -_skew([d / T for d in self._dv_pending])
-        F[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3] = -R
-        F[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3] = -R
-        F[TH_IDX:TH_IDX + 3, SG_IDX:SG_IDX + 3] = -R * np.array([d / T for d in self._wdt_pending])  # −R·diag(ω̄)
-        return F
+        F.reshape(-1)[_F_VARYING] = [
+            -0.0, a2, -a1, -a2, -0.0, a0, a1, -a0, -0.0, *nr, *nr,
+            nr[0] * w0, nr[1] * w1, nr[2] * w2, nr[3] * w0, nr[4] * w1, nr[5] * w2, nr[6] * w0, nr[7] * w1, nr[8] * w2,
+        ]
+        return F, nr
 
     def _transition(self) -> tuple[np.ndarray, np.ndarray]:
         """(Φ, Q) of the pending interval (see module doc)."""
         T = self._T_pending
-        F = self._dynamics()
-        FT = F * T
-        Phi = self._I + FT + 0.5 * (FT @ FT)
-        Q = np.zeros((N_ERR, N_ERR))
+        F, nr = self._dynamics_and_rotation()
+        F *= T  # F T
+        Phi = F @ F
+        Phi *= 0.5
+        F += self._I
+        Phi += F  # (I + F T) + ½ (F T)², the sums in that order
         # bias random walks leak into velocity/attitude within the step: Q_v,ba = −R σ_ba² T²/2, Q_θ,bg alike
-        R = -F[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3]
-        Q[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3] = -R * (self._q_ba * T**2 / 2.0)
-        Q[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3] = -R * (self._q_bg * T**2 / 2.0)
-        Q[BA_IDX:BA_IDX + 3, V_IDX:V_IDX + 3] = Q[V_IDX:V_IDX + 3, BA_IDX:BA_IDX + 3].T
-        Q[BG_IDX:BG_IDX + 3, TH_IDX:TH_IDX + 3] = Q[TH_IDX:TH_IDX + 3, BG_IDX:BG_IDX + 3].T
+        c_ba = self._q_ba * T**2 / 2.0
+        c_bg = self._q_bg * T**2 / 2.0
+        v_ba = [c * c_ba for c in nr]
+        th_bg = [c * c_bg for c in nr]
         qa = self._q_acc
-        for i in range(3):
-            Q[P_IDX + i, P_IDX + i] = qa * T**3 / 3.0
-            Q[P_IDX + i, V_IDX + i] = Q[V_IDX + i, P_IDX + i] = qa * T**2 / 2.0
-            Q[V_IDX + i, V_IDX + i] = qa * T
-            Q[TH_IDX + i, TH_IDX + i] = self._q_gyro * T
-            Q[BA_IDX + i, BA_IDX + i] = self._q_ba * T
-            Q[BG_IDX + i, BG_IDX + i] = self._q_bg * T
-        Q[BARO_IDX, BARO_IDX] = self.config.baro_bias_rw_m**2 * T
-        Q[HEAD_IDX, HEAD_IDX] = self.config.heading_bias_rw_rad**2 * T
-        return Phi, Q
+        pp, pv, vv = qa * T**3 / 3.0, qa * T**2 / 2.0, qa * T
+        tt, ba, bg = self._q_gyro * T, self._q_ba * T, self._q_bg * T
+        Q = np.zeros(N_ERR * N_ERR)
+        Q[_Q_ENTRIES] = [*v_ba, *v_ba, *th_bg, *th_bg, pp, pp, pp, pv, pv, pv, pv, pv, pv, vv, vv, vv, tt, tt, tt,
+                         ba, ba, ba, bg, bg, bg, self._q_baro * T, self._q_head * T]
+        return Phi, Q.reshape(N_ERR, N_ERR)
 
     def _propagated_P(self) -> np.ndarray:
         if self._T_pending <= 0.0:
             return self._P.copy()
         Phi, Q = self._transition()
-        P = Phi @ self._P @ Phi.T + Q
-        return 0.5 * (P + P.T)
+        P = Phi @ self._P @ Phi.T
+        P += Q
+        P2 = P + P.T
+        P2 *= 0.5
+        return P2
 
     def _flush_covariance(self) -> None:
         if self._T_pending > 0.0:
@@ -559,8 +685,7 @@ class EskfEstimator(Estimator):
     def _clear_pending(self) -> None:
         self._n_pending = 0
         self._T_pending = 0.0
-        self._dv_pending = [0.0, 0.0, 0.0]
-        self._wdt_pending = [0.0, 0.0, 0.0]
+        self._pending_sums = [0.0] * 6
 
     def _rot(self) -> np.ndarray:
         return quat_to_rot(self._x[6:10])
@@ -585,18 +710,33 @@ class EskfEstimator(Estimator):
         self._clear_pending()
         self._epochs.append(_Epoch(start.t, list(start.x), start.P.copy(), start.diverged))
         events = [ev for ep in tail for ev in ep.events]
-        status = None
         self._replaying = True
         try:
-            for ev in events:
-                if status is None and ev[1] > t_event:
-                    status = self._live(event)
-                self._replay_event(ev)
-            if status is None:
-                status = self._live(event)
+            i = self._replay_until(events, 0, t_event)  # up to the first event after t_event
+            status = self._live(event)
+            self._replay_until(events, i, math.inf)
         finally:
             self._replaying = False
         return status
+
+    def _replay_until(self, events: list, i: int, t_stop: float) -> int:
+        """Replay ``events[i:]`` up to the first one later than ``t_stop`` (not replayed); its index
+        (``len(events)`` when none). Runs of IMU samples go through the strapdown in one call."""
+        n = len(events)
+        while i < n:
+            ev = events[i]
+            if ev[1] > t_stop:
+                return i
+            if ev[0] == "imu":
+                j = i + 1
+                while j < n and events[j][0] == "imu" and events[j][1] <= t_stop:
+                    j += 1
+                self._strapdown(events, i, j)
+                i = j
+            else:
+                self._replay_event(ev)
+                i += 1
+        return n
 
     def _live(self, event: tuple) -> AidStatus:
         self._replaying = False
@@ -608,7 +748,7 @@ class EskfEstimator(Estimator):
     def _replay_event(self, ev: tuple) -> None:
         kind = ev[0]
         if kind == "imu":
-            self._imu_step(ev[1], ev[2], ev[3])
+            self._strapdown([ev], 0, 1)
         elif kind == "reset":
             self._flush_covariance()
             self._shift_position(*ev[2])
@@ -648,26 +788,28 @@ class EskfEstimator(Estimator):
 
     def _measurement(self, kind: str, t: float, payload: tuple) -> Measurement:
         x = self._x
-        p, v = np.array(x[0:3]), np.array(x[3:6])
         dt = t - self._t
+        if kind == "baro":
+            m = baro_aid.baro_measurement(t, payload[0], payload[1], self.vertical, x[0:3], x[3:6], dt, N_ERR)
+            return _pad(m, BARO_IDX, x[16])
+        if kind == "heading":
+            m = heading_aid.heading_measurement(t, payload[0], payload[1], self._rot(), N_ERR)
+            return _pad(m, HEAD_IDX, x[17], wrap=True)
+        p, v = np.array(x[0:3]), np.array(x[3:6])
+        if kind == "odometry":
+            return odo_aid.odometry_measurement(t, payload[0], payload[1], self._rot(), v, N_ERR)
         if kind == "fix":
             z_ne, cov_ne, confidence, alt = payload
             R_fused = fix_covariance_from_confidence(cov_ne, confidence, self.config.fix_low_confidence_inflation)
             return _pad(fix_aid.fix_measurement(t, z_ne, R_fused, cov_ne, p, v, dt, alt))
-        if kind == "baro":
-            m = baro_aid.baro_measurement(t, payload[0], payload[1], self.vertical, p, v, dt)
-            return _pad(m, BARO_IDX, x[16])
-        if kind == "heading":
-            m = heading_aid.heading_measurement(t, payload[0], payload[1], self._rot())
-            return _pad(m, HEAD_IDX, x[17], wrap=True)
         if kind == "ground_point":
             geometry, confidence = payload
             R_fused = fix_covariance_from_confidence(geometry.cov_ne, confidence, self.config.fix_low_confidence_inflation)
             return _pad(gp_aid.ground_point_measurement(t, geometry, R_fused, p, v, self._rot(), dt))
         if kind == heading_aid.FIX_HEADING_SOURCE:
             k = fix_covariance_from_confidence(np.eye(1), payload[2], self.config.fix_low_confidence_inflation)[0, 0]
-            return _pad(heading_aid.fix_heading_measurement(t, payload[0], payload[1], k, self._rot()))
-        return _pad(odo_aid.odometry_measurement(t, payload[0], payload[1], self._rot(), v))
+            return heading_aid.fix_heading_measurement(t, payload[0], payload[1], k, self._rot(), N_ERR)
+        raise ValueError(f"unknown aiding kind {kind!r}")
 
     def _apply_aid(self, event: tuple) -> AidStatus | None:
         """Gate and fuse one aiding event; a replayed event (decision set) keeps its decision."""
@@ -689,7 +831,7 @@ class EskfEstimator(Estimator):
                 self._update(m)
             self._epochs[-1].events.append(event)
             return None
-        probability = (self.config.fix_gate if kind in FIX_KINDS + (heading_aid.FIX_HEADING_SOURCE,) else self.config.aid_gate).probability
+        probability = (self.config.fix_gate if kind in _FIX_GATE_KINDS else self.config.aid_gate).probability
         if kind in FIX_KINDS and not self._replaying:
             m_pos = self._position_equivalent(m, t) if kind == "ground_point" else m
             R_gate = m_pos.R if m_pos.R_gate is None else m_pos.R_gate
@@ -824,57 +966,85 @@ class EskfEstimator(Estimator):
     def _update(self, m: Measurement, S: np.ndarray | None = None) -> bool:
         """Joseph-form update and injection; False (and divergence) when it is not finite."""
         P = self._P
+        H = m.H
         if S is None:
-            S = m.H @ P @ m.H.T + m.R
-        PHt = P @ m.H.T
+            S = H @ P @ H.T + m.R
+        PHt = P @ H.T
         try:
-            K = np.linalg.solve(S, PHt.T).T
+            K = solve(S, PHt.T).T
         except np.linalg.LinAlgError:
             self._declare_divergence(m.t, f"singular innovation covariance in {m.source} update")
             return False
         dx = K @ m.y
-        if not np.all(np.isfinite(dx)):
+        d = dx.tolist()
+        # a finite sum means every term is finite; a non-finite one (or an overflow) asks numpy
+        if not (math.isfinite(sum(d)) or np.all(np.isfinite(dx))):
             self._declare_divergence(m.t, f"non-finite correction in {m.source} update")
             return False
-        IKH = self._I - K @ m.H
-        P = IKH @ P @ IKH.T + K @ m.R @ K.T
-        self._P = 0.5 * (P + P.T)
-        self._inject(dx)
+        IKH = self._I - K @ H
+        P = IKH @ P @ IKH.T
+        P += K @ m.R @ K.T
+        P2 = P + P.T
+        P2 *= 0.5
+        self._P = P2
+        self._inject(d)
         return self._check_health(m.source + " update")
 
-    def _inject(self, dx: np.ndarray) -> None:
+    def _inject(self, dx) -> None:
+        """Add the error state ``dx`` (20 floats, or an array) to the nominal state; ``P ← G P Gᵀ``."""
+        d = dx.tolist() if isinstance(dx, np.ndarray) else dx
         x = self._x
         for i in range(6):
-            x[i] += float(dx[i])
-        dq = _quat_exp(float(dx[6]), float(dx[7]), float(dx[8]))
-        q = _quat_mul(dq, (x[6], x[7], x[8], x[9]))  # global (NED-frame) error: q ← δq ⊗ q
-        n = math.sqrt(sum(c * c for c in q))
-        x[6:10] = [c / n for c in q]
+            x[i] += d[i]
+        d6, d7, d8 = d[6], d[7], d[8]
+        # q ← δq ⊗ q (global, NED-frame error), δq = _quat_exp(δθ), written out as in _quat_exp / _quat_mul
+        a = math.sqrt(d6 * d6 + d7 * d7 + d8 * d8)
+        if a < 1e-12:
+            aw, ax, ay, az = 1.0, 0.5 * d6, 0.5 * d7, 0.5 * d8
+        else:
+            sa = math.sin(0.5 * a) / a
+            aw, ax, ay, az = math.cos(0.5 * a), d6 * sa, d7 * sa, d8 * sa
+        bw, bx, by, bz = x[6], x[7], x[8], x[9]
+        q0 = aw * bw - ax * bx - ay * by - az * bz
+        q1 = aw * bx + ax * bw + ay * bz - az * by
+        q2 = aw * by - ax * bz + ay * bw + az * bx
+        q3 = aw * bz + ax * by - ay * bx + az * bw
+        n = math.sqrt(sum((q0 * q0, q1 * q1, q2 * q2, q3 * q3)))
+        x[6], x[7], x[8], x[9] = q0 / n, q1 / n, q2 / n, q3 / n
         for i in range(9, N_ERR):
-            x[i + 1] += float(dx[i])
+            x[i + 1] += d[i]
+        # G = I with G_θθ = I − ½[δθ]× (each entry 0 − ½·s, as the block subtraction gives)
         G = self._I.copy()
-        G[TH_IDX:TH_IDX + 3, TH_IDX:TH_IDX + 3] -= 0.5 * _skew(dx[6:9])
+        G[6, 7] = 0.0 - 0.5 * -d8
+        G[6, 8] = 0.0 - 0.5 * d7
+        G[7, 6] = 0.0 - 0.5 * d8
+        G[7, 8] = 0.0 - 0.5 * -d6
+        G[8, 6] = 0.0 - 0.5 * -d7
+        G[8, 7] = 0.0 - 0.5 * d6
         P = G @ self._P @ G.T
-        self._P = 0.5 * (P + P.T)
+        P2 = P + P.T
+        P2 *= 0.5
+        self._P = P2
 
     # ------------------------------------------------------------------ health, resets
 
     def _check_health(self, where: str) -> bool:
         # the states' sum is finite exactly when every state is (they are far below the ~1e308 where
-        # a finite sum could overflow); the method forms skip numpy's dispatch (called ~130 times per s)
-        if not np.isfinite(self._P).all() or not math.isfinite(sum(self._x)):
+        # a finite sum could overflow); likewise P's sum (a dot product with ones): finite → all
+        # entries finite; non-finite → numpy's exact test decides (an overflow of finite entries)
+        P = self._P
+        if not (math.isfinite(P.ravel().dot(self._ones)) or np.isfinite(P).all()) or not math.isfinite(sum(self._x)):
             return self._declare_divergence(self._t, f"non-finite state or covariance after {where}")
-        d = self._P.diagonal()
-        if float(d.min()) <= 0.0:
+        d = P.diagonal().tolist()
+        if min(d) <= 0.0:
             return self._declare_divergence(self._t, f"non-positive covariance diagonal after {where}")
-        d0, d1, d2 = float(d[0]), float(d[1]), float(d[2])
-        sigma_h = math.sqrt(d0 + d1)
+        sigma_h = math.sqrt(d[0] + d[1])
         if not self._replaying:
-            self._check_vertical(self._t, d2)
+            self._check_vertical(self._t, d[2])
         if sigma_h > self.config.max_position_sigma_m:
             return self._declare_divergence(self._t, f"horizontal σ {sigma_h:.0f} m beyond bound after {where}")
         if not self._diverged and not self._replaying:
-            self._last_healthy = (list(self._x), self._P.copy())
+            self._last_healthy = (list(self._x), P.copy())
         return True
 
     def _declare_divergence(self, t: float, detail: str) -> bool:
