@@ -55,7 +55,7 @@ from pydantic import AliasChoices, BaseModel, ConfigDict, Field, ValidationError
 
 from navfuse.estimators.base import EstimatorConfig
 from navfuse.fixsources.parametric import ParametricFixConfig
-from navfuse.records import Fix, ImuSample
+from navfuse.records import Fix
 
 # ------------------------------------------------------------------------------------------
 # The study file
@@ -1275,7 +1275,7 @@ class ClosedLoopRun:
 
         jobs = FixJobs(source, self.origin, self, self.fix_worker, cfg, self.threads.get("fix_worker", 1),
                        self.threads.get("fix_worker_lanes", 1))
-        import scipy.stats  # noqa: F401  (the estimators' gates import it at their first fix: here, in set-up, not in the loop)
+        import scipy.special  # noqa: F401  (the estimators' χ² gates import it at their first fix: here, in set-up, not in the loop)
 
         first = sim.run_until(0.0)  # the initial state row
         t0_row = first.truth[0]
