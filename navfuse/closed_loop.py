@@ -1507,11 +1507,11 @@ class ClosedLoopRun:
 
     def _feed(self, chunk, events, fused, imu_only, fix_fh, stats, next_rec: float, rec_dt: float):
         """Feed one step's IMU samples and arrived aiding inputs in arrival order; the estimate rows recorded."""
-        from navfuse.runner import feed_log_row
+        from navfuse.runner import feed_log_row, imu_block_end, imu_float_rows
 
         imu = chunk.imu
         t_list = imu["t"].tolist()
-        imu_rows = np.column_stack([imu["t"], imu["f_b"], imu["omega_b"]]).tolist()  # t, f (3), ω (3): floats
+        imu_rows = imu_float_rows(imu)
         truth = chunk.truth
         rows = []
         ev_i, n = 0, len(t_list)
@@ -1520,11 +1520,8 @@ class ClosedLoopRun:
             t_ev = events[ev_i][0] if ev_i < len(events) else math.inf
             while i < n and t_list[i] <= t_ev:
                 # the samples up to the next aiding input, in blocks that end at each recorded one
-                j, rec_t = i, next_rec - 1e-9
-                while j < n and t_list[j] <= t_ev:
-                    j += 1
-                    if t_list[j - 1] >= rec_t:
-                        break
+                rec_t = next_rec - 1e-9
+                j = imu_block_end(t_list, i, t_ev, rec_t)
                 fused.feed_imu_rows(imu_rows, i, j)
                 imu_only.feed_imu_rows(imu_rows, i, j)
                 i = j

@@ -183,6 +183,23 @@ def _feed(est: Estimator, kind: str, payload) -> None:
         est.feed_odometry(*payload)
 
 
+def imu_float_rows(imu: np.ndarray) -> list[list[float]]:
+    """IMU_DTYPE rows as the ``(t, fx, fy, fz, wx, wy, wz)`` float lists :meth:`Estimator.feed_imu_rows` takes."""
+    return np.column_stack([imu["t"], imu["f_b"], imu["omega_b"]]).tolist()
+
+
+def imu_block_end(t_list: list[float], i: int, t_stop: float, t_record: float) -> int:
+    """End (exclusive) of the block of IMU samples from ``i`` that the runners feed in one call:
+    up to the last sample at or before ``t_stop`` (the next aiding input), or to the first one at or
+    after ``t_record`` (an estimate is recorded after it), whichever comes first."""
+    j, n = i, len(t_list)
+    while j < n and t_list[j] <= t_stop:
+        j += 1
+        if t_list[j - 1] >= t_record:
+            break
+    return j
+
+
 def feed_log_row(est: Estimator, kind: str, item) -> None:
     """Feed one aiding sample to ``est``: a :class:`~navfuse.records.Fix` (``kind="fix"``) or a
     row of a FlightLog stream (``"baro"``, ``"heading"``, ``"odometry"``; dtypes in records.py)."""
@@ -287,7 +304,7 @@ def run_study(
     events = _aid_events(flight, config, fixes, gnss, t0)
     imu_t = flight.imu["t"]
     t_list = imu_t.tolist()
-    imu_rows = np.column_stack([imu_t, flight.imu["f_b"], flight.imu["omega_b"]]).tolist()  # t, f (3), ω (3): floats
+    imu_rows = imu_float_rows(flight.imu)
     n_rec = int((t_end - t0) * config.estimate_rate_hz) + 2
     rec_fused, rec_dr = _Recorder(n_rec), _Recorder(n_rec)
     rec_dt = 1.0 / config.estimate_rate_hz
@@ -306,11 +323,8 @@ def run_study(
         t_next_ev = events[ev_i][0] if ev_i < len(events) else math.inf
         while i < n_imu and t_list[i] <= t_next_ev:
             # the samples up to the next aiding event, in blocks that end at each recorded one
-            j, rec_t, recording = i, next_rec - 1e-9, rec_fused.n < n_rec
-            while j < n_imu and t_list[j] <= t_next_ev:
-                j += 1
-                if recording and t_list[j - 1] >= rec_t:
-                    break
+            rec_t, recording = next_rec - 1e-9, rec_fused.n < n_rec
+            j = imu_block_end(t_list, i, t_next_ev, rec_t if recording else math.inf)
             fused.feed_imu_rows(imu_rows, i, j)
             imu_only.feed_imu_rows(imu_rows, i, j)
             if recording and t_list[j - 1] >= rec_t:

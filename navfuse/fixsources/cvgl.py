@@ -97,11 +97,10 @@ class CvglFixSource:
         from mgs2net.index import Gallery, model_fingerprint
 
         shipped_calibration, data = None, None
+        if loaded is None and model is None:
+            loaded = load_model_spec(config.model)
         if loaded is not None:
             model, shipped_calibration, data = loaded
-        if model is None:
-            model, shipped_calibration, data = load_model_spec(config.model)
-        if loaded is not None or data is not None:
             check_model_data_settings(data, config.model)
         if config.gallery is None or config.map is None:
             raise ValueError("CvglSourceConfig.gallery and .map must name the gallery and map caches "
