@@ -1,4 +1,9 @@
-"""Flat cost and memory inside the fixed lag (short version of benchmarks/gtsam_cost.py)."""
+"""Flat cost and memory inside the fixed lag (short version of benchmarks/gtsam_cost.py).
+
+The cost is read from iSAM2's own work counts (variables re-eliminated, cliques in the Bayes
+tree) after every keyframe update: those are deterministic, whereas wall time on a shared 2-core
+VM swings by ±25 % between minutes and cannot tell a growing graph from a slower window.
+"""
 
 from __future__ import annotations
 
@@ -11,9 +16,12 @@ def test_update_cost_and_graph_size_stay_flat(flight_120s, make_estimator):
     log = flight_120s
     est = make_estimator(log)
     initialize_from_truth(est, log)
-    sizes = {}
+    sizes, work = {}, []
 
     def record(i):
+        if len(est.update_times_s) != len(work):  # a keyframe update just ran
+            result = est._smoother.getISAM2Result()
+            work.append((result.getVariablesReeliminated(), result.getCliques()))
         if i % 6000 == 0:  # every 30 s at 200 Hz
             sizes[i // 200] = (est._smoother.getFactors().nrFactors(), len(est._smoother.timestamps()))
 
@@ -21,7 +29,10 @@ def test_update_cost_and_graph_size_stay_flat(flight_120s, make_estimator):
     assert sorted(sizes) == [30, 60, 90, 120]
     assert len({n for n, _ in sizes.values()}) == 1  # same number of factors at 30, 60, 90, 120 s
     assert len({n for _, n in sizes.values()}) == 1  # and of variables
-    update_ms = np.asarray(est.update_times_s) * 1e3
-    early, late = np.median(update_ms[100:600]), np.median(update_ms[700:1200])  # 10–60 s vs 70–120 s
-    assert late < 1.5 * early
-    assert late < 10.0  # ms, at 10 Hz keyframes (shared 2-core CPU)
+    work = np.asarray(work, dtype=float)
+    assert len(work) == 1200  # one update per 0.1 s keyframe
+    early, late = work[100:600].mean(axis=0), work[700:1200].mean(axis=0)  # 10–60 s vs 70–120 s
+    assert early[0] > 5 and early[1] > 50  # the counts are live, not zeros
+    assert late[0] < 1.1 * early[0]  # variables re-eliminated per update
+    assert late[1] < 1.1 * early[1]  # cliques in the Bayes tree
+    assert np.median(np.asarray(est.update_times_s[700:1200]) * 1e3) < 10.0  # ms, at 10 Hz keyframes
