@@ -29,6 +29,7 @@ Tile georeference (the simulator's satellite ``X.json``): ``centre.lat_deg``,
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -130,25 +131,57 @@ class GeoMap:
     """The operating area's orthophoto (and DSM) at the gallery GSD: what registration
     aligns the rectified frame with. ``window``: its :class:`~sim.world.georef.GroundWindow`;
     ``rgb`` uint8 ``[H, W, 3]``; ``dsm_m`` float ``[H, W]`` (m above the origin, up) or None
-    (flat ground at 0); ``valid`` bool ``[H, W]`` (coverage) or None (all covered)."""
+    (flat ground at 0); ``valid`` bool ``[H, W]`` (coverage) or None (all covered).
 
-    def __init__(self, window, rgb: np.ndarray, dsm_m: np.ndarray | None = None, valid: np.ndarray | None = None) -> None:
-        if rgb.shape[:2] != (window.height, window.width):
-            raise ValueError(f"map image {rgb.shape[:2]} does not match its window {(window.height, window.width)}")
+    :meth:`load` with ``derived_dir`` keeps what the map is turned into — the grey image, the
+    float32 DSM, the coverage and the orientation fields — uncompressed in that folder and
+    memory-maps it on later loads: the arrays are then read-only, and a fix reads only the pages
+    of the windows it crops."""
+
+    #: bumps the folder of derived arrays when their layout changes
+    DERIVED_FORMAT = 1
+    #: derived folders kept in one ``derived_dir``: the most recently loaded (≈ 280 MB each for the
+    #: default CVGL flight's 4352 × 5502 map); older ones are removed when a new one is written
+    DERIVED_KEEP = 4
+
+    def __init__(self, window, rgb: np.ndarray | None, dsm_m: np.ndarray | None = None, valid: np.ndarray | None = None,
+                 *, grey: np.ndarray | None = None, derived: Path | None = None, rgb_file: Path | None = None) -> None:
+        if rgb is None and (grey is None or rgb_file is None):
+            raise ValueError("GeoMap needs its image: rgb, or the grey image and the file that holds the rgb")
+        shape = (rgb if rgb is not None else grey).shape[:2]
+        if shape != (window.height, window.width):
+            raise ValueError(f"map image {shape} does not match its window {(window.height, window.width)}")
         self.window = window
-        self.rgb = rgb
-        self.grey = to_grey(rgb)
+        self._rgb, self._rgb_file = rgb, rgb_file
+        self.grey = to_grey(rgb) if grey is None else grey
         self.dsm_m = None if dsm_m is None else np.asarray(dsm_m, dtype=np.float32)
         self.valid = None if valid is None else np.asarray(valid, dtype=bool)
+        self._derived = derived
         self._orientation: dict[tuple[int, float], np.ndarray] = {}
 
+    @property
+    def rgb(self) -> np.ndarray:
+        """uint8 ``[H, W, 3]`` (read from the map file on first use when the map came from its derived arrays)."""
+        if self._rgb is None:
+            with np.load(self._rgb_file, allow_pickle=False) as f:
+                self._rgb = f["rgb"]
+        return self._rgb
+
     def orientation(self, factor: int, sigma_px: float) -> np.ndarray:
-        """The whole map's orientation field at 1/``factor`` resolution (computed once)."""
+        """The whole map's orientation field at 1/``factor`` resolution (computed once, and kept
+        with the derived arrays when the map has them)."""
         from mgs2net.register import _shrink, orientation_field
 
         key = (int(factor), float(sigma_px))
         if key not in self._orientation:
-            self._orientation[key] = orientation_field(_shrink(self.grey, factor), sigma_px)
+            path = None if self._derived is None else self._derived / f"orientation-{key[0]}-{key[1]!r}.npy"
+            if path is not None and path.is_file():
+                self._orientation[key] = np.asarray(np.load(path, mmap_mode="r"))
+            else:
+                field = orientation_field(_shrink(self.grey, factor), sigma_px)
+                if path is not None:
+                    _save_npy_atomic(path, field)
+                self._orientation[key] = field
         return self._orientation[key]
 
     @classmethod
@@ -170,18 +203,78 @@ class GeoMap:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "GeoMap":
+    def load(cls, path: str | Path, derived_dir: str | Path | None = None) -> "GeoMap":
+        """The map saved by :meth:`save`. ``derived_dir``: where its derived arrays are kept
+        (``geomap-<key>/``, the key hashing the file's path, size and modification time and the
+        code that derives them); they are written on the first load and memory-mapped after.
+        Measured for the 4352 × 5502 map of the default CVGL flight: 1.3 s to load and derive,
+        ≈ 10 ms memory-mapped."""
         from sim.world.georef import GroundWindow
 
         path = Path(path)
+        folder = None
+        if derived_dir is not None:
+            try:
+                folder = Path(derived_dir) / f"geomap-{_derived_key(path)}"
+            except OSError as err:
+                raise ValueError(f"map {path}: cannot read ({err})") from err
+            if (folder / "window.json").is_file():
+                try:
+                    return cls._load_derived(folder, path)
+                except (OSError, KeyError, ValueError):  # damaged (a full disk, a killed writer): derived again below
+                    import shutil
+
+                    shutil.rmtree(folder, ignore_errors=True)
         try:
             with np.load(path, allow_pickle=False) as f:
                 n, e, g, wd, ht = f["window"]
                 origin = GeoOrigin(*map(float, f["origin"]))
                 win = GroundWindow(origin, float(n), float(e), float(g), int(wd), int(ht))
-                return cls(win, f["rgb"], f["dsm_m"].astype(np.float32) if "dsm_m" in f else None, f["valid"] if "valid" in f else None)
+                geomap = cls(win, f["rgb"], f["dsm_m"].astype(np.float32) if "dsm_m" in f else None,
+                             f["valid"] if "valid" in f else None)
         except (OSError, KeyError, ValueError) as err:
             raise ValueError(f"map {path}: cannot read ({err})") from err
+        if folder is not None:
+            geomap._write_derived(folder)
+        return geomap
+
+    @classmethod
+    def _load_derived(cls, folder: Path, path: Path) -> "GeoMap":
+        import json
+
+        from sim.world.georef import GroundWindow
+
+        os.utime(folder / "window.json")  # most recently used: the last to be trimmed
+        meta = json.loads((folder / "window.json").read_text())
+        win = GroundWindow(GeoOrigin(*meta["origin"]), *meta["window"][:3], *map(int, meta["window"][3:]))
+        arrays = {name: np.asarray(np.load(folder / f"{name}.npy", mmap_mode="r")) for name in meta["arrays"]}
+        return cls(win, None, arrays.get("dsm_m"), arrays.get("valid"), grey=arrays["grey"], derived=folder, rgb_file=path)
+
+    def _write_derived(self, folder: Path) -> None:
+        """Write the derived arrays into ``folder`` (through a temporary folder renamed into place,
+        so that a concurrent load sees all of them or none); a failure leaves the map in memory."""
+        import json
+        import shutil
+
+        tmp = folder.with_name(f"{folder.name}.part-{os.getpid()}")
+        try:
+            tmp.mkdir(parents=True, exist_ok=True)
+            arrays = {name: arr for name, arr in (("grey", self.grey), ("dsm_m", self.dsm_m), ("valid", self.valid))
+                      if arr is not None}
+            for name, arr in arrays.items():
+                np.save(tmp / f"{name}.npy", arr)
+            w = self.window
+            (tmp / "window.json").write_text(json.dumps(
+                {"arrays": sorted(arrays), "origin": [float(w.origin.lat_deg), float(w.origin.lon_deg), float(w.origin.h_m)],
+                 "window": [float(w.north_max_m), float(w.east_min_m), float(w.gsd_m), int(w.width), int(w.height)]}))
+            os.rename(tmp, folder)
+            self._derived = folder
+            _trim_derived(folder.parent, self.DERIVED_KEEP)
+        except OSError:  # another process put it there first, or the disk is full: this load goes on in memory
+            shutil.rmtree(tmp, ignore_errors=True)
+            if (folder / "window.json").is_file():
+                self._derived = folder
+
 
     def crop(self, north_max_m: float, east_min_m: float, width: int, height: int, snap: int = 1):
         """(grey, valid, window) of a sub-window on the map's pixel grid (its corner snapped
@@ -212,6 +305,44 @@ class GeoMap:
         if c1 <= c0 or r1 <= r0:
             return 0.0
         return float(np.percentile(self.dsm_m[r0:r1, c0:c1], 10))
+
+
+def _derived_key(path: Path) -> str:
+    """Key of a map file's derived arrays: the file (resolved path, size, modification time), the
+    format, and the source of the code that derives them (``to_grey``, the orientation fields)."""
+    import hashlib
+
+    import mgs2net.register
+
+    st = path.stat()
+    h = hashlib.sha256(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{GeoMap.DERIVED_FORMAT}".encode())
+    h.update(Path(mgs2net.register.__file__).read_bytes())
+    return h.hexdigest()[:20]
+
+
+def _trim_derived(root: Path, keep: int) -> None:
+    """Remove all but the ``keep`` most recently loaded ``geomap-*`` folders under ``root``."""
+    import shutil
+
+    folders = []
+    for folder in root.glob("geomap-*"):
+        if ".part-" in folder.name:  # being written by another process
+            continue
+        try:
+            folders.append(((folder / "window.json").stat().st_mtime, folder.name, folder))
+        except OSError:  # a part folder, or one being removed
+            continue
+    for _, _, folder in sorted(folders, reverse=True)[keep:]:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _save_npy_atomic(path: Path, array: np.ndarray) -> None:
+    tmp = path.with_name(f"{path.stem}.part-{os.getpid()}.npy")
+    try:
+        np.save(tmp, array)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
 
 
 class LocalizerConfig(BaseModel):

@@ -918,7 +918,8 @@ def build_cvgl_source(config: RunConfig, scenario, world):
 def _cvgl_fields(config: RunConfig, scenario) -> dict[str, Any]:
     c = config.fix_source.cvgl
     seed = scenario.seed if config.seed is None else config.seed
-    return {**c.options, "model": c.model, "gallery": c.gallery, "map": c.map, "calibration": c.calibration,
+    return {"map_cache_dir": str(cvgl_cache_dir(c)), **c.options, "model": c.model, "gallery": c.gallery, "map": c.map,
+            "calibration": c.calibration,
             "rate_hz": config.camera.rate_hz, "camera": config.camera.camera_config(), "seed": int(seed)}
 
 
@@ -1227,14 +1228,6 @@ class ClosedLoopRun:
 
     # ---------------------------------------------------------------- run
     def run(self) -> RunResult:
-        from navfuse.estimators import create
-        from navfuse.fixsources.parametric import ParametricFixSource
-        from navfuse.runner import InitSigma, initial_covariance
-        from sim.flight.simulator import FlightError, FlightSimulator
-        from sim.sensors.suite import STREAM_DTYPES
-
-        from navfuse.records import TRUTH_DTYPE
-
         cfg, sc = self.config, self.scenario
         out = self.out_dir
         (out / "flight").mkdir(parents=True, exist_ok=True)
@@ -1245,9 +1238,6 @@ class ClosedLoopRun:
              "threads": self.threads}, indent=2, default=_json_default))
         wall0, cpu0 = time.perf_counter(), time.process_time()
         bound_heap()
-        est_cfg = self._estimator_config()
-        fused = create(self.origin, est_cfg)
-        imu_only = create(self.origin, est_cfg.model_copy(update={"backend": "eskf"}))
         if self.fix_worker == "process":
             source = cvgl_schedule(cfg, sc)  # the worker process builds the source itself
         else:
@@ -1256,6 +1246,29 @@ class ClosedLoopRun:
                 import cv2  # noqa: F401  (the registration's pool, imported now so that the budget holds for it)
 
                 configure_threads(self.threads["cores"])
+        # the worker process first: its start-up (torch, the model, the map: seconds) is the longest part
+        # of the set-up, and it goes on while the rest of the set-up and the flight's first minute run here
+        jobs = FixJobs(source, self.origin, self, self.fix_worker, cfg, self.threads.get("fix_worker", 1),
+                       self.threads.get("fix_worker_lanes", 1))
+        try:
+            return self._fly(source, jobs, wall0, cpu0)
+        except BaseException:
+            jobs.close(interrupted=True)  # idempotent: a flight that started closed it already
+            raise
+
+    def _fly(self, source, jobs: "FixJobs", wall0: float, cpu0: float) -> RunResult:
+        """The rest of :meth:`run`, once the fix worker is starting: set-up, the flight, its outputs."""
+        from navfuse.estimators import create
+        from navfuse.fixsources.parametric import ParametricFixSource
+        from navfuse.records import TRUTH_DTYPE
+        from navfuse.runner import InitSigma, initial_covariance
+        from sim.flight.simulator import FlightError, FlightSimulator
+        from sim.sensors.suite import STREAM_DTYPES
+
+        cfg, sc, out = self.config, self.scenario, self.out_dir
+        est_cfg = self._estimator_config()
+        fused = create(self.origin, est_cfg)
+        imu_only = create(self.origin, est_cfg.model_copy(update={"backend": "eskf"}))
         gnss = ParametricFixSource(derived_seed(cfg.seed, 1, cfg.gnss))
         sim = FlightSimulator(sc, navigation_source=PredictedNavigation(fused) if self.closed else None)
         nav_period = cfg.step_s or DEFAULT_STEP_S.get(sc.airframe, type(sim.controller).navigation_period_s)
@@ -1273,8 +1286,6 @@ class ClosedLoopRun:
         if streamer is not None:  # the geoid window is read now, not in the first published estimate
             streamer.encoder.prepare(self.origin.lat_deg, self.origin.lon_deg)
 
-        jobs = FixJobs(source, self.origin, self, self.fix_worker, cfg, self.threads.get("fix_worker", 1),
-                       self.threads.get("fix_worker_lanes", 1))
         import scipy.special  # noqa: F401  (the estimators' χ² gates import it at their first fix: here, in set-up, not in the loop)
 
         first = sim.run_until(0.0)  # the initial state row

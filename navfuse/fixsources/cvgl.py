@@ -60,6 +60,9 @@ class CvglSourceConfig(BaseModel):
     model: str = "shipped"
     gallery: str | None = None
     map: str | None = None
+    map_cache_dir: str | None = Field(
+        None, description="where the map's derived arrays (grey image, DSM, coverage, orientation fields) are kept and "
+                          "memory-mapped by later loads (mgs2net.localize.GeoMap.load); None: derived at every load")
     calibration: str | None = None
     calibration_kind: Literal["default", "margin_only", "with_registration"] = Field(
         "default", description="which calibration of a FixCalibration file (calibration, or the packaged one) sets the confidence")
@@ -111,7 +114,7 @@ class CvglFixSource:
         if trained_tile is not None and abs(float(trained_tile) - gallery.tile_size_m) > 1e-6:
             raise ValueError(f"gallery {config.gallery} has {gallery.tile_size_m} m tiles, model {config.model!r} was trained on "
                              f"{trained_tile} m tiles")
-        geomap = GeoMap.load(config.map)
+        geomap = GeoMap.load(config.map, config.map_cache_dir)
         calibration, registration_calibration, localizer_config = resolve_calibration(config, model_hash, shipped_calibration)
         localizer = FrameLocalizer(model, gallery, geomap, localizer_config, config.registration, calibration,
                                    registration_calibration, model_hash=None)
