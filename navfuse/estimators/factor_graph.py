@@ -155,6 +155,7 @@ keys tied to the marginal factor), which the Python ``IncrementalFixedLagSmoothe
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 
@@ -508,6 +509,35 @@ class FactorGraphEstimator(Estimator):
         if self._t_imu >= self._t_next_keyframe - 0.25 * dt:
             self._add_keyframe()
 
+    def feed_imu_rows(self, rows, start: int = 0, stop: int | None = None) -> None:
+        """:meth:`feed_imu` of each ``rows[k] = (t, f0, f1, f2, w0, w1, w2)`` (Python floats), ``start ≤ k < stop``:
+        the same checks, counters and preintegration per sample, without a sample object and numpy's
+        checks per sample (the runners' hot loop). While fixes are held for a consensus, or before
+        initialisation, each sample goes through :meth:`feed_imu`."""
+        stop = len(rows) if stop is None else stop
+        isfinite = math.isfinite
+        k = start
+        while k < stop:
+            if self._tentative is not None or not self._initialized:
+                return super().feed_imu_rows(rows, k, stop)
+            t, f0, f1, f2, w0, w1, w2 = rows[k]
+            k += 1
+            if not (isfinite(t) and isfinite(f0) and isfinite(f1) and isfinite(f2) and isfinite(w0) and isfinite(w1)
+                    and isfinite(w2)):
+                self.counters["imu_nonfinite"] += 1
+                continue
+            dt = t - self._t_imu
+            if dt <= 0.0:
+                self.counters["imu_time_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
+                continue
+            g = self._gravity_correction_b
+            omega_b = np.array((w0, w1, w2))
+            self._pim.integrateMeasurement(np.array((f0 + g[0], f1 + g[1], f2 + g[2])), omega_b, dt)
+            self._t_imu = t
+            self._omega_b = omega_b
+            if t >= self._t_next_keyframe - 0.25 * dt:
+                self._add_keyframe()
+
     def _add_keyframe(self) -> None:
         gtsam = self._gtsam
         from gtsam.symbol_shorthand import B, V, X
@@ -666,7 +696,7 @@ class FactorGraphEstimator(Estimator):
         keys = [X(k), V(k), B(k), *extra_keys]
         isam = (smoother or self._smoother).getISAM2()
         joint = isam.jointMarginalCovariance(keys)
-        tangent = np.block([[np.atleast_2d(joint.at(a, b)) for b in keys] for a in keys])
+        tangent = _joint_matrix(joint, keys)
         d_theta = np.asarray(isam.getDelta().at(X(k)), dtype=float)[:3]
         Rot3 = self._gtsam.Rot3
         M = np.eye(len(tangent))
@@ -1277,3 +1307,16 @@ def widen_covariance(cov_ned: np.ndarray) -> np.ndarray:
     ] ** 2
     diag = np.diag(cov_ned) if np.all(np.isfinite(cov_ned)) else floors
     return np.diag(np.maximum(diag, floors))
+
+
+def _joint_matrix(joint, keys) -> np.ndarray:
+    """The dense matrix of a GTSAM ``JointMarginal`` over ``keys`` (their blocks in that order) — what
+    ``np.block`` of its blocks gives, filled in place (a keyframe reads one each update)."""
+    blocks = [[np.atleast_2d(joint.at(a, b)) for b in keys] for a in keys]
+    sizes = [row[i].shape[0] for i, row in enumerate(blocks)]
+    starts = np.concatenate(([0], np.cumsum(sizes))).tolist()
+    out = np.empty((starts[-1], starts[-1]))
+    for i, row in enumerate(blocks):
+        for j, block in enumerate(row):
+            out[starts[i]:starts[i + 1], starts[j]:starts[j + 1]] = block
+    return out
