@@ -2,6 +2,7 @@
 against a baseline flown alternately in the same run.
 
     python benchmarks/closed_loop_speed.py --duration 600 --seed 1 --cores 2 --rounds 2 [--out FILE]
+    python benchmarks/closed_loop_speed.py --seeds 1 2 3 4 5 --backend gtsam --open-loop --baseline /path/to/checkout
     python benchmarks/closed_loop_speed.py --duration 600 --baseline /path/to/older/checkout --rounds 2
 
 The flight runs as ``navfuse run`` runs it on ``--cores`` (the fix in its worker process on ≥ 2
@@ -43,15 +44,15 @@ from closed_loop import _emit  # noqa: E402  (the benchmarks' JSON print and --o
 HERE = Path(__file__).resolve().parents[1]
 
 
-def fly(duration: float, seed: int, cores: int, lanes: int | None) -> dict:
+def fly(duration: float, seed: int, cores: int, lanes: int | None, backend: str = "eskf", open_loop: bool = False) -> dict:
     """One flight in this interpreter (navfuse from ``sys.path``); its timing and accuracy."""
     import inspect
 
     from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
 
     study = {"duration_s": duration, "seed": seed, "gnss_denied": [[60.0, None]], "fix_source": {"kind": "cvgl"},
-             "report": {"plots": False, "html": False}}
-    kwargs = {}
+             "estimator": {"backend": backend}, "report": {"plots": False, "html": False}}
+    kwargs = {"open_loop": open_loop}
     if lanes is not None:
         if "fix_worker_lanes" not in inspect.signature(ClosedLoopRun).parameters:
             raise SystemExit("this navfuse has no fix worker lanes (--lanes needs sim.lanes)")
@@ -63,7 +64,8 @@ def fly(duration: float, seed: int, cores: int, lanes: int | None) -> dict:
     t = m["timing"]
     import navfuse
 
-    return {"code": str(Path(navfuse.__file__).resolve().parents[1]), "fix_worker": t.get("fix_worker"),
+    return {"code": str(Path(navfuse.__file__).resolve().parents[1]), "seed": seed, "backend": backend,
+            "closed_loop": not open_loop, "fix_worker": t.get("fix_worker"),
             "realtime_factor": t["realtime_factor"], "loop_realtime_factor": t["loop_realtime_factor"], "wall_s": t["wall_s"],
             "fix_wait_s": t["fix_wait_s"], "fix_worker_setup_wait_s": t.get("fix_worker_setup_wait_s", 0.0),
             "fix_worker_busy_wall_s": t.get("fix_worker_busy_wall_s"), "loop_cpu_s": t["loop_cpu_s"],
@@ -83,9 +85,11 @@ def _stored_tiles(cfg) -> int | None:
     return None if store is None else (len(list(store.glob("tile_*.npz"))) if store.is_dir() else 0)
 
 
-def _flight_in_subprocess(code: Path, args, lanes: int | None, cold: bool = False) -> dict:
+def _flight_in_subprocess(code: Path, args, seed: int, lanes: int | None, cold: bool = False) -> dict:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--single", "--duration", str(args.duration),
-           "--seed", str(args.seed), "--cores", str(args.cores)]
+           "--seeds", str(seed), "--cores", str(args.cores), "--backend", args.backend]
+    if args.open_loop:
+        cmd.append("--open-loop")
     if lanes is not None:
         cmd += ["--lanes", str(lanes)]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(code), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
@@ -98,7 +102,9 @@ def _flight_in_subprocess(code: Path, args, lanes: int | None, cold: bool = Fals
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=600.0, help="flight length, s (GNSS lost at 60 s)")
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seeds", "--seed", type=int, nargs="+", default=[1], help="each round flies each seed")
+    ap.add_argument("--backend", default="eskf", choices=["eskf", "gtsam"])
+    ap.add_argument("--open-loop", action="store_true", help="guidance by the truth (same seed, same sensor noise)")
     ap.add_argument("--cores", type=int, default=len(os.sched_getaffinity(0)))
     ap.add_argument("--rounds", type=int, default=1, help="baseline/this pairs, flown alternately")
     ap.add_argument("--baseline", type=Path, default=None,
@@ -115,23 +121,29 @@ def main(argv=None) -> int:
     if args.baseline is not None and not (args.baseline / "navfuse" / "closed_loop.py").is_file():
         ap.error(f"--baseline {args.baseline}: not a navfuse checkout (no navfuse/closed_loop.py)")
     if args.single:
-        print(json.dumps(fly(args.duration, args.seed, args.cores, args.lanes)))
+        print(json.dumps(fly(args.duration, args.seeds[0], args.cores, args.lanes, args.backend, args.open_loop)))
         return 0
     base_code, base_lanes = (args.baseline.resolve(), None) if args.baseline is not None else (HERE, 1)
     rounds = []
     for r in range(args.rounds):
-        print(f"round {r + 1}/{args.rounds}: baseline ({base_code}{', 1 lane' if base_lanes else ''})", file=sys.stderr)
-        base = _flight_in_subprocess(base_code, args, base_lanes)
-        print(f"round {r + 1}/{args.rounds}: this code ({HERE})", file=sys.stderr)
-        this = _flight_in_subprocess(HERE, args, None, args.cold)
-        rounds.append({"baseline": base, "this": this, "realtime_factor_ratio": this["realtime_factor"] / base["realtime_factor"],
-                       "same_result": this["horizontal_rmse_m"] == base["horizontal_rmse_m"]})
+        for seed in args.seeds:
+            print(f"round {r + 1}/{args.rounds}, seed {seed}: baseline ({base_code}{', 1 lane' if base_lanes else ''})",
+                  file=sys.stderr)
+            base = _flight_in_subprocess(base_code, args, seed, base_lanes)
+            print(f"round {r + 1}/{args.rounds}, seed {seed}: this code ({HERE})", file=sys.stderr)
+            this = _flight_in_subprocess(HERE, args, seed, None, args.cold)
+            rounds.append({"seed": seed, "baseline": base, "this": this,
+                           "realtime_factor_ratio": this["realtime_factor"] / base["realtime_factor"],
+                           "same_result": this["horizontal_rmse_m"] == base["horizontal_rmse_m"]})
     ratios = [x["realtime_factor_ratio"] for x in rounds]
     out = {"benchmark": "closed_loop_speed", "command": "python benchmarks/closed_loop_speed.py " + " ".join(argv or sys.argv[1:]),
-           "duration_s": args.duration, "seed": args.seed, "cores": args.cores,
+           "duration_s": args.duration, "seeds": args.seeds, "backend": args.backend,
+           "loop": "open" if args.open_loop else "closed", "cores": args.cores,
            "baseline": str(base_code) + (" with fix_worker_lanes=1" if base_lanes else ""),
            "terrain": "generated in flight (--cold)" if args.cold else "read from the terrain cache where stored",
            "realtime_factor": [x["this"]["realtime_factor"] for x in rounds],
+           "realtime_factor_mean": sum(x["this"]["realtime_factor"] for x in rounds) / len(rounds),
+           "realtime_factor_worst": min(x["this"]["realtime_factor"] for x in rounds),
            "baseline_realtime_factor": [x["baseline"]["realtime_factor"] for x in rounds],
            "realtime_factor_ratio": ratios, "realtime_factor_ratio_mean": sum(ratios) / len(ratios),
            "realtime_factor_ratio_worst": min(ratios), "rounds": rounds}

@@ -154,6 +154,7 @@ keys tied to the marginal factor), which the Python ``IncrementalFixedLagSmoothe
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 import time
@@ -781,7 +782,13 @@ class FactorGraphEstimator(Estimator):
         k = self._key_index
         if t > self._key_times[k] + 0.5 * self._keyframe_dt:
             return k + 1 if t <= self._t_next_keyframe + 0.5 * self._keyframe_dt else None
-        best = min(self._key_times, key=lambda i: abs(self._key_times[i] - t))
+        # the keys' times increase with their index (a dict in insertion order): the nearest is one of
+        # the two around ``t``, the earlier on a tie (as min() over all of them would pick)
+        times = list(self._key_times.values())
+        p = bisect.bisect_left(times, t)
+        if p == len(times) or (p > 0 and abs(times[p - 1] - t) <= abs(times[p] - t)):
+            p -= 1
+        best = list(self._key_times)[p]
         return best if abs(self._key_times[best] - t) <= self._keyframe_dt else None
 
     def _state_for(self, key_index: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
