@@ -140,7 +140,7 @@ class GeoMap:
 
     #: bumps the folder of derived arrays when their layout changes
     DERIVED_FORMAT = 1
-    #: derived folders kept in one ``derived_dir``: the most recently loaded (≈ 280 MB each for the
+    #: derived folders kept in one ``derived_dir``: the most recently loaded (≈ 275 MB for the
     #: default CVGL flight's 4352 × 5502 map); older ones are removed when a new one is written
     DERIVED_KEEP = 4
 
@@ -207,8 +207,8 @@ class GeoMap:
         """The map saved by :meth:`save`. ``derived_dir``: where its derived arrays are kept
         (``geomap-<key>/``, the key hashing the file's path, size and modification time and the
         code that derives them); they are written on the first load and memory-mapped after.
-        Measured for the 4352 × 5502 map of the default CVGL flight: 1.3 s to load and derive,
-        ≈ 10 ms memory-mapped."""
+        Measured for the 4352 × 5502 map of the default CVGL flight: 1.3 s to load and derive (and
+        0.4 s of orientation fields at the first fix), 4 ms memory-mapped."""
         from sim.world.georef import GroundWindow
 
         path = Path(path)
