@@ -197,6 +197,7 @@ def pairs(
     grid_origin_north: Annotated[float, typer.Option(help="grid layout: centre of the first block, m north of the origin")] = 0.0,
     grid_origin_east: Annotated[float, typer.Option(help="grid layout: centre of the first block, m east of the origin")] = 0.0,
     split_gap: Annotated[float, typer.Option(help="grid layout: gap between the split blocks, m")] = 1200.0,
+    grid_rows: Annotated[Optional[int], typer.Option(help="grid layout: rows of each split's block (default: nearly square)")] = None,
     altitude_min: Annotated[Optional[float], typer.Option(help="drone AGL range, m (default 150, or scaled to the map)")] = None,
     altitude_max: Annotated[Optional[float], typer.Option(help="default 300, or scaled to the map")] = None,
     altitude_levels: Annotated[Optional[str], typer.Option(help="comma-separated AGLs, m, cycled per frame (instead of the range)")] = None,
@@ -234,7 +235,7 @@ def pairs(
         cfg = PairConfig(seed=seed if sample_seed is None else sample_seed, frames_per_class=frames_per_class, image_px=image_px,
                          tile_px=tile_px or image_px, max_nodata=max_nodata, exposure=ExposureConfig() if effects else None,
                          layout=layout_kind, grid_spacing_m=spacing, grid_origin_ne_m=(grid_origin_north, grid_origin_east),
-                         split_gap_m=split_gap, altitude_m=altitude, altitude_levels_m=levels,
+                         split_gap_m=split_gap, grid_rows=grid_rows, altitude_m=altitude, altitude_levels_m=levels,
                          pitch_deg=(0.0, pitch_max), query=query, raw_copy=raw_copy, **layout)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from err

@@ -106,6 +106,9 @@ class PairConfig(BaseModel):
     grid_spacing_m: float | None = Field(None, gt=0.0)
     grid_origin_ne_m: tuple[float, float] = (0.0, 0.0)
     split_gap_m: float = Field(1200.0, ge=0.0)
+    #: grid layout: rows of every split's block (None: the most nearly square block); a
+    #: strip of 1–2 rows fits a narrow region, e.g. beside a held-out block on a small map
+    grid_rows: int | None = Field(None, ge=1)
     h_ref_m: float = DEFAULT_H_REF_M
     jpeg_quality: int = Field(90, ge=10, le=100)
     #: camera effects on the drone frames (None: clean renders); motion blur from body
@@ -207,8 +210,12 @@ def _place_sectors(config: PairConfig, rng: np.random.Generator, accept=None) ->
     return classes
 
 
-def grid_shape(n: int) -> tuple[int, int]:
-    """(rows, cols) of the most nearly square block holding ``n`` cells."""
+def grid_shape(n: int, rows: int | None = None) -> tuple[int, int]:
+    """(rows, cols) of the most nearly square block holding ``n`` cells, or of the block
+    of ``rows`` rows (fewer where ``n`` is smaller) filled row by row."""
+    if rows is not None:
+        rows = max(1, min(rows, n))
+        return rows, max(1, int(np.ceil(n / rows)))
     cols = max(1, int(np.ceil(np.sqrt(n))))
     return max(1, int(np.ceil(n / cols))), cols
 
@@ -222,7 +229,7 @@ def _place_grid(config: PairConfig, rng: np.random.Generator, accept=None) -> li
         n = sum(c for c, _ in groups)
         if n == 0:
             continue
-        rows, cols = grid_shape(n)
+        rows, cols = grid_shape(n, config.grid_rows)
         width = (cols - 1) * s
         height = (rows - 1) * s
         if east_edge is None:
@@ -534,10 +541,13 @@ def _write_class(source, cls: PairClass, config: PairConfig, root: Path, grid=No
 
 
 def _manifest(source, config: PairConfig, classes: list[PairClass]) -> dict:
+    params = json.loads(config.model_dump_json())
+    if config.grid_rows is None:  # datasets written before the option keep resuming
+        del params["grid_rows"]
     return {
         "generator": "navfuse sim.world.pairs",
         "seed": config.seed,
-        "params": json.loads(config.model_dump_json()),
+        "params": params,
         "source": source.fingerprint(),
         "origin": source.origin.as_dict(),
         "layout": config.layout,

@@ -26,6 +26,35 @@ def test_grid_places_each_split_as_a_block_at_the_spacing_with_the_gap_between()
     assert len({c.class_id for c in classes}) == len(classes)
 
 
+def test_grid_rows_lays_each_split_out_as_a_strip_of_that_many_rows():
+    cfg = PairConfig(layout="grid", train_classes=18, val_classes=4, test_classes=0, test_distractors=0,
+                     grid_spacing_m=100.0, tile_size_m=200.0, split_gap_m=0.0, grid_rows=2, grid_origin_ne_m=(-500.0, 0.0))
+    classes = place_classes(cfg, np.random.default_rng(0))
+    train = np.array([c.centre_ne for c in classes if c.split == "train"])
+    # 2 rows × 9 columns centred on (-500, 0): north -450 / -550, east -400 … 400
+    assert sorted(set(train[:, 0])) == [-550.0, -450.0]
+    assert sorted(set(train[:, 1])) == [-400.0 + 100.0 * k for k in range(9)]
+    val = np.array([c.centre_ne for c in classes if c.split == "val"])
+    # 2 × 2, same rows; its tiles start where the train tiles end (east 400 + 100), gap 0
+    assert sorted(set(val[:, 0])) == [-550.0, -450.0] and sorted(set(val[:, 1])) == [600.0, 700.0]
+    # without the option the block is the nearly square one (18 → 4 rows × 5 columns)
+    square = place_classes(cfg.model_copy(update={"grid_rows": None}), np.random.default_rng(0))
+    assert len({c.centre_ne[0] for c in square if c.split == "train"}) == 4
+
+
+def test_manifest_params_leave_out_grid_rows_unless_set(tmp_path):
+    from sim.world.pairs import _manifest
+
+    class _Source:
+        origin = type("O", (), {"as_dict": lambda self: {}})()
+
+        def fingerprint(self):
+            return "x"
+
+    assert "grid_rows" not in _manifest(_Source(), PairConfig(layout="grid"), [])["params"]
+    assert _manifest(_Source(), PairConfig(layout="grid", grid_rows=2), [])["params"]["grid_rows"] == 2
+
+
 def test_spatial_order_visits_4x4_blocks_serpentine():
     cfg = PairConfig(layout="grid", train_classes=64, val_classes=0, test_classes=0, test_distractors=0)
     order = spatial_order(place_classes(cfg, np.random.default_rng(0)))
