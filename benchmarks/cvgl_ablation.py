@@ -104,7 +104,8 @@ def evaluate(run: Path, test_data: Path, args) -> dict:
 
     bundle = load_checkpoint_bundle(run / "last.pt")
     r = evaluate_dataset(bundle, test_data, "test", depth_source(bundle, args.seed), args.prior_sigma, args.seed)
-    r.pop("_margins"), r.pop("_strict1")
+    for k in [k for k in r if k.startswith("_")]:  # per-query arrays: not part of the JSON
+        r.pop(k)
     return r
 
 

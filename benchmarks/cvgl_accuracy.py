@@ -204,6 +204,7 @@ def evaluate_dataset(bundle, root: Path, split: str, depth_source, prior_sigma: 
         "satellite_to_drone": s2d,
         "describe_s_per_image": describe_s / max(n_images, 1),
         "_margins": d2s["margin"].tolist(), "_strict1": d2s["strict1"].astype(int).tolist(),
+        "_lenient1": d2s["lenient1"].astype(int).tolist(),
     }
 
 
@@ -299,7 +300,8 @@ def main(argv=None) -> int:
         rel_ = reliability(bundle.calibration(np.array(r["_margins"])), np.array(r["_strict1"]))
         cal = {k: rel_[k] for k in ("ece", "brier", "accuracy", "mean_confidence", "count")}
     for r in results.values():
-        r.pop("_margins"), r.pop("_strict1")
+        for k in [k for k in r if k.startswith("_")]:  # per-query arrays: not part of the JSON
+            r.pop(k)
     payload = {
         "benchmark": "cvgl_accuracy",
         "checkpoint": str(ckpt),

@@ -373,6 +373,37 @@ def ground_point_of_centre(pose) -> tuple[float, float]:
     return float(p[0]), float(p[1])
 
 
+def rectified_footprint_ne(meta: dict) -> np.ndarray | None:
+    """(5, 2) north/east points (m) whose convex hull holds all the ground a rectified query shows.
+
+    ``meta``: the query's ``X.json``. The window's corners are traced to pixels through the
+    pose the rectification used and back through the true camera pose to the plane d = 0
+    (the first four points); a surface above the plane seen through a pixel lies on that
+    pixel's ray between the camera and the plane point, i.e. towards the camera's nadir,
+    which is the fifth point. None when a corner's true ray does not meet the plane.
+    """
+    from scipy.spatial.transform import Rotation
+
+    R = np.asarray(meta["R_nc"], float)
+    p = np.asarray(meta["p_ned_m"], float)
+    rect = meta["rectification"]
+    err = rect["pose_error"]
+    R_used = Rotation.from_rotvec(np.asarray(err["dtheta_ned_rad"], float)).as_matrix() @ R
+    p_used = p + np.asarray(err["dp_ned_m"], float)
+    win = rect["window"]
+    side_n, side_e = win["height"] * win["gsd_m"], win["width"] * win["gsd_m"]
+    n1, e0 = win["north_max_m"], win["east_min_m"]
+    out = []
+    for n, e in ((n1, e0), (n1, e0 + side_e), (n1 - side_n, e0 + side_e), (n1 - side_n, e0)):
+        ray = R @ (R_used.T @ (np.array([n, e, 0.0]) - p_used))  # the corner's pixel, through the true pose
+        if ray[2] <= 1e-9:
+            return None
+        q = p + (-p[2] / ray[2]) * ray
+        out.append((q[0], q[1]))
+    out.append((p[0], p[1]))
+    return np.array(out, float)
+
+
 def rectify_frame(rgb, depth, pose, pose_error, config: PairConfig, origin):
     """(rgb, depth, meta) of the north-up ground view the estimator's pose gives."""
     import cv2

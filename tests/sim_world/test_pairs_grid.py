@@ -55,6 +55,40 @@ def test_manifest_params_leave_out_grid_rows_unless_set(tmp_path):
     assert _manifest(_Source(), PairConfig(layout="grid", grid_rows=2), [])["params"]["grid_rows"] == 2
 
 
+def _nadir_meta(dp=(0.0, 0.0, 0.0), dtheta=(0.0, 0.0, 0.0), alt=200.0):
+    # camera axes = NED (x north, y east, optical axis down): a nadir view from (0, 0, -alt)
+    used_n, used_e = dp[0], dp[1]  # the used pose's ground point of the centre (no rotation error)
+    return {"R_nc": np.eye(3).tolist(), "p_ned_m": [0.0, 0.0, -alt],
+            "rectification": {"pose_error": {"dp_ned_m": list(dp), "dtheta_ned_rad": list(dtheta)},
+                              "window": {"width": 128, "height": 128, "gsd_m": 200.0 / 128,
+                                         "north_max_m": used_n + 100.0, "east_min_m": used_e - 100.0}}}
+
+
+def test_rectified_footprint_is_the_window_moved_back_by_the_position_error():
+    from sim.world.pairs import rectified_footprint_ne
+
+    fp = rectified_footprint_ne(_nadir_meta())
+    np.testing.assert_allclose(fp[:4], [[100, -100], [100, 100], [-100, 100], [-100, -100]], atol=1e-9)
+    np.testing.assert_allclose(fp[4], [0.0, 0.0])  # the camera's nadir
+    # the estimate is 10 m north, 5 m west: its window is centred there, but the pixels show the
+    # ground under the true camera, i.e. the same 200 m square around (0, 0)
+    fp = rectified_footprint_ne(_nadir_meta(dp=(10.0, -5.0, 0.0)))
+    np.testing.assert_allclose(fp[:4], [[100, -100], [100, 100], [-100, 100], [-100, -100]], atol=1e-9)
+
+
+def test_rectified_footprint_scales_with_the_height_error_and_turns_with_the_yaw_error():
+    from sim.world.pairs import rectified_footprint_ne
+
+    # estimate 20 m too low (180 m): the 200 m window spans 100/180 rad; from 200 m that is 111.1 m
+    fp = rectified_footprint_ne(_nadir_meta(dp=(0.0, 0.0, 20.0)))
+    np.testing.assert_allclose(np.abs(fp[:4]), 100.0 * 200.0 / 180.0, rtol=1e-9)
+    # a yaw error turns the square about the nadir: corners stay 100√2 m out, 30° away from the diagonals
+    fp = rectified_footprint_ne(_nadir_meta(dtheta=(0.0, 0.0, np.radians(30.0))))
+    np.testing.assert_allclose(np.hypot(fp[:4, 0], fp[:4, 1]), 100.0 * np.sqrt(2.0), rtol=1e-9)
+    ang = np.degrees(np.arctan2(fp[:4, 1], fp[:4, 0])) % 90.0
+    assert np.allclose(ang, 15.0) or np.allclose(ang, 75.0)
+
+
 def test_spatial_order_visits_4x4_blocks_serpentine():
     cfg = PairConfig(layout="grid", train_classes=64, val_classes=0, test_classes=0, test_distractors=0)
     order = spatial_order(place_classes(cfg, np.random.default_rng(0)))
