@@ -210,7 +210,7 @@ def main(argv=None) -> int:
             for name, root in (("procedural_test_w3", args.test_data), ("helsinki_test", args.osm_test)):
                 t0 = time.perf_counter()
                 r = evaluate_dataset(bundle, root, "test", depth_source(bundle, args.eval_seed), args.prior_sigma, args.eval_seed)
-                per_query[(arm, seed, name)] = {"strict1": np.array(r["_strict1"]), "lenient1": np.array(r["_lenient1"])}
+                per_query[(arm, seed, name)] = {k: np.array(r[f"_{k}"]) for k in ("strict1", "lenient1", "prior_strict1")}
                 res[name] = {"summary": summary(r), "drone_to_satellite": r["drone_to_satellite"],
                              "satellite_to_drone": r["satellite_to_drone"], "eval_wall_s": time.perf_counter() - t0}
                 s = res[name]["summary"]
@@ -225,7 +225,7 @@ def main(argv=None) -> int:
         for name in ("procedural_test_w3", "helsinki_test"):
             a, b = per_query[("procedural", seed, name)], per_query[("with_osm", seed, name)]
             row = {}
-            for k in ("strict1", "lenient1"):
+            for k in ("strict1", "lenient1", "prior_strict1"):
                 d = b[k].astype(float) - a[k].astype(float)
                 row[k] = {"difference": float(d.mean()), "se_paired": float(d.std(ddof=1) / np.sqrt(len(d))),
                           "queries_only_with_osm_right": int(((b[k] == 1) & (a[k] == 0)).sum()),
