@@ -275,7 +275,6 @@ class GeoMap:
             if (folder / "window.json").is_file():
                 self._derived = folder
 
-
     def crop(self, north_max_m: float, east_min_m: float, width: int, height: int, snap: int = 1):
         """(grey, valid, window) of a sub-window on the map's pixel grid (its corner snapped
         to a multiple of ``snap`` px), clipped to the map; ``None`` when it does not overlap."""

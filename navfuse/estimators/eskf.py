@@ -343,25 +343,8 @@ class EskfEstimator(Estimator):
         self._new_epoch()
 
     def feed_imu(self, sample: ImuSample) -> None:
-        if self._tentative is not None:
-            self._tentative.feed_imu(sample)
-        if not self._initialized:
-            self._buffer_imu_before_init(sample)
-            return
-        t = sample.t
         f, w = sample.f_b, sample.omega_b
-        f0, f1, f2 = float(f[0]), float(f[1]), float(f[2])
-        w0, w1, w2 = float(w[0]), float(w[1]), float(w[2])
-        if not (math.isfinite(t) and math.isfinite(f0 + f1 + f2 + w0 + w1 + w2)):
-            self.counters["imu_nonfinite"] += 1
-            return
-        dt = t - self._t
-        if dt <= 0.0:
-            self.counters["imu_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
-            return
-        if dt > MAX_IMU_DT:
-            self.counters["imu_gap"] += 1
-        self._strapdown([("imu", t, f0, f1, f2, w0, w1, w2)], 0, 1)
+        self.feed_imu_rows([(float(sample.t), float(f[0]), float(f[1]), float(f[2]), float(w[0]), float(w[1]), float(w[2]))])
 
     def feed_imu_rows(self, rows, start: int = 0, stop: int | None = None) -> None:
         """:meth:`feed_imu` of each ``rows[k] = (t, f0, f1, f2, w0, w1, w2)`` (Python floats), ``start ≤ k < stop``,

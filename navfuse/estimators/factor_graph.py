@@ -489,9 +489,9 @@ class FactorGraphEstimator(Estimator):
     # ----------------------------------------------------------------------------------
 
     def feed_imu(self, sample: ImuSample) -> None:
+        """Integrate one sample over ``(t_prev, t]`` (specific force m/s², rate rad/s, body FRD)."""
         if self._tentative is not None:
             self._tentative.feed_imu(sample)
-        """Integrate one sample over ``(t_prev, t]`` (specific force m/s², rate rad/s, body FRD)."""
         f_b = np.asarray(sample.f_b, dtype=float)
         omega_b = np.asarray(sample.omega_b, dtype=float)
         if not (np.isfinite(sample.t) and np.all(np.isfinite(f_b)) and np.all(np.isfinite(omega_b))):
@@ -500,14 +500,18 @@ class FactorGraphEstimator(Estimator):
         if not self._initialized:
             self._buffer_imu_before_init(sample)
             return
-        dt = float(sample.t) - self._t_imu
+        self._integrate(float(sample.t), f_b, omega_b)
+
+    def _integrate(self, t: float, f_b: np.ndarray, omega_b: np.ndarray) -> None:
+        """Preintegrate one finite sample of an initialised filter; a keyframe when it is due."""
+        dt = t - self._t_imu
         if dt <= 0.0:
             self.counters["imu_time_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
             return
         self._pim.integrateMeasurement(f_b + self._gravity_correction_b, omega_b, dt)
-        self._t_imu = float(sample.t)
+        self._t_imu = t
         self._omega_b = omega_b
-        if self._t_imu >= self._t_next_keyframe - 0.25 * dt:
+        if t >= self._t_next_keyframe - 0.25 * dt:
             self._add_keyframe()
 
     def feed_imu_rows(self, rows, start: int = 0, stop: int | None = None) -> None:
@@ -527,17 +531,7 @@ class FactorGraphEstimator(Estimator):
                     and isfinite(w2)):
                 self.counters["imu_nonfinite"] += 1
                 continue
-            dt = t - self._t_imu
-            if dt <= 0.0:
-                self.counters["imu_time_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
-                continue
-            g = self._gravity_correction_b
-            omega_b = np.array((w0, w1, w2))
-            self._pim.integrateMeasurement(np.array((f0 + g[0], f1 + g[1], f2 + g[2])), omega_b, dt)
-            self._t_imu = t
-            self._omega_b = omega_b
-            if t >= self._t_next_keyframe - 0.25 * dt:
-                self._add_keyframe()
+            self._integrate(t, np.array((f0, f1, f2)), np.array((w0, w1, w2)))
 
     def _add_keyframe(self) -> None:
         gtsam = self._gtsam
