@@ -16,6 +16,18 @@ exposure (``rate_hz``, ``t_first_s`` + k / rate):
    with its σ, the pseudo-position (drone lat/lon with the estimate's attitude) for
    MAVLink's GPS path, the calibrated confidence, and the provenance. ``t_arrival = t +
    latency_s``.
+4. **Correlated errors.** The registration meets the same structures in overlapping views, so
+   the errors of consecutive fixes are correlated over tens of metres of ground (measured over
+   the Helsinki OSM world: 0.70–0.74 between fixes 13 m apart, 0.17–0.31 at 61–64 m, an
+   exponential of ≈ 40 m; ``docs/results/closed_loop.md``). An estimator fusing them as
+   independent averages a bias as if it were noise. Each fix's covariances (ground point and
+   pseudo-position) are therefore multiplied by ``(1 + ρ) / (1 − ρ)``, ``ρ = exp(−d / L)``,
+   ``d`` the ground the measured point moved since the previous fix, ``L`` =
+   ``error_correlation_m`` (:func:`correlated_error_inflation`): for a state that stays put,
+   sequential fusion of the inflated fixes reports exactly the generalised-least-squares
+   variance of the first-order Gauss–Markov error (the first fix full, every later one
+   ``(1 − ρ)/(1 + ρ)`` of a fix's information). The factor, ``ρ`` and ``d`` are in the
+   provenance (``details["error_correlation"]``).
 
 Truth is used to render and, in ``FixOutcome.details``, to score (``truth_*`` keys) —
 never to localise. Bad frames or estimates give ``FixOutcome(fix=None, reason=...)``;
@@ -78,7 +90,25 @@ class CvglSourceConfig(BaseModel):
     registration: RegistrationConfig = RegistrationConfig()
     min_confidence: float = Field(0.0, ge=0.0, le=1.0, description="fixes below are not sent (reason low_confidence)")
     max_nodata_fraction: float = Field(0.5, ge=0.0, le=1.0, description="frame showing more map no-data → outside_coverage")
+    error_correlation_m: float = Field(
+        40.0, ge=0.0, description="ground distance over which consecutive fixes' errors decorrelate (exponential, m; "
+                                  "0: fixes taken as independent); see correlated_error_inflation")
+    max_error_inflation: float = Field(25.0, ge=1.0, description="cap on the covariance factor of a fix over the ground "
+                                                                 "of the previous one (a hovering camera)")
     seed: int = Field(0, ge=0)
+
+
+def correlated_error_inflation(ground_shift_m: float | None, correlation_m: float, cap: float) -> tuple[float, float]:
+    """``(factor, ρ)`` for a fix whose measured ground point lies ``ground_shift_m`` from the
+    previous fix's (None: no previous fix): errors correlated as ``ρ = exp(−d / correlation_m)``
+    (a first-order Gauss–Markov process along the ground track), factor ``(1 + ρ)/(1 − ρ)``
+    capped at ``cap``; ``correlation_m`` 0 → (1, 0)."""
+    if ground_shift_m is None or correlation_m <= 0.0 or not np.isfinite(ground_shift_m):
+        return 1.0, 0.0
+    rho = float(np.exp(-max(float(ground_shift_m), 0.0) / float(correlation_m)))
+    if rho >= 1.0:
+        return float(cap), rho
+    return float(min((1.0 + rho) / (1.0 - rho), cap)), rho
 
 
 class CvglFixSource:
@@ -92,6 +122,8 @@ class CvglFixSource:
         self.frames = 0
         self.last_result = None
         self.last_nodata_fraction = 0.0
+        #: measured ground point (NE, m) of the last fix sent, for the error correlation
+        self._last_ground_ne: np.ndarray | None = None
 
     @classmethod
     def from_config(cls, config: CvglSourceConfig, source, model=None, loaded=None) -> "CvglFixSource":
@@ -180,7 +212,27 @@ class CvglFixSource:
         if self.last_nodata_fraction > self.config.max_nodata_fraction:
             return FixOutcome(t, None, "outside_coverage", {"nodata_fraction": self.last_nodata_fraction,
                                                             "ms": {"render": render_ms}})
-        return self.measure(t, rgb, depth, estimate, origin, truth_sample, render_ms)
+        outcome = self.measure(t, rgb, depth, estimate, origin, truth_sample, render_ms)
+        return self._with_correlated_errors(outcome) if outcome.fix is not None and self.config.error_correlation_m > 0 else outcome
+
+    def _with_correlated_errors(self, outcome: FixOutcome) -> FixOutcome:
+        """The outcome with its fix's covariances inflated for the error it shares with the
+        previous fix (module doc, item 4)."""
+        from dataclasses import replace
+
+        ground_ne = np.asarray(self.last_result.ground_ne_m, float)
+        shift = None if self._last_ground_ne is None else float(np.hypot(*(ground_ne - self._last_ground_ne)))
+        self._last_ground_ne = ground_ne
+        factor, rho = correlated_error_inflation(shift, self.config.error_correlation_m, self.config.max_error_inflation)
+        fix = outcome.fix
+        record = {"ground_shift_m": shift, "rho": rho, "inflation": factor}
+        details = {**outcome.details, "error_correlation": record}
+        if factor == 1.0:
+            return FixOutcome(outcome.t, fix, outcome.reason, details)
+        gp = replace(fix.ground_point, cov_ne_m2=np.asarray(fix.ground_point.cov_ne_m2) * factor)
+        provenance = replace(fix.provenance, details={**fix.provenance.details, "error_correlation": record})
+        fix = replace(fix, cov_ne=np.asarray(fix.cov_ne) * factor, ground_point=gp, provenance=provenance)
+        return FixOutcome(outcome.t, fix, outcome.reason, details)
 
     def measure(self, t: float, rgb, depth, estimate: NavEstimate, origin: GeoOrigin, truth_sample=None,
                 render_ms: float | None = None, global_search: bool = False) -> FixOutcome:

@@ -37,7 +37,8 @@ def source(city, tiny_model, area):
     from mgs2net.localize import FrameLocalizer, LocalizerConfig
     from navfuse.fixsources.cvgl import CvglFixSource, CvglSourceConfig
 
-    config = CvglSourceConfig(model="unused", latency_s=0.3, localizer=LocalizerConfig(min_sharpness=0.0))
+    # each test here judges one frame: no error correlation with the frame of the test before
+    config = CvglSourceConfig(model="unused", latency_s=0.3, localizer=LocalizerConfig(min_sharpness=0.0), error_correlation_m=0.0)
     localizer = FrameLocalizer(tiny_model, area["gallery"], area["map"], config.localizer, config.registration)
     return CvglFixSource(config, city, localizer)
 
@@ -297,3 +298,78 @@ def test_a_trace_that_differs_from_the_eager_pass_is_not_used(source, monkeypatc
     first, again = loc.describe(view, depth), loc.describe(view, depth)
     assert list(loc._traced.values()) == [None]
     assert np.array_equal(first, eager[0].numpy()) and np.array_equal(again, first)
+
+
+# ------------------------------------------------------------------ correlated errors between fixes
+@pytest.mark.parametrize("rho", [0.3, 0.72, 0.9])
+def test_inflated_fixes_report_the_gls_variance_of_gauss_markov_errors(rho):
+    """n fixes of a state that stays put, errors AR(1) with correlation ρ between neighbours.
+    Brute force: the GLS variance (1ᵀΣ⁻¹1)⁻¹ of Σ_ij = ρ^|i−j|. Sequential fusion of the
+    inflated fixes reports it exactly, and the actual variance of what that fusion computes
+    (weights w, wᵀΣw) is within 20 % of what it reports; fused as independent the actual
+    variance is ≥ 1.3× the reported one."""
+    from navfuse.fixsources.cvgl import correlated_error_inflation
+
+    d = -40.0 * np.log(rho)  # the ground shift that gives ρ at the default 40 m
+    factor, got_rho = correlated_error_inflation(d, 40.0, 1e9)
+    assert got_rho == pytest.approx(rho)
+    assert factor == pytest.approx((1 + rho) / (1 - rho))
+    for n in (2, 4, 10, 50):
+        sigma = rho ** np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
+        one = np.ones(n)
+        gls = 1.0 / (one @ np.linalg.solve(sigma, one))
+        info = np.r_[1.0, np.full(n - 1, 1.0 / factor)]  # first fix full, later ones inflated
+        reported = 1.0 / info.sum()
+        w = info / info.sum()
+        assert reported == pytest.approx(gls, rel=1e-9)
+        assert 1.0 <= (w @ sigma @ w) / reported < 1.2
+        if n >= 4:
+            assert (one @ sigma @ one / n**2) / (1.0 / n) >= 1.3  # independent: overconfident
+
+
+def test_inflation_edges():
+    from navfuse.fixsources.cvgl import correlated_error_inflation
+
+    assert correlated_error_inflation(None, 40.0, 25.0) == (1.0, 0.0)  # the first fix
+    assert correlated_error_inflation(30.0, 0.0, 25.0) == (1.0, 0.0)  # switched off
+    assert correlated_error_inflation(0.0, 40.0, 25.0)[0] == 25.0  # the same ground: capped
+    f, rho = correlated_error_inflation(40.0, 40.0, 25.0)
+    assert rho == pytest.approx(np.exp(-1.0)) and f == pytest.approx((1 + np.exp(-1)) / (1 - np.exp(-1)))  # 2.164
+    assert correlated_error_inflation(400.0, 40.0, 25.0)[0] == pytest.approx(1.0, abs=1e-4)  # far apart
+
+
+def test_a_fix_over_the_ground_of_the_one_before_is_inflated_by_the_correlation(city, tiny_model, area):
+    """Two exposures 20 m apart: the second fix's covariances are the uncorrelated source's times
+    (1 + ρ)/(1 − ρ), ρ = exp(−d/40 m) with d the measured ground points' distance; a fix far
+    from the one before is not inflated; the record names d, ρ and the factor."""
+    from mgs2net.localize import FrameLocalizer, LocalizerConfig
+    from navfuse.fixsources.cvgl import CvglFixSource, CvglSourceConfig
+
+    def make(correlation_m):
+        config = CvglSourceConfig(model="unused", localizer=LocalizerConfig(min_sharpness=0.0), error_correlation_m=correlation_m)
+        return CvglFixSource(config, city, FrameLocalizer(tiny_model, area["gallery"], area["map"], config.localizer,
+                                                          config.registration))
+
+    n, e = AREA_CENTRE_NE
+    truths = [_truth(n + 10.0, e - 10.0, 180.0, t=5.0), _truth(n + 10.0, e + 10.0, 180.0, t=6.0)]
+    correlated, independent = make(40.0), make(0.0)
+    got = [correlated.observe(float(tr["t"]), tr, _estimate(tr, city.origin), city.origin) for tr in truths]
+    ref = [independent.observe(float(tr["t"]), tr, _estimate(tr, city.origin), city.origin) for tr in truths]
+    assert all(o.reason == "" for o in got + ref), [o.details for o in got + ref]
+    np.testing.assert_array_equal(got[0].fix.cov_ne, ref[0].fix.cov_ne)  # the first fix: nothing before it
+    assert got[0].details["error_correlation"] == {"ground_shift_m": None, "rho": 0.0, "inflation": 1.0}
+    g = [np.asarray(city.origin.to_ned(o.fix.ground_point.lat_deg, o.fix.ground_point.lon_deg, o.fix.ground_point.alt_m))[:2]
+         for o in got]
+    d = float(np.hypot(*(g[1] - g[0])))
+    assert 15.0 < d < 25.0  # the camera moved 20 m east
+    factor = (1 + np.exp(-d / 40.0)) / (1 - np.exp(-d / 40.0))
+    record = got[1].details["error_correlation"]
+    assert record["ground_shift_m"] == pytest.approx(d, abs=0.01) and record["inflation"] == pytest.approx(factor, rel=1e-3)
+    np.testing.assert_allclose(got[1].fix.cov_ne, ref[1].fix.cov_ne * record["inflation"], rtol=1e-12)
+    np.testing.assert_allclose(got[1].fix.ground_point.cov_ne_m2, ref[1].fix.ground_point.cov_ne_m2 * record["inflation"],
+                               rtol=1e-12)
+    assert got[1].fix.provenance.details["error_correlation"] == record
+    far = _truth(n - 150.0, e - 150.0, 180.0, t=7.0)
+    out = correlated.observe(7.0, far, _estimate(far, city.origin), city.origin)
+    if out.fix is not None:  # 200 m away: ρ ≈ 0.007
+        assert out.details["error_correlation"]["inflation"] < 1.02
