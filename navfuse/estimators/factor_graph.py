@@ -301,7 +301,8 @@ class FactorGraphEstimator(Estimator):
     With ``config.earth_rotation`` the gyro is taken to read inertial rates and GTSAM's
     Coriolis terms use the Earth rate in NED at the origin.
     ``update_times_s`` records the wall time of every keyframe update (smoother update +
-    reading the newest keys and their marginals), s.
+    reading the newest keys and their marginals), s, and ``update_cpu_s`` the calling
+    thread's CPU time of the same (what the update costs, whatever else the machine runs).
     """
 
     def __init__(
@@ -320,6 +321,7 @@ class FactorGraphEstimator(Estimator):
         self.gravity_mps2 = float(gravity_mps2) if gravity_mps2 is not None else normal_gravity(lat0, origin.h_m)
         self._omega_ie_n = OMEGA_IE * np.array([np.cos(lat0), 0.0, -np.sin(lat0)])
         self.update_times_s: list[float] = []
+        self.update_cpu_s: list[float] = []
         self._keyframe_dt = 1.0 / self.config.keyframe_rate_hz
         self._pim_params = self._make_pim_params()
         self._initialized = False
@@ -537,7 +539,7 @@ class FactorGraphEstimator(Estimator):
         gtsam = self._gtsam
         from gtsam.symbol_shorthand import B, V, X
 
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         i, j, t = self._key_index, self._key_index + 1, self._t_imu
         predicted = self._pim.predict(self._state_k, self._bias_k)
         graph = gtsam.NonlinearFactorGraph()
@@ -567,6 +569,7 @@ class FactorGraphEstimator(Estimator):
         self._check_bounds(last_good)
         self._reanchor_if_due()
         self.update_times_s.append(time.perf_counter() - start)
+        self.update_cpu_s.append(time.thread_time() - start_cpu)
 
     @staticmethod
     def _expiry_stamp(t: float) -> float:
