@@ -38,6 +38,5 @@ def test_update_cost_and_graph_size_stay_flat(flight_120s, make_estimator):
     # ms of the thread's CPU per update, at 10 Hz keyframes. Wall time counts whatever else the 2 cores run: the
     # median was 20 ms in a full suite beside two flights and a training; 1.5 ms CPU (1.5 wall) alone, 3.3 ms CPU
     # (7.1 wall) beside three busy loops and a training
-
     assert len(est.update_cpu_s) == len(est.update_times_s)
     assert np.median(np.asarray(est.update_cpu_s[700:1200]) * 1e3) < 10.0
