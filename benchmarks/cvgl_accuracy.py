@@ -205,6 +205,8 @@ def evaluate_dataset(bundle, root: Path, split: str, depth_source, prior_sigma: 
         "describe_s_per_image": describe_s / max(n_images, 1),
         "_margins": d2s["margin"].tolist(), "_strict1": d2s["strict1"].astype(int).tolist(),
         "_lenient1": d2s["lenient1"].astype(int).tolist(), "_prior_strict1": d2s["prior_strict1"].astype(int).tolist(),
+        "_strict5": d2s["strict5"].astype(int).tolist(), "_prior_lenient1": d2s["prior_lenient1"].astype(int).tolist(),
+        "_altitude": q_alt.tolist(),
     }
 
 

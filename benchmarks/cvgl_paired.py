@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import math
 import sys
 from pathlib import Path
@@ -67,22 +66,9 @@ def paired_counts(base: np.ndarray, cand: np.ndarray) -> dict:
 
 
 def per_query(acc, bundle, root: Path, split: str, prior_sigma: float, seed: int) -> dict:
-    """Per-query outcomes of drone → satellite retrieval, exactly as ``cvgl_accuracy.evaluate_dataset``."""
-    from mgs2net.data.simulator import SimulatorPairs
-
-    ds = SimulatorPairs(root)
-    meta = ds.metadata()
-    spacing = float(meta.get("grid_spacing_m") or meta["params"]["tile_size_m"] / 2)
-    centres = {c: tuple(v) for c, v in ds.class_centres().items()}
-    test = ds.test_split(split)
-    size = bundle.model.config.img_size_test
-    depth = acc.depth_source(bundle, seed)
-    q_desc = acc.describe(bundle.model, test.query_drone, size, depth)
-    g_desc = acc.describe(bundle.model, test.gallery_satellite, size, depth)
-    metas = [SimulatorPairs.pose(i) for i in test.query_drone]
-    out = acc.drone_to_satellite(q_desc, metas, g_desc, [i.class_id for i in test.gallery_satellite], centres,
-                                 spacing, prior_sigma, np.random.default_rng([seed, 13]))
-    return {k: np.asarray(out[k]) for k in (*OUTCOMES, "altitude")}
+    """Per-query outcomes of drone → satellite retrieval: ``cvgl_accuracy.evaluate_dataset``'s own."""
+    r = acc.evaluate_dataset(bundle, root, split, acc.depth_source(bundle, seed), prior_sigma, seed)
+    return {k: np.asarray(r[f"_{k}"]) for k in (*OUTCOMES, "altitude")}
 
 
 def compare(results: list[dict], names: list[str]) -> dict:
@@ -127,12 +113,7 @@ def main(argv=None) -> int:
     names = [str(c) for c in args.checkpoint]
     payload = {"benchmark": "cvgl_paired", "data": str(args.data), "split": args.split, "seed": args.seed,
                "prior_sigma_m": args.prior_sigma, "baseline": names[0], "candidates": compare(results, names)}
-    text = json.dumps(payload, indent=1)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
-    return 0
+    return acc.emit(payload, args.out, None, None)
 
 
 if __name__ == "__main__":

@@ -226,13 +226,10 @@ class CvglFixSource:
         factor, rho = correlated_error_inflation(shift, self.config.error_correlation_m, self.config.max_error_inflation)
         fix = outcome.fix
         record = {"ground_shift_m": shift, "rho": rho, "inflation": factor}
-        details = {**outcome.details, "error_correlation": record}
-        if factor == 1.0:
-            return FixOutcome(outcome.t, fix, outcome.reason, details)
         gp = replace(fix.ground_point, cov_ne_m2=np.asarray(fix.ground_point.cov_ne_m2) * factor)
         provenance = replace(fix.provenance, details={**fix.provenance.details, "error_correlation": record})
         fix = replace(fix, cov_ne=np.asarray(fix.cov_ne) * factor, ground_point=gp, provenance=provenance)
-        return FixOutcome(outcome.t, fix, outcome.reason, details)
+        return FixOutcome(outcome.t, fix, outcome.reason, {**outcome.details, "error_correlation": record})
 
     def measure(self, t: float, rgb, depth, estimate: NavEstimate, origin: GeoOrigin, truth_sample=None,
                 render_ms: float | None = None, global_search: bool = False) -> FixOutcome:
