@@ -151,6 +151,9 @@ def model_fingerprint(model) -> str:
     calibrations are keyed by it. Only the configuration fields that differ from their defaults
     enter it, so a field added to the schema later (at a default that keeps the old behaviour)
     does not orphan the galleries and calibrations of existing checkpoints."""
+    stored = getattr(model, "stored_fingerprint", None)  # a mgs2net.compiled.StoredDescriptor: its checkpoint's
+    if isinstance(stored, str):
+        return stored
     import torch
 
     h = hashlib.sha256()

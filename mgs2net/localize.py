@@ -517,6 +517,9 @@ class FrameLocalizer:
         self.registration_calibration = registration_calibration
         #: (image shape, depth shape) → the forward pass's trace, or None where it runs eagerly (:meth:`_forward`)
         self._traced: dict = {}
+        #: called as ``(trace, image, depth, eager descriptor)`` once a trace reproduced the eager pass
+        #: (:func:`mgs2net.compiled.store_descriptor` keeps it for later runs); None: not kept
+        self.trace_store = None
         self.gsd_m = float(gallery.gsd_m)
         if abs(geomap.window.gsd_m - self.gsd_m) > 1e-6:
             raise ValueError(f"map GSD {geomap.window.gsd_m} m differs from the gallery's {self.gsd_m} m")
@@ -532,7 +535,10 @@ class FrameLocalizer:
             from mgs2net.data.common import resize_depth
 
             depth = resize_depth(np.ascontiguousarray(view_depth, dtype=np.float32), size)[None]
-        if isinstance(self.model, torch.nn.Module) and not self.model.training:
+        if getattr(self.model, "stored_fingerprint", None) is not None:  # a stored trace (mgs2net.compiled)
+            with torch.inference_mode():
+                desc = self.model.descriptor(image, depth)
+        elif isinstance(self.model, torch.nn.Module) and not self.model.training:
             # already in eval mode: the forward pass alone (``describe`` switches the whole
             # module tree to eval and back on every call)
             with torch.inference_mode():
@@ -553,7 +559,12 @@ class FrameLocalizer:
         traced = self._traced.get(key, False)
         if traced is False:
             eager = self.model(image, depth).descriptor
-            self._traced[key] = _trace_descriptor(self.model, image, depth, eager)
+            self._traced[key] = traced = _trace_descriptor(self.model, image, depth, eager)
+            if traced is not None and self.trace_store is not None:
+                try:
+                    self.trace_store(traced, image, depth, eager)
+                except Exception:  # noqa: BLE001  (a cache for later runs: this one goes on without it)
+                    pass
             return eager
         if traced is None:
             return self.model(image, depth).descriptor

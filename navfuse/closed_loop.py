@@ -885,7 +885,7 @@ def build_cvgl_source(config: RunConfig, scenario, world):
         from mgs2net.localize import build_area_gallery
         from sim.world.gallery import GalleryConfig
 
-        loaded = load_model_spec(c.model)
+        loaded = load_model_spec(c.model, cvgl_cache_dir(c))  # the stored descriptor when an earlier run kept it
         model, _, data = loaded
         check_model_data_settings(data, c.model)  # before the gallery is built, not after
         tile_size_m = c.gallery_tile_size_m or float(getattr(data, "tile_size_m", None) or 200.0)
@@ -906,6 +906,9 @@ def build_cvgl_source(config: RunConfig, scenario, world):
             registration_map(world, area, cache / f"tiles-{key}").save(cache / f"map-{key}.npz")
         gallery = cache / f"gallery-{key}-{model_fingerprint(model)}.npz"
         if not (gallery.is_file() and gallery.with_suffix(".json").is_file()):
+            if hasattr(model, "stored_fingerprint"):  # the gallery's tiles need the whole model (another input shape)
+                loaded = load_model_spec(c.model)
+                model = loaded[0]
             build_area_gallery(model, world, area, cache)  # the area's descriptors, once per model
         fields["gallery"] = str(gallery)
         fields["map"] = str(cache / f"map-{key}.npz")
@@ -918,7 +921,7 @@ def build_cvgl_source(config: RunConfig, scenario, world):
 def _cvgl_fields(config: RunConfig, scenario) -> dict[str, Any]:
     c = config.fix_source.cvgl
     seed = scenario.seed if config.seed is None else config.seed
-    return {"map_cache_dir": str(cvgl_cache_dir(c)), **c.options, "model": c.model, "gallery": c.gallery, "map": c.map,
+    return {"map_cache_dir": str(cvgl_cache_dir(c)), "descriptor_cache_dir": str(cvgl_cache_dir(c)), **c.options, "model": c.model, "gallery": c.gallery, "map": c.map,
             "calibration": c.calibration,
             "rate_hz": config.camera.rate_hz, "camera": config.camera.camera_config(), "seed": int(seed)}
 

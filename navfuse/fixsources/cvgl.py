@@ -75,6 +75,9 @@ class CvglSourceConfig(BaseModel):
     map_cache_dir: str | None = Field(
         None, description="where the map's derived arrays (grey image, DSM, coverage, orientation fields) are kept and "
                           "memory-mapped by later loads (mgs2net.localize.GeoMap.load); None: derived at every load")
+    descriptor_cache_dir: str | None = Field(
+        None, description="where the model's verified descriptor trace is kept and loaded from by later runs, with "
+                          "torch alone (mgs2net.compiled); None: the checkpoint is loaded and traced at every start")
     calibration: str | None = None
     calibration_kind: Literal["default", "margin_only", "with_registration"] = Field(
         "default", description="which calibration of a FixCalibration file (calibration, or the packaged one) sets the confidence")
@@ -133,7 +136,7 @@ class CvglFixSource:
 
         shipped_calibration, data = None, None
         if loaded is None and model is None:
-            loaded = load_model_spec(config.model)
+            loaded = load_model_spec(config.model, config.descriptor_cache_dir)
         if loaded is not None:
             model, shipped_calibration, data = loaded
             check_model_data_settings(data, config.model)
@@ -150,6 +153,14 @@ class CvglFixSource:
         calibration, registration_calibration, localizer_config = resolve_calibration(config, model_hash, shipped_calibration)
         localizer = FrameLocalizer(model, gallery, geomap, localizer_config, config.registration, calibration,
                                    registration_calibration, model_hash=None)
+        if config.descriptor_cache_dir is not None and loaded is not None and not hasattr(model, "stored_fingerprint"):
+            from functools import partial
+
+            from mgs2net.compiled import checkpoint_path, store_descriptor
+
+            localizer.trace_store = partial(_store_trace, config.descriptor_cache_dir, checkpoint_path(config.model),
+                                            fingerprint=model_hash, config=model.config, calibration=shipped_calibration,
+                                            data=data, store=store_descriptor)
         return cls(config, source, localizer)
 
     # -- InteractiveFixSource ---------------------------------------------------------------
@@ -335,9 +346,17 @@ def _wrap(angle: float) -> float:
     return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
-def load_model_spec(spec: str):
+def load_model_spec(spec: str, descriptor_cache_dir: str | Path | None = None):
     """``(model, calibration or None, data settings or None)`` from ``"shipped"`` (the
-    packaged model) or a checkpoint path."""
+    packaged model) or a checkpoint path. With ``descriptor_cache_dir``, the checkpoint's
+    descriptor stored there by an earlier run (:mod:`mgs2net.compiled`: loaded with torch alone,
+    and only when it reproduces its reference descriptor to the bit) stands in for the model."""
+    if descriptor_cache_dir is not None:
+        from mgs2net.compiled import checkpoint_path, load_descriptor
+
+        stored = load_descriptor(descriptor_cache_dir, checkpoint_path(spec))
+        if stored is not None:
+            return stored
     try:
         import mgs2net.shipped as shipped
     except ImportError:
@@ -353,6 +372,12 @@ def load_model_spec(spec: str):
     from mgs2net.model.net import load_model
 
     return load_model(Path(spec)), None, None
+
+
+def _store_trace(cache_dir, checkpoint, traced, image, depth, eager, *, store, **meta) -> None:
+    """The localizer's first verified trace, kept for later runs (when the checkpoint is a file)."""
+    if Path(checkpoint).is_file():
+        store(cache_dir, checkpoint, traced, image, depth, eager, **meta)
 
 
 def check_model_data_settings(data, model_spec: str) -> None:
