@@ -110,7 +110,7 @@ def store_descriptor(cache_dir: str | Path, checkpoint: str | Path, traced, imag
     except OSError:  # another process put it there first, or the disk is full
         shutil.rmtree(tmp, ignore_errors=True)
         return folder if (folder / "meta.json").is_file() else None
-    _trim(folder.parent, KEEP)
+    trim_cache_folders(folder.parent, "descriptor-*", "meta.json", KEEP)
     return folder
 
 
@@ -155,15 +155,17 @@ def load_descriptor(cache_dir: str | Path, checkpoint: str | Path):
     return stored, calibration, data
 
 
-def _trim(root: Path, keep: int) -> None:
-    """Remove all but the ``keep`` most recently used ``descriptor-*`` folders under ``root``."""
+def trim_cache_folders(root: Path, pattern: str, marker: str, keep: int) -> None:
+    """Remove all but the ``keep`` most recently used folders ``root/pattern`` (by the
+    modification time of their ``marker`` file, which a load touches); part folders being written
+    by another process are left alone."""
     folders = []
-    for folder in root.glob("descriptor-*"):
-        if ".part-" in folder.name:  # being written by another process
+    for folder in Path(root).glob(pattern):
+        if ".part-" in folder.name:
             continue
         try:
-            folders.append(((folder / "meta.json").stat().st_mtime, folder.name, folder))
-        except OSError:
+            folders.append(((folder / marker).stat().st_mtime, folder.name, folder))
+        except OSError:  # one being removed
             continue
     for _, _, folder in sorted(folders, reverse=True)[keep:]:
         shutil.rmtree(folder, ignore_errors=True)

@@ -321,18 +321,9 @@ def _derived_key(path: Path) -> str:
 
 def _trim_derived(root: Path, keep: int) -> None:
     """Remove all but the ``keep`` most recently loaded ``geomap-*`` folders under ``root``."""
-    import shutil
+    from mgs2net.compiled import trim_cache_folders
 
-    folders = []
-    for folder in root.glob("geomap-*"):
-        if ".part-" in folder.name:  # being written by another process
-            continue
-        try:
-            folders.append(((folder / "window.json").stat().st_mtime, folder.name, folder))
-        except OSError:  # a part folder, or one being removed
-            continue
-    for _, _, folder in sorted(folders, reverse=True)[keep:]:
-        shutil.rmtree(folder, ignore_errors=True)
+    trim_cache_folders(root, "geomap-*", "window.json", keep)
 
 
 def _save_npy_atomic(path: Path, array: np.ndarray) -> None:

@@ -32,6 +32,7 @@ from __future__ import annotations
 import os
 import resource
 import signal
+import sys
 import time
 import traceback
 from dataclasses import dataclass
@@ -77,6 +78,16 @@ def serve(fd: int, entry: str = "fix") -> None:
     except EOFError:
         return
     (worker_main if entry == "fix" else terrain_main)(conn, *args)
+    # Done: everything the worker writes is closed as it goes (frames, tiles) and its outcomes
+    # are sent. Leave without the interpreter's teardown — freeing the model, the map and the
+    # libraries' pools took ≈ 1.7 s, which the loop spent waiting for the worker to exit.
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    conn.close()
+    os._exit(0)
 
 
 def _spawn(entry: str, args: tuple, env_extra: dict):

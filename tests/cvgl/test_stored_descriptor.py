@@ -154,3 +154,17 @@ def test_a_stored_descriptor_refuses_another_input_shape(area, city, checkpoint,
     assert stored.descriptor(image, depth).shape[0] == stored.image_shape[0]
     with pytest.raises(ValueError, match="was traced for image"):
         stored.descriptor(torch.zeros((1, 3, 2 * stored.image_shape[2], 2 * stored.image_shape[3])), depth)
+
+
+def test_only_the_most_recently_used_descriptor_folders_are_kept(tmp_path):
+    from mgs2net.compiled import KEEP, trim_cache_folders
+
+    for k in range(KEEP + 2):
+        folder = tmp_path / f"descriptor-{k:02d}"
+        folder.mkdir()
+        (folder / "meta.json").write_text("{}")
+        os.utime(folder / "meta.json", (1_000_000 + k, 1_000_000 + k))
+    (tmp_path / "descriptor-99.part-1234").mkdir()  # another process writing one
+    trim_cache_folders(tmp_path, "descriptor-*", "meta.json", KEEP)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"descriptor-{k:02d}" for k in range(2, KEEP + 2)] + [
+        "descriptor-99.part-1234"]
