@@ -88,16 +88,21 @@ class Terrain:
         self.rgb_u8 = np.ascontiguousarray(raster.rgb, dtype=np.uint8)  # the compiled shader reads DN
         facade = raster.facade_rgb if raster.facade_rgb is not None else np.zeros_like(raster.rgb)
         self.facade_u8 = np.ascontiguousarray(facade, dtype=np.uint8)
+        self.coarse_factor = int(coarse_factor)
         if _numba_available():
             from sim.camera._cast_numba import any_channel_kernel, dsm_normals_kernel
+            from sim.lanes import submit
 
-            self.has_facade_np = any_channel_kernel(self.facade_u8)
-            self.normal_np = dsm_normals_kernel(dsm, self.gsd)
+            # the two nogil kernels on another lane (sim.lanes) while this one builds the clearance maps
+            facade_job = submit(any_channel_kernel, self.facade_u8)
+            normals_job = submit(dsm_normals_kernel, dsm, self.gsd)
+            self._build_clearance(dsm)
+            self.has_facade_np = facade_job.result()
+            self.normal_np = normals_job.result()
         else:
             self.has_facade_np = facade.max(axis=2) > 0
             self.normal_np = _dsm_normals(dsm, self.gsd)
-        self.coarse_factor = int(coarse_factor)
-        self._build_clearance(dsm)
+            self._build_clearance(dsm)
         sun = np.asarray(sun_ned, dtype=np.float32)
         self.sun_ned = torch.from_numpy(sun / np.linalg.norm(sun))
 

@@ -587,13 +587,13 @@ class ProceduralCity(TileSource):
             r0, c0 = crop
             sl = (slice(r0, r0 + window.height), slice(c0, c0 + window.width))
             return OrthoRaster(window, rgb[sl].copy(), layers.height_m[sl].copy(), facade[sl].copy(), layers.material[sl].copy())
-        return OrthoRaster(
-            window,
-            resample(rgb, native, window),
-            resample(layers.height_m, native, window, nearest=True),  # keep walls as steps
-            resample(facade, native, window, nearest=True),
-            resample(layers.material, native, window, nearest=True),
-        )
+        from sim.lanes import submit
+
+        rgb_job = submit(resample, rgb, native, window)  # the low-passed colours on another lane (sim.lanes)
+        height = resample(layers.height_m, native, window, nearest=True)  # keep walls as steps
+        facade_out = resample(facade, native, window, nearest=True)
+        material = resample(layers.material, native, window, nearest=True)
+        return OrthoRaster(window, rgb_job.result(), height, facade_out, material)
 
     def prefetch(self, window: GroundWindow, variant: str = "satellite") -> int:
         """Generate (and cache) the geometry and colour tiles :meth:`read` of ``window`` would use,

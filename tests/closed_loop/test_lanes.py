@@ -1,8 +1,9 @@
 """Lanes (:mod:`sim.lanes`): a frame's large pieces on several threads give the serial result.
 
 The fix worker cuts a frame's work into pieces run on ``lanes()`` threads: the ray cast's
-interleaved blocks, the shading's ray ranges, the registration sweep's rotations, the early
-coarse sweeps beside the descriptor, the frame's sensor noise. Each piece computes what the
+interleaved blocks, the shading's ray ranges, the terrain's colour resampling and its normals
+beside its clearance maps, the registration sweep's rotations, the early coarse sweeps beside the
+descriptor, the frame's sensor noise. Each piece computes what the
 serial code computes, so every output here is compared bit for bit with one lane.
 """
 
@@ -74,7 +75,8 @@ def test_one_lane_computes_a_submitted_piece_at_once_on_the_caller():
         lanes.set_lanes(0)
 
 
-def test_render_on_two_lanes_is_the_one_lane_render_bit_for_bit():
+@pytest.mark.parametrize("gsd_m", [0.5, 1.0])  # the tiles' own cells (a crop), and resampled (the colours on a lane)
+def test_render_on_two_lanes_is_the_one_lane_render_bit_for_bit(gsd_m):
     import numba
 
     from sim.camera.model import CameraConfig, camera_pose
@@ -90,7 +92,7 @@ def test_render_on_two_lanes_is_the_one_lane_render_bit_for_bit():
     for n in (1, 2, 3):
         lanes.set_lanes(n)
         try:
-            frames[n] = render_view(world, pose, gsd_m=0.5, max_range_m=800.0)
+            frames[n] = render_view(world, pose, gsd_m=gsd_m, max_range_m=800.0)
         finally:
             lanes.set_lanes(1)
     one = frames[1]
