@@ -11,13 +11,33 @@ count and the process RSS at the end of the first and of the last window.
 
     python benchmarks/gtsam_cost.py --duration-s 3600 --seed 1 --out gtsam_cost.json
 
+``--study``: what the factor graph costs per simulated second on the fusion acceptance study
+(``navfuse.runner.run_study``, default scenario, 600 s, ``StudyConfig(seed=…, estimator=gtsam)``;
+``--no-odometry``: without odometry), and what it computed: the calling thread's CPU time inside the
+backend's public calls (IMU blocks, aids, fixes, ``estimate()``; the flight, the IMU-only ESKF and
+the recorder excluded), and a digest (sha256, 16 hex digits) of the recorded estimates (times, position,
+velocity, attitude, covariance — their doubles), the input counters and every aid decision. A change that
+only makes the backend faster leaves the digest as it was. With ``--baseline CHECKOUT --pairs N``
+each pair flies that checkout of navfuse (``PYTHONPATH=CHECKOUT``), then this one, each in a fresh
+interpreter; the machine's speed drifts, so only the two flights of a pair compare (their CPU ratio).
+
+    python benchmarks/gtsam_cost.py --study --seed 1 --baseline /path/to/older/checkout --pairs 3
+
+``--closed-loop-s S``: the same for one closed-loop flight of ``S`` s instead (``navfuse.closed_loop.ClosedLoopRun``,
+default scenario, GNSS lost at 60 s, the parametric fix source, the gtsam backend, 2 cores): the backend's
+thread CPU (guidance's ``estimate()`` included), the loop's CPU and real-time factor, the horizontal RMSE
+(``repr``: every digit) and the sha256 of the run's ``estimates.npy``.
+
 Prints JSON (seed included). Not part of the test suite.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -149,14 +169,157 @@ def measure_update_cost(duration_s: float = 3600.0, seed: int = 1, progress: boo
     }
 
 
+#: The backend's public calls whose thread CPU ``--study`` counts (nested calls counted once).
+TIMED_CALLS = ("feed_imu_rows", "feed_imu", "feed_fix", "feed_baro", "feed_heading", "feed_odometry", "estimate",
+               "estimate_at", "initialize")
+
+
+def _time_calls(estimator, total: list[float]) -> None:
+    """Wrap ``estimator``'s :data:`TIMED_CALLS` so that ``total[0]`` sums the thread CPU spent in them."""
+    depth = [0]
+
+    def timed(call):
+        def wrapper(*args, **kwargs):
+            if depth[0]:
+                return call(*args, **kwargs)
+            depth[0] += 1
+            start = time.thread_time()
+            try:
+                return call(*args, **kwargs)
+            finally:
+                total[0] += time.thread_time() - start
+                depth[0] -= 1
+
+        return wrapper
+
+    for name in TIMED_CALLS:
+        setattr(estimator, name, timed(getattr(estimator, name)))
+
+
+def study_digest(result) -> str:
+    """sha256 (16 hex digits) of a study's recorded estimates, input counters and aid decisions."""
+    h = hashlib.sha256()
+    fused = result.fused
+    for array in (fused.t, fused.p_ned, fused.v_ned, fused.q_nb, fused.cov):
+        h.update(np.ascontiguousarray(array, dtype=float).tobytes())
+    h.update(json.dumps(dict(result.counters), sort_keys=True).encode())
+    h.update(repr([(a.t, a.source, a.fused, a.reason, a.test_ratio) for a in result.aid_log]).encode())
+    return h.hexdigest()[:16]
+
+
+def measure_study(seed: int = 1, use_odometry: bool = True) -> dict:
+    """The fusion study (seed ``seed``) with the gtsam backend: its digest and the backend's thread CPU."""
+    import navfuse
+    import navfuse.estimators as estimators
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.runner import StudyConfig, load_flight, run_study
+
+    config = StudyConfig(seed=seed, estimator=EstimatorConfig(backend="gtsam"), use_odometry=use_odometry)
+    flight = load_flight(config)
+    total = [0.0]
+    create = estimators.create
+
+    def create_timed(origin, est_config):
+        estimator = create(origin, est_config)
+        if est_config.backend == "gtsam":
+            _time_calls(estimator, total)
+        return estimator
+
+    estimators.create = create_timed  # run_study imports it at each call
+    try:
+        result = run_study(config, flight_log=flight)
+    finally:
+        estimators.create = create
+    sim_s = float(result.fused.t[-1] - result.fused.t[0])
+    return {"code": str(Path(navfuse.__file__).resolve().parents[1]), "seed": seed, "odometry": use_odometry,
+            "digest": study_digest(result), "estimates": int(len(result.fused.t)), "resets": result.reset_counter,
+            "backend_cpu_s": total[0], "backend_cpu_ms_per_sim_s": 1e3 * total[0] / sim_s, "sim_s": sim_s,
+            "load_avg": list(os.getloadavg())}
+
+
+def measure_closed_loop(duration_s: float, seed: int = 1) -> dict:
+    """One closed-loop flight (parametric fixes, gtsam): the backend's thread CPU and what the run recorded."""
+    import tempfile
+
+    import navfuse
+    import navfuse.estimators as estimators
+    from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
+
+    config = run_config_from_dict({"duration_s": duration_s, "seed": seed, "gnss_denied": [[60.0, None]],
+                                   "fix_source": {"kind": "parametric"}, "estimator": {"backend": "gtsam"},
+                                   "report": {"plots": False, "html": False}})
+    total = [0.0]
+    create = estimators.create
+
+    def create_timed(origin, est_config):
+        estimator = create(origin, est_config)
+        if est_config.backend == "gtsam":
+            _time_calls(estimator, total)
+        return estimator
+
+    estimators.create = create_timed  # ClosedLoopRun imports it at each run
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            run = ClosedLoopRun(config, Path(tmp) / "run", cores=2).run()
+            estimates = hashlib.sha256((run.out_dir / "estimates.npy").read_bytes()).hexdigest()[:16]
+    finally:
+        estimators.create = create
+    timing = run.metrics["timing"]
+    return {"code": str(Path(navfuse.__file__).resolve().parents[1]), "seed": seed, "duration_s": duration_s,
+            "horizontal_rmse_m": repr(run.metrics["fused"]["horizontal_rmse_m"]), "estimates_npy_sha256": estimates,
+            "backend_cpu_s": total[0], "backend_cpu_ms_per_sim_s": 1e3 * total[0] / duration_s,
+            "loop_cpu_s": timing["loop_cpu_s"], "cpu_s": timing.get("cpu_s"), "realtime_factor": timing["realtime_factor"],
+            "load_avg": list(os.getloadavg())}
+
+
+def _study_in_subprocess(code: Path, seed: int, use_odometry: bool, closed_loop_s: float | None = None) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--study", "--seed", str(seed)]
+    if not use_odometry:
+        cmd.append("--no-odometry")
+    if closed_loop_s is not None:
+        cmd += ["--closed-loop-s", str(closed_loop_s)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(code), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
+    return json.loads(out[out.index("{"):])
+
+
+def study_pairs(baseline: Path, pairs: int, seed: int, use_odometry: bool, closed_loop_s: float | None = None) -> dict:
+    """``pairs`` × (``baseline``, this checkout), alternately, each flight in a fresh interpreter."""
+    here = Path(__file__).resolve().parents[1]
+    flights, ratios = [], []
+    for k in range(pairs):
+        old = _study_in_subprocess(baseline, seed, use_odometry, closed_loop_s)
+        new = _study_in_subprocess(here, seed, use_odometry, closed_loop_s)
+        flights += [{"pair": k + 1, **old}, {"pair": k + 1, **new}]
+        ratios.append(new["backend_cpu_s"] / old["backend_cpu_s"])
+        print(json.dumps(flights[-2:]), file=sys.stderr, flush=True)
+    same = [(f.get("digest"), f.get("horizontal_rmse_m"), f.get("estimates_npy_sha256")) for f in flights]
+    return {"benchmark": "gtsam_cost --study", "seed": seed, "odometry": use_odometry, "closed_loop_s": closed_loop_s,
+            "baseline": str(baseline), "flights": flights, "cpu_ratio_this_over_baseline": ratios,
+            "same_result": all(x == same[0] for x in same),
+            "machine": "shared CPU; thread CPU time of the backend's calls"}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration-s", type=float, default=3600.0)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     parser.add_argument("--progress", action="store_true")
+    parser.add_argument("--study", action="store_true", help="the fusion study's digest and backend CPU instead")
+    parser.add_argument("--no-odometry", action="store_true", help="--study without odometry")
+    parser.add_argument("--baseline", type=Path, default=None, help="--study: a checkout flown alternately with this one")
+    parser.add_argument("--pairs", type=int, default=3, help="--study --baseline: baseline/this pairs")
+    parser.add_argument("--closed-loop-s", type=float, default=None, help="--study: a closed-loop flight of this length instead")
     args = parser.parse_args(argv)
-    result = measure_update_cost(args.duration_s, args.seed, progress=args.progress)
+    if args.study and args.baseline is not None:
+        result = study_pairs(args.baseline, args.pairs, args.seed, not args.no_odometry, args.closed_loop_s)
+    elif args.study and args.closed_loop_s is not None:
+        result = measure_closed_loop(args.closed_loop_s, args.seed)
+    elif args.study:
+        result = measure_study(args.seed, not args.no_odometry)
+    else:
+        result = measure_update_cost(args.duration_s, args.seed, progress=args.progress)
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:

@@ -322,6 +322,7 @@ class FactorGraphEstimator(Estimator):
         self._omega_ie_n = OMEGA_IE * np.array([np.cos(lat0), 0.0, -np.sin(lat0)])
         self.update_times_s: list[float] = []
         self.update_cpu_s: list[float] = []
+        self._kept_estimate = None  # (key, the state's objects, NavEstimate): see _committed_estimate
         self._keyframe_dt = 1.0 / self.config.keyframe_rate_hz
         self._pim_params = self._make_pim_params()
         self._initialized = False
@@ -428,9 +429,7 @@ class FactorGraphEstimator(Estimator):
         R = state.attitude().matrix()
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
-        values.insert(X(k), state.pose())
-        values.insert(V(k), state.velocity())
-        values.insert(B(k), bias)
+        _insert_keyframe(values, k, state.pose(), state.velocity(), bias)
         timestamps = {X(k): t, V(k): t, B(k): t}
         self._segment = self._segment + 1 if hasattr(self, "_segment") else 0
         if sensor_bias is None:
@@ -441,7 +440,7 @@ class FactorGraphEstimator(Estimator):
             if joint_cov is None:
                 graph.add(gtsam.PriorFactorDouble(key, float(mean), gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(variance)))))
             extra_keys.append(key)
-            values.insert(key, float(mean))
+            values.insert(key, c=float(mean))  # the double overload by name (see _insert_keyframe)
             timestamps[key] = t
         if joint_cov is None:
             graph.add(ff.make_ned_prior([X(k), V(k), B(k)], R, np.asarray(state.position(), float),
@@ -482,6 +481,7 @@ class FactorGraphEstimator(Estimator):
              [np.zeros((len(sensor_bias), 15)), np.diag([float(v) for _, v in sensor_bias.values()])]])
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._gravity_correction_b = self._gravity_correction(state)
+        self._gravity_correction_f = tuple(self._gravity_correction_b.tolist())
         self._previous_window = None
         if not reanchor:
             self._reset_rule.clear()
@@ -522,18 +522,39 @@ class FactorGraphEstimator(Estimator):
         checks per sample (the runners' hot loop). While fixes are held for a consensus, or before
         initialisation, each sample goes through :meth:`feed_imu`."""
         stop = len(rows) if stop is None else stop
-        isfinite = math.isfinite
+        isfinite, array = math.isfinite, np.array
         k = start
         while k < stop:
             if self._tentative is not None or not self._initialized:
                 return super().feed_imu_rows(rows, k, stop)
-            t, f0, f1, f2, w0, w1, w2 = rows[k]
-            k += 1
-            if not (isfinite(t) and isfinite(f0) and isfinite(f1) and isfinite(f2) and isfinite(w0) and isfinite(w1)
-                    and isfinite(w2)):
-                self.counters["imu_nonfinite"] += 1
-                continue
-            self._integrate(t, np.array((f0, f1, f2)), np.array((w0, w1, w2)))
+            # _integrate(t, f, ω) of each sample up to the next keyframe, with what a keyframe changes
+            # (the preintegration, the gravity correction, the grid) held in locals meanwhile; the gravity
+            # correction is added in Python floats (the same doubles as numpy's sum)
+            integrate, t_next = self._pim.integrateMeasurement, self._t_next_keyframe
+            g0, g1, g2 = self._gravity_correction_f
+            t_imu, omega_b = self._t_imu, None
+            keyframe = False
+            while k < stop:
+                t, f0, f1, f2, w0, w1, w2 = rows[k]
+                k += 1
+                if not (isfinite(t) and isfinite(f0) and isfinite(f1) and isfinite(f2) and isfinite(w0)
+                        and isfinite(w1) and isfinite(w2)):
+                    self.counters["imu_nonfinite"] += 1
+                    continue
+                dt = t - t_imu
+                if dt <= 0.0:
+                    self.counters["imu_time_duplicate" if dt == 0.0 else "imu_time_backwards"] += 1
+                    continue
+                omega_b = array((w0, w1, w2))
+                integrate(array((f0 + g0, f1 + g1, f2 + g2)), omega_b, dt)
+                t_imu = t
+                if t >= t_next - 0.25 * dt:
+                    keyframe = True
+                    break
+            if omega_b is not None:
+                self._t_imu, self._omega_b = t_imu, omega_b
+            if keyframe:
+                self._add_keyframe()
 
     def _add_keyframe(self) -> None:
         gtsam = self._gtsam
@@ -545,9 +566,7 @@ class FactorGraphEstimator(Estimator):
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.CombinedImuFactor(X(i), V(i), X(j), V(j), B(i), B(j), self._pim))
         values = gtsam.Values()
-        values.insert(X(j), predicted.pose())
-        values.insert(V(j), predicted.velocity())
-        values.insert(B(j), self._bias_k)
+        _insert_keyframe(values, j, predicted.pose(), predicted.velocity(), self._bias_k)
         self._key_times[j] = t
         t_expiry = self._expiry_stamp(t)
         timestamps = {X(j): t_expiry, V(j): t_expiry, B(j): t_expiry}
@@ -581,7 +600,7 @@ class FactorGraphEstimator(Estimator):
         let the newest keyframe sink into the Bayes tree (measured on the analytic flight:
         updates and marginals 0.4 → ~9 ms per update in stretches, constant factor count).
         """
-        return float(np.ceil(t / MARGINALIZE_BATCH_S) * MARGINALIZE_BATCH_S)
+        return float(math.ceil(t / MARGINALIZE_BATCH_S) * MARGINALIZE_BATCH_S)  # np.ceil's value, as an int
 
     def _sensor_bias_model(self) -> dict[str, tuple[float, float]]:
         """(1σ at start, random walk per √s) of the baro (m) and heading (rad) biases."""
@@ -601,7 +620,7 @@ class FactorGraphEstimator(Estimator):
                 symbol = SENSOR_BIAS_SYMBOL[kind]
                 sigma = max(rw * np.sqrt(segment_s), 1e-9)
                 graph.add(gtsam.BetweenFactorDouble(symbol(previous), symbol(self._segment), 0.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
-                values.insert(symbol(self._segment), float(self._sensor_bias[kind][0]))
+                values.insert(symbol(self._segment), c=float(self._sensor_bias[kind][0]))  # see _insert_keyframe
         for kind in SENSOR_BIAS_SYMBOL:
             timestamps[SENSOR_BIAS_SYMBOL[kind](self._segment)] = self._expiry_stamp(t)
         self._key_segment[j] = self._segment
@@ -656,6 +675,7 @@ class FactorGraphEstimator(Estimator):
         self._joint_k = joint  # with the sensor biases (re-anchoring's joint prior)
         self._pim.resetIntegrationAndSetBias(self._bias_k)
         self._gravity_correction_b = self._gravity_correction(self._state_k)
+        self._gravity_correction_f = tuple(self._gravity_correction_b.tolist())
         for i, (kind, key) in enumerate(zip(SENSOR_BIAS_SYMBOL, extra)):
             self._sensor_bias[kind] = (self._smoother.calculateEstimateDouble(key), float(joint[15 + i, 15 + i]))
         sd = np.sqrt(np.diag(joint))
@@ -697,8 +717,8 @@ class FactorGraphEstimator(Estimator):
         tangent = _joint_matrix(joint, keys)
         d_theta = np.asarray(isam.getDelta().at(X(k)), dtype=float)[:3]
         Rot3 = self._gtsam.Rot3
-        M = np.eye(len(tangent))
-        M[0:15, 0:15] = _ned_map(R_nb)
+        M = np.zeros((len(tangent), len(tangent)))  # _ned_map(R_nb) with R_θ and R·J_r(δθ), ones beyond 15
+        M[_NED_MAP_ONES[len(tangent)]] = 1.0
         M[0:3, 3:6] = R_nb @ Rot3.Expmap(d_theta).matrix().T
         M[6:9, 0:3] = R_nb @ np.asarray(Rot3.ExpmapDerivative(d_theta))
         cov = M @ tangent @ M.T
@@ -1060,7 +1080,7 @@ class FactorGraphEstimator(Estimator):
             limits = REANCHOR_DELTA_WITH_HEIGHT
         delta = isam.getDelta()
         for key in fixed:
-            kind = chr(self._gtsam.Symbol(key).chr())
+            kind = chr(key >> 56)  # gtsam.Symbol(key).chr(): the symbol's character is the key's top byte
             if kind not in ("x", "v"):
                 continue
             d = np.asarray(delta.at(key), dtype=float)
@@ -1183,14 +1203,32 @@ class FactorGraphEstimator(Estimator):
         return {kind: (float(mean), float(np.sqrt(var))) for kind, (mean, var) in self._sensor_bias.items()}
 
     def _committed_estimate(self) -> NavEstimate:
-        """State at the latest IMU time: last keyframe propagated through the pending preintegration."""
+        """State at the latest IMU time: last keyframe propagated through the pending preintegration.
+
+        Kept until the state it is computed from changes (an IMU sample, a smoother update, a
+        restart): the closed loop's guidance asks every navigation period (0.05 s) while the
+        estimator catches up with the flight every loop step (0.2 s), so three asks in four find
+        the same state. Every caller gets its own copy of the kept estimate (the same doubles; one
+        that writes into its arrays changes no other)."""
         if not self._initialized:
             raise RuntimeError("FactorGraphEstimator.estimate() called before initialize()")
+        key = (self._t_imu, self._pim.deltaTij(), self.reset_counter)
+        refs = (self._pim, self._state_k, self._bias_k, self._cov_k, self._omega_b)
+        kept = self._kept_estimate
+        if kept is None or kept[0] != key or not all(a is b for a, b in zip(kept[1], refs)):
+            kept = self._kept_estimate = (key, refs, self._propagated_estimate())
+        e = kept[2]
+        return NavEstimate(t=e.t, origin=e.origin, p_ned=e.p_ned.copy(), v_ned=e.v_ned.copy(), q_nb=e.q_nb.copy(),
+                           b_a=e.b_a.copy(), b_g=e.b_g.copy(), cov=e.cov.copy(), reset_counter=e.reset_counter,
+                           omega_b=e.omega_b.copy())
+
+    def _propagated_estimate(self) -> NavEstimate:
+        """:meth:`_committed_estimate` computed."""
         nav = self._pim.predict(self._state_k, self._bias_k)
         dt = self._pim.deltaTij()
         R_k = self._state_k.attitude().matrix()
-        Phi = np.eye(15)
-        Phi[0:3, 3:6] = np.eye(3) * dt
+        Phi = _EYE15.copy()
+        Phi[_PHI_DT] = dt  # np.eye(15) with the δp-δv block np.eye(3)·dt
         cov = Phi @ self._cov_k @ Phi.T + self._preintegration_cov_ned(R_k)
         cov = 0.5 * (cov + cov.T)
         q = nav.attitude().toQuaternion()
@@ -1256,12 +1294,37 @@ class FactorGraphEstimator(Estimator):
         if self._pim.deltaTij() <= 0.0:
             return np.zeros((15, 15))
         Q = np.asarray(self._pim.preintMeasCov())
-        order = np.r_[3:6, 6:9, 0:3, 9:15]  # → [δp, δv, δθ, δb_a, δb_g]
-        Q = Q[np.ix_(order, order)]
-        T = np.eye(15)
+        Q = Q[_PREINT_ORDER][:, _PREINT_ORDER]  # → [δp, δv, δθ, δb_a, δb_g]
+        T = _EYE15.copy()
         for s in (slice(0, 3), slice(3, 6), slice(6, 9)):
             T[s, s] = R_k
         return T @ Q @ T.T
+
+
+def _insert_keyframe(values, k: int, pose, velocity, bias) -> None:
+    """Insert keyframe ``k``'s ``X`` (Pose3), ``V`` (Vector) and ``B`` (ConstantBias) into ``values``.
+
+    By the overload's argument name: ``Values.insert`` has 46 overloads, tried in order, and a
+    ``ConstantBias`` (the 44th) or a double (the 46th) passed by position cost ≈ 60–80 µs each to
+    dispatch, ≈ 20 µs by name — the same overload, the same value stored."""
+    from gtsam.symbol_shorthand import B, V, X
+
+    values.insert(X(k), pose3=pose)
+    values.insert(V(k), vector=velocity)
+    values.insert(B(k), constant_bias=bias)
+
+
+#: Read-only templates of the small matrices built per estimate and per keyframe (copies are cheaper
+#: than building them: :meth:`FactorGraphEstimator._committed_estimate`, ``_key_covariance``).
+_EYE15 = np.eye(15)
+_EYE15.flags.writeable = False
+#: The δp-δv block's diagonal of the 15×15 transition over ``dt`` (``Phi[0:3, 3:6] = I·dt``).
+_PHI_DT = (np.arange(0, 3), np.arange(3, 6))
+#: Preintegration's [δθ, δp, δv, δb_a, δb_g] → NavEstimate's [δp, δv, δθ, δb_a, δb_g].
+_PREINT_ORDER = np.r_[3:6, 6:9, 0:3, 9:15]
+#: Where :func:`_ned_map`, padded with ones for the scalar keys after the 15 (sensor biases), has its
+#: ones: ``δv`` and the IMU bias map to themselves (indices per matrix size).
+_NED_MAP_ONES = {n: (np.r_[3:6, 9:n], np.r_[6:9, 9:n]) for n in range(15, 15 + 2 * len(SENSOR_BIAS_SYMBOL) + 1)}
 
 
 def _interpolate(a: NavEstimate, b: NavEstimate, t: float, reset_counter: int) -> NavEstimate:
@@ -1314,13 +1377,8 @@ def widen_covariance(cov_ned: np.ndarray) -> np.ndarray:
 
 
 def _joint_matrix(joint, keys) -> np.ndarray:
-    """The dense matrix of a GTSAM ``JointMarginal`` over ``keys`` (their blocks in that order) — what
-    ``np.block`` of its blocks gives, filled in place (a keyframe reads one each update)."""
-    blocks = [[np.atleast_2d(joint.at(a, b)) for b in keys] for a in keys]
-    sizes = [row[i].shape[0] for i, row in enumerate(blocks)]
-    starts = np.concatenate(([0], np.cumsum(sizes))).tolist()
-    out = np.empty((starts[-1], starts[-1]))
-    for i, row in enumerate(blocks):
-        for j, block in enumerate(row):
-            out[starts[i]:starts[i + 1], starts[j]:starts[j + 1]] = block
-    return out
+    """The dense matrix of a GTSAM ``JointMarginal`` over ``keys``, its blocks in that order (the order
+    of the query that made it): ``JointMarginal.fullMatrix``, the same doubles as ``np.block`` of its
+    ``at(a, b)`` blocks (both copy the upper triangle of one symmetric block matrix) in one call
+    instead of one per block pair (a keyframe reads one each update)."""
+    return np.asarray(joint.fullMatrix(), dtype=float)

@@ -136,21 +136,39 @@ def ground_point_error(
 # --------------------------------------------------------------------------------------
 
 
-def _custom_error(residual_fn, dt_s, measurement, wrap, this, values, jacobians):
-    keys = this.keys()
-    pose = values.atPose3(keys[0])
-    v_ned = values.atVector(keys[1])
-    residual, H_pose, H_vel = residual_fn(pose.rotation().matrix(), pose.translation(), v_ned, dt_s, measurement)
-    if len(keys) == 3:  # additive sensor bias (baro m, heading rad): z = h(x) + b
-        residual = residual + values.atDouble(keys[2])
+def _error_function(residual_fn, dt_s: float, measurement, wrap: bool, keys: list[int]):
+    """The ``CustomFactor`` error function of one measurement on ``keys = [X, V]`` or ``[X, V, b]``
+    (``b`` an additive sensor bias, baro m or heading rad: ``z = h(x) + b``; ``wrap``: the heading's
+    residual wrapped to (−π, π]). The keys are bound here rather than read from the factor at each
+    call (iSAM2 calls it at every linearisation); the arithmetic is the residual function's."""
+    x_key, v_key = int(keys[0]), int(keys[1])
+    if len(keys) == 2:
+        def error(this, values, jacobians):
+            pose = values.atPose3(x_key)
+            residual, H_pose, H_vel = residual_fn(pose.rotation().matrix(), pose.translation(), values.atVector(v_key),
+                                                  dt_s, measurement)
+            if jacobians is not None:
+                jacobians[0] = H_pose
+                jacobians[1] = H_vel
+            return residual
+
+        return error
+    b_key = int(keys[2])
+
+    def error_with_bias(this, values, jacobians):
+        pose = values.atPose3(x_key)
+        residual, H_pose, H_vel = residual_fn(pose.rotation().matrix(), pose.translation(), values.atVector(v_key),
+                                              dt_s, measurement)
+        residual = residual + values.atDouble(b_key)
         if wrap:
             residual = np.array([wrap_angle(residual[0])])
-    if jacobians is not None:
-        jacobians[0] = H_pose
-        jacobians[1] = H_vel
-        if len(keys) == 3:
+        if jacobians is not None:
+            jacobians[0] = H_pose
+            jacobians[1] = H_vel
             jacobians[2] = np.ones((len(residual), 1))
-    return residual
+        return residual
+
+    return error_with_bias
 
 
 RESIDUALS = {
@@ -176,8 +194,8 @@ def make_factor(kind: str, keys: list[int], dt_s: float, measurement, noise_mode
     import gtsam
 
     residual_fn = partial(RESIDUALS[kind], radius_m=float(radius_m)) if kind in HEIGHT_KINDS else RESIDUALS[kind]
-    error_fn = partial(_custom_error, residual_fn, float(dt_s), measurement, kind == "heading")
-    return gtsam.CustomFactor(noise_model, list(keys), error_fn)
+    keys = list(keys)
+    return gtsam.CustomFactor(noise_model, keys, _error_function(residual_fn, float(dt_s), measurement, kind == "heading", keys))
 
 
 # --------------------------------------------------------------------------------------

@@ -75,3 +75,21 @@ def test_block_path_while_fixes_are_held_for_a_consensus(flight_120s, make_estim
     per_sample = _run(log, make_estimator, rows, False, fixes, block_len=53)
     block = _run(log, make_estimator, rows, True, fixes, block_len=53)
     _same(per_sample, block)
+
+
+def test_block_path_with_the_position_dependent_gravity_correction(flight_120s):
+    """Without ``gravity_mps2`` each keyframe adds a specific-force correction (gravity at the keyframe's
+    position, ~1e-3 m/s²); the block path adds it in Python floats, the sample path in numpy: the same doubles."""
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.estimators.factor_graph import FactorGraphEstimator
+
+    def make(log):
+        return FactorGraphEstimator(log.origin, EstimatorConfig(backend="gtsam", earth_rotation=False))
+
+    log = flight_120s
+    rows = _with_bad_samples(_rows(log))[: 200 * 6]
+    fixes = [f for f in truth_fixes(log) if f.t_arrival < 6.0]
+    per_sample = _run(log, make, rows, False, fixes)
+    block = _run(log, make, rows, True, fixes)
+    assert np.max(np.abs(block._gravity_correction_b)) > 1e-5  # the correction is in play
+    _same(per_sample, block)
