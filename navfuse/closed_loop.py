@@ -921,8 +921,9 @@ def build_cvgl_source(config: RunConfig, scenario, world):
 def _cvgl_fields(config: RunConfig, scenario) -> dict[str, Any]:
     c = config.fix_source.cvgl
     seed = scenario.seed if config.seed is None else config.seed
-    return {"map_cache_dir": str(cvgl_cache_dir(c)), "descriptor_cache_dir": str(cvgl_cache_dir(c)), **c.options, "model": c.model, "gallery": c.gallery, "map": c.map,
-            "calibration": c.calibration,
+    cache = str(cvgl_cache_dir(c))
+    return {"map_cache_dir": cache, "descriptor_cache_dir": cache, **c.options, "model": c.model, "gallery": c.gallery,
+            "map": c.map, "calibration": c.calibration,
             "rate_hz": config.camera.rate_hz, "camera": config.camera.camera_config(), "seed": int(seed)}
 
 
