@@ -34,6 +34,7 @@ Prints JSON (seed included). Not part of the test suite.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import os
@@ -207,16 +208,12 @@ def study_digest(result) -> str:
     return h.hexdigest()[:16]
 
 
-def measure_study(seed: int = 1, use_odometry: bool = True) -> dict:
-    """The fusion study (seed ``seed``) with the gtsam backend: its digest and the backend's thread CPU."""
-    import navfuse
+@contextlib.contextmanager
+def _gtsam_timed(total: list):
+    """While inside, every gtsam estimator ``navfuse.estimators.create`` makes adds the thread CPU of
+    its public calls to ``total[0]`` (run_study and ClosedLoopRun import ``create`` at each run)."""
     import navfuse.estimators as estimators
-    from navfuse.estimators.base import EstimatorConfig
-    from navfuse.runner import StudyConfig, load_flight, run_study
 
-    config = StudyConfig(seed=seed, estimator=EstimatorConfig(backend="gtsam"), use_odometry=use_odometry)
-    flight = load_flight(config)
-    total = [0.0]
     create = estimators.create
 
     def create_timed(origin, est_config):
@@ -225,11 +222,24 @@ def measure_study(seed: int = 1, use_odometry: bool = True) -> dict:
             _time_calls(estimator, total)
         return estimator
 
-    estimators.create = create_timed  # run_study imports it at each call
+    estimators.create = create_timed
     try:
-        result = run_study(config, flight_log=flight)
+        yield
     finally:
         estimators.create = create
+
+
+def measure_study(seed: int = 1, use_odometry: bool = True) -> dict:
+    """The fusion study (seed ``seed``) with the gtsam backend: its digest and the backend's thread CPU."""
+    import navfuse
+    from navfuse.estimators.base import EstimatorConfig
+    from navfuse.runner import StudyConfig, load_flight, run_study
+
+    config = StudyConfig(seed=seed, estimator=EstimatorConfig(backend="gtsam"), use_odometry=use_odometry)
+    flight = load_flight(config)
+    total = [0.0]
+    with _gtsam_timed(total):
+        result = run_study(config, flight_log=flight)
     sim_s = float(result.fused.t[-1] - result.fused.t[0])
     return {"code": str(Path(navfuse.__file__).resolve().parents[1]), "seed": seed, "odometry": use_odometry,
             "digest": study_digest(result), "estimates": int(len(result.fused.t)), "resets": result.reset_counter,
@@ -242,28 +252,15 @@ def measure_closed_loop(duration_s: float, seed: int = 1) -> dict:
     import tempfile
 
     import navfuse
-    import navfuse.estimators as estimators
     from navfuse.closed_loop import ClosedLoopRun, run_config_from_dict
 
     config = run_config_from_dict({"duration_s": duration_s, "seed": seed, "gnss_denied": [[60.0, None]],
                                    "fix_source": {"kind": "parametric"}, "estimator": {"backend": "gtsam"},
                                    "report": {"plots": False, "html": False}})
     total = [0.0]
-    create = estimators.create
-
-    def create_timed(origin, est_config):
-        estimator = create(origin, est_config)
-        if est_config.backend == "gtsam":
-            _time_calls(estimator, total)
-        return estimator
-
-    estimators.create = create_timed  # ClosedLoopRun imports it at each run
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            run = ClosedLoopRun(config, Path(tmp) / "run", cores=2).run()
-            estimates = hashlib.sha256((run.out_dir / "estimates.npy").read_bytes()).hexdigest()[:16]
-    finally:
-        estimators.create = create
+    with _gtsam_timed(total), tempfile.TemporaryDirectory() as tmp:
+        run = ClosedLoopRun(config, Path(tmp) / "run", cores=2).run()
+        estimates = hashlib.sha256((run.out_dir / "estimates.npy").read_bytes()).hexdigest()[:16]
     timing = run.metrics["timing"]
     return {"code": str(Path(navfuse.__file__).resolve().parents[1]), "seed": seed, "duration_s": duration_s,
             "horizontal_rmse_m": repr(run.metrics["fused"]["horizontal_rmse_m"]), "estimates_npy_sha256": estimates,
