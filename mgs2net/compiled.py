@@ -84,10 +84,12 @@ def store_descriptor(cache_dir: str | Path, checkpoint: str | Path, traced, imag
                      config, calibration=None, data=None) -> Path | None:
     """Keep a verified trace (``eager``: the eager descriptor of ``image``/``depth``, which the
     trace reproduced) for later loads; the folder, or None when it could not be written (a full
-    disk: nothing depends on it). Written through a temporary folder renamed into place, so a
-    concurrent load sees all of it or none."""
+    disk, or no checkpoint file to key it by: nothing depends on it). Written through a temporary
+    folder renamed into place, so a concurrent load sees all of it or none."""
     import torch
 
+    if not Path(checkpoint).is_file():
+        return None
     folder = Path(cache_dir) / f"descriptor-{descriptor_key(checkpoint)}"
     if (folder / "meta.json").is_file():
         return folder

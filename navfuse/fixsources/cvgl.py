@@ -158,9 +158,9 @@ class CvglFixSource:
 
             from mgs2net.compiled import checkpoint_path, store_descriptor
 
-            localizer.trace_store = partial(_store_trace, config.descriptor_cache_dir, checkpoint_path(config.model),
+            localizer.trace_store = partial(store_descriptor, config.descriptor_cache_dir, checkpoint_path(config.model),
                                             fingerprint=model_hash, config=model.config, calibration=shipped_calibration,
-                                            data=data, store=store_descriptor)
+                                            data=data)
         return cls(config, source, localizer)
 
     # -- InteractiveFixSource ---------------------------------------------------------------
@@ -372,12 +372,6 @@ def load_model_spec(spec: str, descriptor_cache_dir: str | Path | None = None):
     from mgs2net.model.net import load_model
 
     return load_model(Path(spec)), None, None
-
-
-def _store_trace(cache_dir, checkpoint, traced, image, depth, eager, *, store, **meta) -> None:
-    """The localizer's first verified trace, kept for later runs (when the checkpoint is a file)."""
-    if Path(checkpoint).is_file():
-        store(cache_dir, checkpoint, traced, image, depth, eager, **meta)
 
 
 def check_model_data_settings(data, model_spec: str) -> None:
